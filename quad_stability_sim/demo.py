@@ -1,0 +1,6 @@
+"""Placeholder replaced below."""
+
+
+def main():
+    print("demo")
+    return 0
