@@ -1,0 +1,166 @@
+"""Closed-form kinematics (Eq. 8-12) against pinocchio on the URDF."""
+import os
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from quad_stability import kinematics as kin
+from quad_stability.legs import N_LEGS, SIGN_X, SIGN_Y, LegGeometry, leg_slice
+from quad_stability.robot_model import RobotModel
+
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+URDF_PATH = os.path.join(REPO_ROOT, "urdf", "quad_stability.urdf")
+N_SAMPLES = 200
+G = LegGeometry()
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return RobotModel.load(URDF_PATH)
+
+
+def random_q12(robot, rng, n=N_SAMPLES):
+    return rng.uniform(robot.joint_lower, robot.joint_upper, size=(n, 12))
+
+
+def quat_xyzw_to_matrix(quat_xyzw):
+    x, y, z, w = quat_xyzw
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def test_foot_position_matches_pinocchio(robot):
+    rng = np.random.default_rng(1)
+    errors = [np.abs(kin.feet_positions_in_base(q) - robot.feet_positions_in_base(q)).max()
+              for q in random_q12(robot, rng)]
+    assert max(errors) < 1e-9
+
+
+def test_foot_jacobian_matches_pinocchio(robot):
+    rng = np.random.default_rng(2)
+    errors = [np.abs(kin.feet_jacobians_in_base(q) - robot.feet_jacobians_in_base(q)).max()
+              for q in random_q12(robot, rng)]
+    assert max(errors) < 1e-9
+
+
+def test_foot_jacobian_matches_finite_differences(robot):
+    rng = np.random.default_rng(3)
+    step_rad = 1e-6
+    for q12 in random_q12(robot, rng):
+        for leg in range(N_LEGS):
+            q_leg = q12[leg_slice(leg)]
+            J_fd = np.zeros((3, 3))
+            for k in range(3):
+                dq = np.zeros(3)
+                dq[k] = step_rad
+                J_fd[:, k] = (kin.foot_position_in_base(q_leg + dq, leg)
+                              - kin.foot_position_in_base(q_leg - dq, leg)) / (2 * step_rad)
+            assert np.abs(J_fd - kin.foot_jacobian_in_base(q_leg, leg)).max() < 1e-6
+
+
+def test_nominal_stance_quadrants_and_height(robot):
+    q12 = kin.nominal_joint_positions(0.315)
+    p_feet_in_base = kin.feet_positions_in_base(q12)
+    np.testing.assert_allclose(p_feet_in_base, robot.feet_positions_in_base(q12), atol=1e-12)
+    expected_signs = {0: (1, 1), 1: (1, -1), 2: (-1, -1), 3: (-1, 1)}  # LF, RF, RH, LH
+    for leg, (sign_x, sign_y) in expected_signs.items():
+        x, y, z = p_feet_in_base[leg]
+        assert np.sign(x) == sign_x and np.sign(y) == sign_y
+        assert z == pytest.approx(-0.315, abs=1e-12)
+        # straight under the HFE axis
+        assert x == pytest.approx(SIGN_X[leg] * G.l2, abs=1e-12)
+        assert y == pytest.approx(SIGN_Y[leg] * (G.l1 + G.l3), abs=1e-12)
+    assert np.all(q12 >= robot.joint_lower) and np.all(q12 <= robot.joint_upper)
+    assert np.all(q12[2::3] > 0.0)  # knee behind
+
+
+def test_inverse_of_forward_kinematics(robot):
+    """IK(FK(q)) = q on the IK's branch: the foot below the HAA axis (down > 2 cm)."""
+    rng = np.random.default_rng(4)
+    n_checked, max_error = 0, 0.0
+    for q12 in random_q12(robot, rng, n=5 * N_SAMPLES):
+        q1, q2, q3 = q12[0::3], q12[1::3], q12[2::3]
+        down = G.l4 * np.cos(q2) + G.l5 * np.cos(q2 + q3)  # Eq. 9's c1 factor
+        if np.any(down < 0.02):
+            continue
+        q12_ik, reachable = kin.inverse_kinematics(kin.feet_positions_in_base(q12))
+        assert reachable.all()
+        max_error = max(max_error, np.abs(q12_ik - q12).max())
+        n_checked += 1
+    assert n_checked >= N_SAMPLES
+    assert max_error < 1e-9
+
+
+def test_forward_of_inverse_kinematics(robot):
+    """FK(IK(p)) = p for every foot position the joint ranges reach, on either branch."""
+    rng = np.random.default_rng(7)
+    for q12 in random_q12(robot, rng):
+        p_feet_in_base = kin.feet_positions_in_base(q12)
+        q12_ik, reachable = kin.inverse_kinematics(p_feet_in_base)
+        assert reachable.all()
+        assert np.abs(kin.feet_positions_in_base(q12_ik) - p_feet_in_base).max() < 1e-12
+
+
+@pytest.mark.parametrize("leg", range(N_LEGS))
+def test_unreachable_targets_are_flagged_and_finite(leg):
+    hip = G.hip_in_base(leg)
+    hfe_in_base = hip + np.array([0.0, SIGN_Y[leg] * G.l3, 0.0])
+    targets = {
+        "too far below": G.nominal_foot_in_base(leg, 0.8),
+        "too far forward": hfe_in_base + np.array([1.0, 0.0, -0.2]),
+        "too close to the hip": G.nominal_foot_in_base(leg, 0.005),
+        "inside the HAA cylinder": hip,
+    }
+    for name, p_target_in_base in targets.items():
+        q_leg, reachable = kin.leg_inverse_kinematics(p_target_in_base, leg)
+        assert not reachable, name
+        assert np.all(np.isfinite(q_leg)), name
+        assert np.all(np.abs(q_leg) <= np.pi), name
+        assert 0.0 <= q_leg[2] <= np.pi, name  # knee branch kept
+    # too far: the leg is straight and points at the target (the nearest reachable point)
+    for name in ("too far below", "too far forward"):
+        q_leg, _ = kin.leg_inverse_kinematics(targets[name], leg)
+        p_foot_in_base = kin.foot_position_in_base(q_leg, leg)
+        direction = (targets[name] - hfe_in_base) / np.linalg.norm(targets[name] - hfe_in_base)
+        np.testing.assert_allclose(p_foot_in_base, hfe_in_base + (G.l4 + G.l5) * direction, atol=1e-9)
+
+
+def test_feet_in_world_eq8_matches_pinocchio(robot):
+    rng = np.random.default_rng(5)
+    max_error = 0.0
+    for q12 in random_q12(robot, rng):
+        p_base_in_world = rng.uniform(-2.0, 2.0, size=3)
+        quat_xyzw = rng.normal(size=4)
+        quat_xyzw /= np.linalg.norm(quat_xyzw)
+        R_world_from_base = quat_xyzw_to_matrix(quat_xyzw)
+        q = robot.to_pinocchio_q(p_base_in_world, quat_xyzw, q12)
+        pin.framesForwardKinematics(robot.model, robot.data, q)
+        p_feet_pin = np.array([robot.data.oMf[f].translation for f in robot.foot_frame_ids])
+        p_feet_eq8 = kin.feet_positions_in_world(p_base_in_world, R_world_from_base, q12)
+        max_error = max(max_error, np.abs(p_feet_eq8 - p_feet_pin).max())
+    assert max_error < 1e-9
+
+
+def test_com_and_composite_inertia(robot):
+    """CCRBA's inertia equals the parallel-axis sum over the bodies, about the CoM."""
+    rng = np.random.default_rng(6)
+    for q12 in random_q12(robot, rng, n=20):
+        com_in_base = robot.com_in_base(q12)
+        inertia = robot.composite_inertia_in_base(q12)
+        pin.forwardKinematics(robot.model, robot.data, robot.to_pinocchio_q(np.zeros(3), (0, 0, 0, 1), q12))
+        mass_sum, first_moment, inertia_sum = 0.0, np.zeros(3), np.zeros((3, 3))
+        for j in range(1, robot.model.njoints):
+            body, placement = robot.model.inertias[j], robot.data.oMi[j]
+            c = placement.act(body.lever) - com_in_base
+            R = placement.rotation
+            inertia_sum += R @ body.inertia @ R.T + body.mass * (c @ c * np.eye(3) - np.outer(c, c))
+            mass_sum += body.mass
+            first_moment += body.mass * placement.act(body.lever)
+        np.testing.assert_allclose(first_moment / mass_sum, com_in_base, atol=1e-12)
+        np.testing.assert_allclose(inertia, inertia_sum, atol=1e-12)
+        np.testing.assert_allclose(inertia, inertia.T, atol=1e-15)
+        assert np.all(np.linalg.eigvalsh(inertia) > 0.0)
