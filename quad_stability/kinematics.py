@@ -10,7 +10,7 @@ beta = SIGN_Y (left/right, on L1 and L3), which agrees with the URDF.
 """
 import numpy as np
 
-from quad_stability.legs import N_LEGS, SIGN_X, SIGN_Y, LegGeometry, leg_slice
+from quad_stability.legs import FOOT_RADIUS, N_LEGS, SIGN_X, SIGN_Y, LegGeometry, leg_slice
 
 DEFAULT_GEOMETRY = LegGeometry()
 
@@ -121,8 +121,9 @@ def inverse_kinematics(p_feet_in_base, geom=DEFAULT_GEOMETRY):
 
 
 def nominal_joint_positions(height=0.315, geom=DEFAULT_GEOMETRY):
-    """Initial stand: each foot straight under its HFE axis, `height` (m) below the base."""
-    p_feet_in_base = np.array([geom.nominal_foot_in_base(i, height) for i in range(N_LEGS)])
+    """Initial stand: the base `height` (m) above flat ground, each foot straight under its
+    HFE axis (foot centres FOOT_RADIUS above the ground)."""
+    p_feet_in_base = np.array([geom.nominal_foot_in_base(i, height - FOOT_RADIUS) for i in range(N_LEGS)])
     q12, _ = inverse_kinematics(p_feet_in_base, geom)
     return q12
 

@@ -16,6 +16,9 @@ JOINT_NAMES = tuple(f"{leg}_{j}" for leg in LEG_NAMES for j in JOINT_SUFFIXES)
 FOOT_NAMES = tuple(f"{leg}_FOOT" for leg in LEG_NAMES)
 N_LEGS = 4
 N_JOINTS = 12
+# Foot sphere radius (m). Foot positions are sphere centres: on flat ground at
+# height h a stance foot's centre is at h + FOOT_RADIUS.
+FOOT_RADIUS = 0.02
 
 # Sign of each leg's hip offset: +1 front / -1 hind (x), +1 left / -1 right (y).
 # Eq. 10 as printed assigns alpha to legs 1,4 and beta to legs 1,2; with the
@@ -40,7 +43,7 @@ class LegGeometry:
         return np.array([SIGN_X[leg] * self.l2, SIGN_Y[leg] * self.l1, 0.0])
 
     def nominal_foot_in_base(self, leg: int, height: float) -> np.ndarray:
-        """Foot straight under the HFE axis at `height` below the base centre."""
+        """Foot (centre) straight under the HFE axis at `height` below the base centre."""
         return np.array([SIGN_X[leg] * self.l2, SIGN_Y[leg] * (self.l1 + self.l3), -height])
 
 

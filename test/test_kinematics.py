@@ -6,7 +6,7 @@ import pinocchio as pin
 import pytest
 
 from quad_stability import kinematics as kin
-from quad_stability.legs import N_LEGS, SIGN_X, SIGN_Y, LegGeometry, leg_slice
+from quad_stability.legs import FOOT_RADIUS, N_LEGS, SIGN_X, SIGN_Y, LegGeometry, leg_slice
 from quad_stability.robot_model import RobotModel
 
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -70,7 +70,7 @@ def test_nominal_stance_quadrants_and_height(robot):
     for leg, (sign_x, sign_y) in expected_signs.items():
         x, y, z = p_feet_in_base[leg]
         assert np.sign(x) == sign_x and np.sign(y) == sign_y
-        assert z == pytest.approx(-0.315, abs=1e-12)
+        assert z == pytest.approx(-(0.315 - FOOT_RADIUS), abs=1e-12)  # sphere centre over the ground
         # straight under the HFE axis
         assert x == pytest.approx(SIGN_X[leg] * G.l2, abs=1e-12)
         assert y == pytest.approx(SIGN_Y[leg] * (G.l1 + G.l3), abs=1e-12)

@@ -13,14 +13,13 @@ import os
 import sys
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-from quad_stability.legs import LEG_NAMES, SIGN_X, SIGN_Y, LegGeometry  # noqa: E402
+from quad_stability.legs import FOOT_RADIUS, LEG_NAMES, SIGN_X, SIGN_Y, LegGeometry  # noqa: E402
 
 G = LegGeometry()
 TOTAL_MASS = 10.5  # kg, Table 1
 HIP_MASS, THIGH_MASS, SHANK_MASS, FOOT_MASS = 0.25, 0.30, 0.06, 0.015  # kg
 BASE_MASS = TOTAL_MASS - 4 * (HIP_MASS + THIGH_MASS + SHANK_MASS + FOOT_MASS)  # 8.0 kg, 76 %
 BASE_SIZE = (0.40, 0.20, 0.10)  # m, box
-FOOT_RADIUS = 0.02  # m
 # Reflected rotor inertia of a geared actuator (rotor ~6e-5 kg m^2 x gear^2), added
 # isotropically to each child link: pybullet has no armature, and without it the
 # light links make a 500 Hz joint PD with Table 2's damping unstable.
@@ -93,15 +92,13 @@ def leg(i):
     out.append(cylinder_visual(G.l5, 0.01, -G.l5 / 2))
     out.append("  </link>\n")
     out.append(joint(f"{name}_KFE", f"{name}_thigh", f"{name}_shank", (0, 0, -G.l4), "0 -1 0", "KFE"))
-    # foot frame at the sphere's bottom: the contact point with flat ground
     r = FOOT_RADIUS
     sphere_i = 2 * FOOT_MASS * r * r / 5
     out.append(f'  <link name="{name}_FOOT">\n')
-    out.append(inertial(FOOT_MASS, (0, 0, r), (sphere_i, sphere_i, sphere_i)))
+    out.append(inertial(FOOT_MASS, (0, 0, 0), (sphere_i, sphere_i, sphere_i)))
     out.append(
-        f'    <visual>\n      <origin xyz="0 0 {r:g}"/>\n'
-        f'      <geometry><sphere radius="{r:g}"/></geometry>\n    </visual>\n'
-        f'    <collision>\n      <origin xyz="0 0 {r:g}"/>\n'
+        f'    <visual>\n      <geometry><sphere radius="{r:g}"/></geometry>\n    </visual>\n'
+        f'    <collision>\n'
         f'      <geometry><sphere radius="{r:g}"/></geometry>\n    </collision>\n'
         f'    <contact>\n      <lateral_friction value="{FOOT_FRICTION:g}"/>\n'
         '      <rolling_friction value="0"/>\n      <spinning_friction value="0"/>\n'

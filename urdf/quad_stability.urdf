@@ -66,16 +66,14 @@
   </joint>
   <link name="LF_FOOT">
     <inertial>
-      <origin xyz="0 0 0.02"/>
+      <origin xyz="0 0 0"/>
       <mass value="0.015"/>
       <inertia ixx="2.4e-06" ixy="0" ixz="0" iyy="2.4e-06" iyz="0" izz="2.4e-06"/>
     </inertial>
     <visual>
-      <origin xyz="0 0 0.02"/>
       <geometry><sphere radius="0.02"/></geometry>
     </visual>
     <collision>
-      <origin xyz="0 0 0.02"/>
       <geometry><sphere radius="0.02"/></geometry>
     </collision>
     <contact>
@@ -141,16 +139,14 @@
   </joint>
   <link name="RF_FOOT">
     <inertial>
-      <origin xyz="0 0 0.02"/>
+      <origin xyz="0 0 0"/>
       <mass value="0.015"/>
       <inertia ixx="2.4e-06" ixy="0" ixz="0" iyy="2.4e-06" iyz="0" izz="2.4e-06"/>
     </inertial>
     <visual>
-      <origin xyz="0 0 0.02"/>
       <geometry><sphere radius="0.02"/></geometry>
     </visual>
     <collision>
-      <origin xyz="0 0 0.02"/>
       <geometry><sphere radius="0.02"/></geometry>
     </collision>
     <contact>
@@ -216,16 +212,14 @@
   </joint>
   <link name="RH_FOOT">
     <inertial>
-      <origin xyz="0 0 0.02"/>
+      <origin xyz="0 0 0"/>
       <mass value="0.015"/>
       <inertia ixx="2.4e-06" ixy="0" ixz="0" iyy="2.4e-06" iyz="0" izz="2.4e-06"/>
     </inertial>
     <visual>
-      <origin xyz="0 0 0.02"/>
       <geometry><sphere radius="0.02"/></geometry>
     </visual>
     <collision>
-      <origin xyz="0 0 0.02"/>
       <geometry><sphere radius="0.02"/></geometry>
     </collision>
     <contact>
@@ -291,16 +285,14 @@
   </joint>
   <link name="LH_FOOT">
     <inertial>
-      <origin xyz="0 0 0.02"/>
+      <origin xyz="0 0 0"/>
       <mass value="0.015"/>
       <inertia ixx="2.4e-06" ixy="0" ixz="0" iyy="2.4e-06" iyz="0" izz="2.4e-06"/>
     </inertial>
     <visual>
-      <origin xyz="0 0 0.02"/>
       <geometry><sphere radius="0.02"/></geometry>
     </visual>
     <collision>
-      <origin xyz="0 0 0.02"/>
       <geometry><sphere radius="0.02"/></geometry>
     </collision>
     <contact>

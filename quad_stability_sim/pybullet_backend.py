@@ -1,0 +1,371 @@
+"""The ROS-free pybullet simulator backend: one robot on flat ground, torque in, sensors out.
+
+A thin ROS node wraps this later; nothing here imports rclpy or reads the wall clock.
+
+Frames and units: world is z up (REP 103), SI units, quaternions (x, y, z, w).
+Joint vectors are 12 long in legs.JOINT_NAMES order (LF, RF, RH, LH; HAA, HFE, KFE).
+The base_link origin is its centre of mass (the URDF puts the inertial origin
+there), so pybullet's base CoM state is the base_link state.
+
+The torque path, evaluated before every physics step (pybullet forgets
+TORQUE_CONTROL torques after each stepSimulation, so they are re-sent each step):
+
+    tau_command   set_torque_command(): non-finite -> 0 (counted), clipped to the torque limits
+    tau_motor     first-order lag, time constant motor_delay_s (exact discretisation of
+                  d tau/dt = (tau_command - tau)/T for a command held over the step; T = 0: no lag)
+    velocity limit: where |qd| > velocity limit and tau_motor pushes the same way as qd,
+                  that component is zeroed (the drive cannot add power past its speed limit;
+                  it may still brake). Torque that slows the joint is left alone.
+    tau_applied   tau_motor - motor_viscous_friction * qd  (what pybullet receives)
+
+qd is the joint velocity at the start of the step. The IMU's linear acceleration is
+the finite difference of the base CoM velocity over the last physics step,
+a_world = (v_k - v_{k-1}) / physics_dt, and it reports the specific force
+R_world_from_base^T (a_world - g_world), which is +9.81 m/s^2 on base z at rest.
+
+Determinism: the same config and the same sequence of calls (commands, steps,
+sensor reads: noise is drawn at each read_sensors) give bit-identical results.
+"""
+import math
+from dataclasses import dataclass
+from typing import Optional, Sequence
+
+import numpy as np
+import pybullet
+from pybullet_utils import bullet_client
+
+from quad_stability.kinematics import nominal_joint_positions
+from quad_stability.legs import FOOT_NAMES, JOINT_NAMES, N_JOINTS, N_LEGS
+from quad_stability.paths import default_urdf_path
+
+# fell(): thresholds on the base
+FALL_BASE_HEIGHT_M = 0.12
+FALL_TILT_RAD = math.radians(60.0)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    physics_dt: float = 0.001  # s
+    gravity: float = 9.81  # m/s^2, along world -z
+    ground_lateral_friction: float = 1.0
+    ground: str = "plane"  # hook for terrain: only "plane" so far (heightfield/slope later)
+    urdf_path: Optional[str] = None  # None: quad_stability.paths.default_urdf_path()
+    initial_base_height: float = 0.315  # m, base_link origin above the ground at the stand
+    # m: the base starts this much higher, plus whatever lifts the lowest foot sphere clear of
+    # the ground (the collision AABB carries a small margin)
+    drop_clearance: float = 0.002
+    # rad (12,); None: kinematics.nominal_joint_positions() (the 0.315 m stand, whatever the
+    # initial base height: a base started in the air keeps the stand's joint angles)
+    initial_joint_positions: Optional[Sequence[float]] = None
+    # motor model
+    motor_delay_s: float = 0.0  # s, time constant of a first-order lag on the torque; 0: off
+    motor_viscous_friction: float = 0.0  # N m s/rad
+    torque_limits: Optional[Sequence[float]] = None  # N m (12,); None: the URDF's effort
+    velocity_limits: Optional[Sequence[float]] = None  # rad/s (12,); None: the URDF's velocity
+    # joint encoders: white noise std
+    encoder_position_noise_std: float = 0.0  # rad
+    encoder_velocity_noise_std: float = 0.0  # rad/s
+    # IMU: white noise std per axis, constant bias
+    gyro_noise_std: float = 0.0  # rad/s
+    gyro_bias_in_base: Sequence[float] = (0.0, 0.0, 0.0)  # rad/s
+    accel_noise_std: float = 0.0  # m/s^2
+    accel_bias_in_base: Sequence[float] = (0.0, 0.0, 0.0)  # m/s^2
+    orientation_noise_std: float = 0.0  # rad, per axis of a small rotation in the base frame
+    seed: int = 0
+    gui: bool = False
+
+
+@dataclass
+class SensorReading:
+    t: float  # s, sim time
+    q: np.ndarray  # rad (12,)
+    qd: np.ndarray  # rad/s (12,)
+    tau_applied: np.ndarray  # N m (12,), the torque sent to pybullet in the last step
+    imu_quat_xyzw: np.ndarray  # (4,), base orientation in world
+    imu_gyro_in_base: np.ndarray  # rad/s (3,)
+    imu_accel_in_base: np.ndarray  # m/s^2 (3,), specific force
+
+
+@dataclass
+class GroundTruth:
+    t: float  # s
+    p_base_in_world: np.ndarray  # m (3,)
+    quat_base_xyzw: np.ndarray  # (4,), base orientation in world
+    v_base_in_world: np.ndarray  # m/s (3,)
+    omega_base_in_world: np.ndarray  # rad/s (3,)
+    omega_base_in_base: np.ndarray  # rad/s (3,)
+    q: np.ndarray  # rad (12,), noise free
+    qd: np.ndarray  # rad/s (12,), noise free
+    foot_normal_force: np.ndarray  # N (4,), sum of the normal forces of each foot's ground contacts
+    # m (4, 3): the {LEG}_FOOT link frames: the foot sphere centres (legs.FOOT_RADIUS above
+    # flat ground while standing).
+    p_feet_in_world: np.ndarray
+
+
+def quat_multiply_xyzw(a, b):
+    """Hamilton product a * b of (x, y, z, w) quaternions."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array([
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    ])
+
+
+def quat_from_rotation_vector_xyzw(rotvec_rad):
+    angle_rad = float(np.linalg.norm(rotvec_rad))
+    if angle_rad < 1e-12:
+        return np.array([0.0, 0.0, 0.0, 1.0])
+    axis = np.asarray(rotvec_rad) / angle_rad
+    return np.append(axis * math.sin(angle_rad / 2.0), math.cos(angle_rad / 2.0))
+
+
+class PybulletBackend:
+    def __init__(self, config: SimConfig = SimConfig()):
+        self.config = config
+        self.dt = float(config.physics_dt)
+        mode = pybullet.GUI if config.gui else pybullet.DIRECT
+        self.client = bullet_client.BulletClient(connection_mode=mode)
+        self._g_in_world = np.array([0.0, 0.0, -config.gravity])
+        self._build_world()
+
+    # ----- construction -----
+
+    def _build_world(self):
+        """Everything from an empty world: reset() calls it too, so that a reset backend
+        is bit-identical to a new one (restoreState leaves stale contact reports behind)."""
+        self.client.resetSimulation()
+        self.client.setPhysicsEngineParameter(fixedTimeStep=self.dt)
+        self.client.setRealTimeSimulation(0)
+        self.client.setGravity(0.0, 0.0, -self.config.gravity)
+        self.ground_id = self._load_ground()
+        self._load_robot()
+        self._set_initial_state()
+        self._reset_bookkeeping()
+
+    def _load_ground(self):
+        """The ground body. Terrain hook: heightfields or slopes go here (config.ground)."""
+        if self.config.ground != "plane":
+            raise NotImplementedError(f"ground {self.config.ground!r}: only 'plane' so far")
+        shape = self.client.createCollisionShape(pybullet.GEOM_PLANE)
+        ground_id = self.client.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape)
+        self.client.changeDynamics(ground_id, -1, lateralFriction=self.config.ground_lateral_friction)
+        return ground_id
+
+    def _load_robot(self):
+        urdf_path = self.config.urdf_path or default_urdf_path()
+        self.robot_id = self.client.loadURDF(
+            urdf_path, basePosition=[0.0, 0.0, 1.0], flags=pybullet.URDF_USE_INERTIA_FROM_FILE)
+        joint_index_by_name, link_index_by_name = {}, {}
+        effort_by_joint, velocity_by_joint = {}, {}
+        for j in range(self.client.getNumJoints(self.robot_id)):
+            info = self.client.getJointInfo(self.robot_id, j)
+            name = info[1].decode()
+            joint_index_by_name[name] = j
+            link_index_by_name[info[12].decode()] = j  # a link's index is its parent joint's
+            effort_by_joint[name], velocity_by_joint[name] = info[10], info[11]
+        self.joint_ids = [joint_index_by_name[n] for n in JOINT_NAMES]
+        self.foot_link_ids = [link_index_by_name[n] for n in FOOT_NAMES]
+        self._leg_of_foot_link = {link: leg for leg, link in enumerate(self.foot_link_ids)}
+
+        urdf_torque_limits = np.array([effort_by_joint[n] for n in JOINT_NAMES])
+        urdf_velocity_limits = np.array([velocity_by_joint[n] for n in JOINT_NAMES])
+        self.torque_limits = self._vector12(self.config.torque_limits, urdf_torque_limits)
+        self.velocity_limits = self._vector12(self.config.velocity_limits, urdf_velocity_limits)
+
+        # No artificial damping: motor friction is the motor model's job.
+        for link in [-1] + list(range(self.client.getNumJoints(self.robot_id))):
+            self.client.changeDynamics(self.robot_id, link, linearDamping=0.0, angularDamping=0.0)
+        # Switch off the default velocity motors, or TORQUE_CONTROL fights them.
+        self.client.setJointMotorControlArray(
+            self.robot_id, self.joint_ids, pybullet.VELOCITY_CONTROL,
+            targetVelocities=[0.0] * N_JOINTS, forces=[0.0] * N_JOINTS)
+
+    @staticmethod
+    def _vector12(value, default):
+        if value is None:
+            return default.astype(float)
+        vector = np.asarray(value, dtype=float)
+        if vector.shape != (N_JOINTS,):
+            raise ValueError(f"expected {N_JOINTS} values, got shape {vector.shape}")
+        return vector
+
+    def _set_initial_state(self):
+        cfg = self.config
+        if cfg.initial_joint_positions is None:
+            q0 = nominal_joint_positions()
+        else:
+            q0 = np.asarray(cfg.initial_joint_positions, dtype=float)
+        if q0.shape != (N_JOINTS,):
+            raise ValueError(f"initial_joint_positions: expected {N_JOINTS} values")
+        for joint_id, q in zip(self.joint_ids, q0):
+            self.client.resetJointState(self.robot_id, joint_id, float(q), 0.0)
+        # Raise the base so that no foot sphere starts inside the ground.
+        self._place_base(cfg.initial_base_height)
+        lowest_foot_z_m = min(self.client.getAABB(self.robot_id, link)[0][2] for link in self.foot_link_ids)
+        self.initial_base_z_m = cfg.initial_base_height + max(0.0, -lowest_foot_z_m) + cfg.drop_clearance
+        self._place_base(self.initial_base_z_m)
+
+    def _place_base(self, z_m):
+        self.client.resetBasePositionAndOrientation(self.robot_id, [0.0, 0.0, z_m], [0.0, 0.0, 0.0, 1.0])
+        self.client.resetBaseVelocity(self.robot_id, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+
+    def _reset_bookkeeping(self):
+        self.t = 0.0
+        self.step_count = 0
+        self.non_finite_command_count = 0  # entries of torque commands that were NaN or inf
+        self._tau_command = np.zeros(N_JOINTS)
+        self._tau_motor = np.zeros(N_JOINTS)
+        self._tau_applied = np.zeros(N_JOINTS)
+        self._pushes = []  # [force_world (3,), point_in_base (3,), steps left]
+        self._rng = np.random.default_rng(self.config.seed)
+        self._read_state()
+        self._a_base_in_world = np.zeros(3)
+
+    def _read_state(self):
+        """Cache the joint and base state after a physics step (one query each)."""
+        joint_states = self.client.getJointStates(self.robot_id, self.joint_ids)
+        self._q = np.array([s[0] for s in joint_states])
+        self._qd = np.array([s[1] for s in joint_states])
+        p, quat = self.client.getBasePositionAndOrientation(self.robot_id)
+        v, omega = self.client.getBaseVelocity(self.robot_id)
+        self._p_base_in_world = np.array(p)
+        self._quat_base_xyzw = np.array(quat)
+        self._R_world_from_base = np.array(self.client.getMatrixFromQuaternion(quat)).reshape(3, 3)
+        self._v_base_in_world = np.array(v)
+        self._omega_base_in_world = np.array(omega)
+
+    # ----- commands and stepping -----
+
+    def set_torque_command(self, tau12):
+        """Hold this joint torque command (N m, (12,)) until the next one."""
+        tau = np.array(tau12, dtype=float)
+        if tau.shape != (N_JOINTS,):
+            raise ValueError(f"torque command: expected {N_JOINTS} values, got shape {tau.shape}")
+        non_finite = ~np.isfinite(tau)
+        self.non_finite_command_count += int(non_finite.sum())
+        tau[non_finite] = 0.0
+        self._tau_command = np.clip(tau, -self.torque_limits, self.torque_limits)
+
+    def apply_external_force(self, force_world, point_in_base, duration_s):
+        """Push the base with force_world (N) at point_in_base (m) for duration_s (at least one step)."""
+        steps = max(1, int(round(duration_s / self.dt)))
+        self._pushes.append([np.array(force_world, dtype=float), np.array(point_in_base, dtype=float), steps])
+
+    def _motor_torque(self):
+        tau_command = self._tau_command
+        if self.config.motor_delay_s > 0.0:
+            alpha = 1.0 - math.exp(-self.dt / self.config.motor_delay_s)
+            self._tau_motor = self._tau_motor + alpha * (tau_command - self._tau_motor)
+        else:
+            self._tau_motor = tau_command
+        tau = self._tau_motor.copy()
+        pushing_past_limit = (np.abs(self._qd) > self.velocity_limits) & (tau * self._qd > 0.0)
+        tau[pushing_past_limit] = 0.0
+        return tau - self.config.motor_viscous_friction * self._qd
+
+    def _apply_pushes(self):
+        still_active = []
+        for push in self._pushes:
+            force_world, point_in_base, _ = push
+            point_in_world = self._p_base_in_world + self._R_world_from_base @ point_in_base
+            self.client.applyExternalForce(
+                self.robot_id, -1, force_world.tolist(), point_in_world.tolist(), pybullet.WORLD_FRAME)
+            push[2] -= 1
+            if push[2] > 0:
+                still_active.append(push)
+        self._pushes = still_active
+
+    def step(self):
+        """Advance one physics step with the held torque command."""
+        self._tau_applied = self._motor_torque()
+        self.client.setJointMotorControlArray(
+            self.robot_id, self.joint_ids, pybullet.TORQUE_CONTROL, forces=self._tau_applied.tolist())
+        self._apply_pushes()
+        self.client.stepSimulation()
+        v_before = self._v_base_in_world
+        self._read_state()
+        self._a_base_in_world = (self._v_base_in_world - v_before) / self.dt
+        self.step_count += 1
+        self.t = self.step_count * self.dt
+
+    # ----- outputs -----
+
+    def read_sensors(self) -> SensorReading:
+        """Encoders and IMU with the configured noise (drawn anew at each call)."""
+        cfg, rng = self.config, self._rng
+        q, qd = self._q.copy(), self._qd.copy()
+        if cfg.encoder_position_noise_std > 0.0:
+            q += cfg.encoder_position_noise_std * rng.standard_normal(N_JOINTS)
+        if cfg.encoder_velocity_noise_std > 0.0:
+            qd += cfg.encoder_velocity_noise_std * rng.standard_normal(N_JOINTS)
+
+        R_base_from_world = self._R_world_from_base.T
+        gyro_in_base = R_base_from_world @ self._omega_base_in_world + np.asarray(cfg.gyro_bias_in_base)
+        if cfg.gyro_noise_std > 0.0:
+            gyro_in_base += cfg.gyro_noise_std * rng.standard_normal(3)
+        accel_in_base = R_base_from_world @ (self._a_base_in_world - self._g_in_world)
+        accel_in_base += np.asarray(cfg.accel_bias_in_base)
+        if cfg.accel_noise_std > 0.0:
+            accel_in_base += cfg.accel_noise_std * rng.standard_normal(3)
+        quat_xyzw = self._quat_base_xyzw.copy()
+        if cfg.orientation_noise_std > 0.0:
+            rotvec_in_base = cfg.orientation_noise_std * rng.standard_normal(3)
+            quat_xyzw = quat_multiply_xyzw(quat_xyzw, quat_from_rotation_vector_xyzw(rotvec_in_base))
+        return SensorReading(
+            t=self.t, q=q, qd=qd, tau_applied=self._tau_applied.copy(), imu_quat_xyzw=quat_xyzw,
+            imu_gyro_in_base=gyro_in_base, imu_accel_in_base=accel_in_base)
+
+    def _ground_contacts(self):
+        return self.client.getContactPoints(bodyA=self.robot_id, bodyB=self.ground_id)
+
+    def ground_truth(self) -> GroundTruth:
+        foot_normal_force = np.zeros(N_LEGS)
+        for contact in self._ground_contacts():
+            leg = self._leg_of_foot_link.get(contact[3])  # linkIndexA
+            if leg is not None:
+                foot_normal_force[leg] += contact[9]  # normalForce
+        link_states = self.client.getLinkStates(self.robot_id, self.foot_link_ids, computeForwardKinematics=1)
+        p_feet_in_world = np.array([s[4] for s in link_states])  # worldLinkFramePosition
+        return GroundTruth(
+            t=self.t,
+            p_base_in_world=self._p_base_in_world.copy(),
+            quat_base_xyzw=self._quat_base_xyzw.copy(),
+            v_base_in_world=self._v_base_in_world.copy(),
+            omega_base_in_world=self._omega_base_in_world.copy(),
+            omega_base_in_base=self._R_world_from_base.T @ self._omega_base_in_world,
+            q=self._q.copy(),
+            qd=self._qd.copy(),
+            foot_normal_force=foot_normal_force,
+            p_feet_in_world=p_feet_in_world,
+        )
+
+    def fell(self) -> bool:
+        """Base below 0.12 m, tilted more than 60 deg, or touching the ground."""
+        if self._p_base_in_world[2] < FALL_BASE_HEIGHT_M:
+            return True
+        tilt_rad = math.acos(min(1.0, max(-1.0, self._R_world_from_base[2, 2])))
+        if tilt_rad > FALL_TILT_RAD:
+            return True
+        base_contacts = self.client.getContactPoints(
+            bodyA=self.robot_id, bodyB=self.ground_id, linkIndexA=-1)
+        return len(base_contacts) > 0
+
+    # ----- lifetime -----
+
+    def reset(self):
+        """Back to the state at construction: the initial stand at rest, t = 0, seed re-applied."""
+        self._build_world()
+
+    def close(self):
+        if self.client is not None:
+            self.client.disconnect()
+            self.client = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        self.close()

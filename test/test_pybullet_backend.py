@@ -1,0 +1,231 @@
+"""The pybullet backend: real physics, the torque path, sensors, determinism, reset, pushes, noise."""
+import time
+
+import numpy as np
+
+from quad_stability.kinematics import nominal_joint_positions
+from quad_stability.legs import FOOT_RADIUS, JOINT_NAMES, N_JOINTS
+from quad_stability_sim.pybullet_backend import PybulletBackend, SimConfig
+
+Q_STAND = nominal_joint_positions(height=0.315)  # rad (12,)
+KP, KD = 80.0, 2.0  # N m/rad, N m s/rad
+TOTAL_MASS_KG = 10.5  # Table 1; the URDF's link masses sum to it
+G = 9.81
+
+
+def pd_torque(reading, kp=KP, kd=KD):
+    return kp * (Q_STAND - reading.q) - kd * reading.qd
+
+
+def hold_stand(sim, steps, kp=KP, kd=KD):
+    """Joint PD on the nominal stand, evaluated at every physics step."""
+    for _ in range(steps):
+        sim.set_torque_command(pd_torque(sim.read_sensors(), kp, kd))
+        sim.step()
+
+
+def test_joints_found_by_name_in_leg_order():
+    with PybulletBackend() as sim:
+        names = [sim.client.getJointInfo(sim.robot_id, j)[1].decode() for j in sim.joint_ids]
+        assert tuple(names) == JOINT_NAMES
+        np.testing.assert_array_equal(sim.torque_limits, [18.0, 18.0, 26.0] * 4)
+        np.testing.assert_array_equal(sim.velocity_limits, [30.0, 30.0, 20.0] * 4)
+        np.testing.assert_allclose(sim.read_sensors().q, Q_STAND, atol=1e-12)
+    assert sim.client is None  # closed by the context manager
+
+
+def test_zero_torque_falls():
+    with PybulletBackend() as sim:
+        assert not sim.fell()
+        for _ in range(2000):
+            sim.step()
+        assert sim.ground_truth().p_base_in_world[2] < 0.1  # the base box lies on the ground
+        assert sim.fell()
+
+
+def test_joint_pd_holds_the_stand():
+    with PybulletBackend() as sim:
+        worst_height_error_m = 0.0
+        for _ in range(2000):
+            hold_stand(sim, 1)
+            z = sim.ground_truth().p_base_in_world[2]
+            worst_height_error_m = max(worst_height_error_m, abs(z - 0.315))
+        assert worst_height_error_m < 0.02
+        assert not sim.fell()
+        truth = sim.ground_truth()
+        # the feet carry the weight, about equally
+        np.testing.assert_allclose(truth.foot_normal_force.sum(), TOTAL_MASS_KG * G, rtol=0.02)
+        np.testing.assert_allclose(truth.foot_normal_force, TOTAL_MASS_KG * G / 4, rtol=0.1)
+        np.testing.assert_allclose(np.abs(truth.p_feet_in_world[:, :2]), [[0.19, 0.111]] * 4, atol=0.01)
+        np.testing.assert_allclose(truth.p_feet_in_world[:, 2], FOOT_RADIUS, atol=1e-3)  # sphere centres
+
+
+def test_imu_at_rest():
+    with PybulletBackend() as sim:
+        before_any_step = sim.read_sensors()
+        np.testing.assert_allclose(before_any_step.imu_accel_in_base, [0.0, 0.0, G], atol=1e-12)
+        hold_stand(sim, 2000)  # the 2 mm drop's pitch rocking dies out within about 1.5 s
+        reading, truth = sim.read_sensors(), sim.ground_truth()
+        np.testing.assert_allclose(reading.imu_accel_in_base, [0.0, 0.0, G], atol=0.02)
+        np.testing.assert_allclose(reading.imu_gyro_in_base, 0.0, atol=1e-3)
+        np.testing.assert_array_equal(reading.imu_quat_xyzw, truth.quat_base_xyzw)
+        np.testing.assert_array_equal(reading.q, truth.q)
+        assert reading.t == truth.t == 2.0
+
+
+def run_scripted(sim, steps=500):
+    """PD on the stand, a push at step 100, a command sweep on top: returns the final q."""
+    for k in range(steps):
+        if k == 100:
+            sim.apply_external_force([0.0, 30.0, 0.0], [0.1, 0.0, 0.02], duration_s=0.05)
+        tau = pd_torque(sim.read_sensors()) + 0.5 * np.sin(0.01 * k)
+        sim.set_torque_command(tau)
+        sim.step()
+    return sim.read_sensors().q
+
+
+def test_determinism_two_backends_bit_identical():
+    config = SimConfig(motor_delay_s=0.002, motor_viscous_friction=0.05,
+                       encoder_position_noise_std=1e-3, gyro_noise_std=1e-3, seed=7)
+    with PybulletBackend(config) as sim_a, PybulletBackend(config) as sim_b:
+        q_a, q_b = run_scripted(sim_a), run_scripted(sim_b)
+        np.testing.assert_array_equal(q_a, q_b)
+        np.testing.assert_array_equal(sim_a.ground_truth().p_base_in_world,
+                                      sim_b.ground_truth().p_base_in_world)
+
+
+def assert_same_state(a, b):
+    for name, value in vars(a).items():
+        np.testing.assert_array_equal(value, getattr(b, name), err_msg=name)
+
+
+def test_reset_returns_the_exact_initial_state():
+    config = SimConfig(encoder_position_noise_std=1e-3, seed=3)
+    with PybulletBackend(config) as sim:
+        sensors_0, truth_0 = sim.read_sensors(), sim.ground_truth()
+        q_first_run = run_scripted(sim, 300)
+        assert sim.t > 0.0
+        sim.reset()
+        assert sim.t == 0.0 and sim.non_finite_command_count == 0
+        assert_same_state(sim.read_sensors(), sensors_0)  # the seed is re-applied too
+        assert_same_state(sim.ground_truth(), truth_0)
+        np.testing.assert_array_equal(run_scripted(sim, 300), q_first_run)
+
+
+def test_torque_clipping_and_non_finite_commands():
+    with PybulletBackend() as sim:
+        limits = np.array([18.0, 18.0, 26.0] * 4)
+        sim.set_torque_command(np.full(N_JOINTS, 100.0))
+        sim.step()
+        np.testing.assert_array_equal(sim.read_sensors().tau_applied, limits)
+        sim.reset()
+        sim.set_torque_command(np.full(N_JOINTS, -100.0))
+        sim.step()
+        np.testing.assert_array_equal(sim.read_sensors().tau_applied, -limits)
+        sim.reset()
+        command = np.full(N_JOINTS, 1.0)
+        command[[0, 4]] = np.nan
+        command[7] = np.inf
+        sim.set_torque_command(command)
+        sim.step()
+        expected = np.full(N_JOINTS, 1.0)
+        expected[[0, 4, 7]] = 0.0
+        np.testing.assert_array_equal(sim.read_sensors().tau_applied, expected)
+        assert sim.non_finite_command_count == 3
+
+
+def test_motor_lag_and_viscous_friction():
+    # in the air without gravity, so nothing but the motors moves the joints
+    config = SimConfig(gravity=0.0, initial_base_height=1.0, motor_delay_s=0.01)
+    with PybulletBackend(config) as sim:
+        sim.set_torque_command(np.full(N_JOINTS, 1.0))
+        for _ in range(10):
+            sim.step()
+        np.testing.assert_allclose(sim.read_sensors().tau_applied, 1.0 - np.exp(-1.0), rtol=1e-9)
+    config = SimConfig(gravity=0.0, initial_base_height=1.0, motor_viscous_friction=0.5)
+    with PybulletBackend(config) as sim:
+        sim.set_torque_command(np.full(N_JOINTS, 0.3))
+        for _ in range(50):
+            qd_before = sim.read_sensors().qd
+            sim.step()
+        assert np.max(np.abs(qd_before)) > 0.1
+        np.testing.assert_allclose(sim.read_sensors().tau_applied, 0.3 - 0.5 * qd_before, rtol=1e-12)
+
+
+def test_velocity_limit_stops_pushing_a_joint_past_it():
+    limit_rad_s = 1.0
+    config = SimConfig(gravity=0.0, initial_base_height=1.0, velocity_limits=[limit_rad_s] * N_JOINTS)
+    with PybulletBackend(config) as sim:
+        knee = JOINT_NAMES.index("LF_KFE")
+        command = np.zeros(N_JOINTS)
+        command[knee] = 0.5
+        sim.set_torque_command(command)
+        fastest_rad_s, zeroed = 0.0, False
+        for _ in range(300):
+            sim.step()
+            reading = sim.read_sensors()
+            fastest_rad_s = max(fastest_rad_s, abs(reading.qd[knee]))
+            zeroed |= reading.tau_applied[knee] == 0.0
+        assert zeroed
+        assert limit_rad_s < fastest_rad_s < 1.3 * limit_rad_s
+
+
+def test_lateral_push_changes_base_velocity_by_impulse_over_mass():
+    # in the air without gravity, joints held stiff: the robot moves as one rigid body
+    config = SimConfig(gravity=0.0, initial_base_height=1.0)
+    with PybulletBackend(config) as sim:
+        force_n, duration_s = 50.0, 0.1
+        hold_stand(sim, 50, kp=300.0, kd=5.0)
+        v_before = sim.ground_truth().v_base_in_world
+        sim.apply_external_force([0.0, force_n, 0.0], [0.0, 0.0, 0.0], duration_s)
+        hold_stand(sim, 100, kp=300.0, kd=5.0)  # exactly the push's 100 steps
+        hold_stand(sim, 20, kp=300.0, kd=5.0)  # after it: velocity stays
+        delta_v = sim.ground_truth().v_base_in_world - v_before
+        expected_m_s = force_n * duration_s / TOTAL_MASS_KG
+        np.testing.assert_allclose(delta_v[1], expected_m_s, rtol=0.1)
+        assert abs(delta_v[0]) < 0.05 * expected_m_s and abs(delta_v[2]) < 0.05 * expected_m_s
+
+
+def test_sensor_noise_has_the_configured_std_and_is_seeded():
+    config = SimConfig(encoder_position_noise_std=0.01, encoder_velocity_noise_std=0.1,
+                       gyro_noise_std=0.02, gyro_bias_in_base=(0.01, -0.02, 0.03),
+                       accel_noise_std=0.05, accel_bias_in_base=(0.1, 0.0, -0.1),
+                       orientation_noise_std=0.01, seed=11)
+    n_reads = 400
+    with PybulletBackend(config) as sim:
+        truth = sim.ground_truth()
+        readings = [sim.read_sensors() for _ in range(n_reads)]
+    q_error = np.array([r.q for r in readings]) - truth.q
+    qd_error = np.array([r.qd for r in readings]) - truth.qd
+    for error, std in ((q_error, 0.01), (qd_error, 0.1)):
+        assert 0.9 * std < error.std() < 1.1 * std
+        assert abs(error.mean()) < 4 * std / np.sqrt(error.size)
+    gyro = np.array([r.imu_gyro_in_base for r in readings])
+    np.testing.assert_allclose(gyro.mean(axis=0), [0.01, -0.02, 0.03], atol=4 * 0.02 / np.sqrt(n_reads))
+    assert 0.85 * 0.02 < gyro.std(axis=0).mean() < 1.15 * 0.02
+    accel = np.array([r.imu_accel_in_base for r in readings])
+    np.testing.assert_allclose(accel.mean(axis=0), [0.1, 0.0, G - 0.1], atol=4 * 0.05 / np.sqrt(n_reads))
+    # orientation error angle: rms of a 3-axis rotation with per-axis std s is s sqrt(3)
+    quat_w = np.array([r.imu_quat_xyzw[3] for r in readings])  # truth is identity
+    angle_rad = 2.0 * np.arccos(np.clip(np.abs(quat_w), 0.0, 1.0))
+    assert 0.85 < np.sqrt(np.mean(angle_rad ** 2)) / (0.01 * np.sqrt(3)) < 1.15
+
+    with PybulletBackend(config) as same_seed:
+        np.testing.assert_array_equal(same_seed.read_sensors().q, readings[0].q)
+    with PybulletBackend(SimConfig(encoder_position_noise_std=0.01, seed=12)) as other_seed:
+        assert not np.array_equal(other_seed.read_sensors().q, readings[0].q)
+
+
+def test_measure_step_and_read_rate(capsys):
+    """Printed, not asserted: the robot standing under the joint PD; only the two calls are timed."""
+    steps = 2000
+    with PybulletBackend() as sim:
+        reading, elapsed_s = sim.read_sensors(), 0.0
+        for _ in range(steps):
+            sim.set_torque_command(pd_torque(reading))
+            start_s = time.perf_counter()
+            sim.step()
+            reading = sim.read_sensors()
+            elapsed_s += time.perf_counter() - start_s
+    with capsys.disabled():
+        print(f"\npybullet backend: {steps / elapsed_s:.0f} step()+read_sensors() per second (wall clock)")
