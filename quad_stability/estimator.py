@@ -1,0 +1,164 @@
+"""Leg odometry: the base's position and velocity from joints, IMU and contacts.
+
+Han et al. 2023, Section 3.4 (after Lin et al. 2005). Inputs per control tick:
+joint positions and velocities (12, leg-major, legs.JOINT_NAMES order), the IMU
+orientation (quaternion x, y, z, w, base -> world) and gyro (base frame), and
+which feet are in stance. No clock is read: the caller passes the time t (s).
+
+- Feet in the world, Eq. 8: p_i_in_world = p_com_in_world + R p_i_in_base.
+- Velocity, Eq. 13: each stance foot is assumed not to slip, so
+  v_com_in_world = -R (omega_in_base x p_i_in_base + J_i qd_i); the estimate
+  is the mean over the stance legs, then a first-order low-pass filter
+  (the paper's "first-order low-pass filter", cut-off lowpass_cutoff_hz),
+  discretised as v_f += alpha (v - v_f), alpha = dt / (dt + 1 / (2 pi fc)).
+- Position, Eq. 14: p(t) = p(t - dT) + v(t) dT, with v the filtered velocity
+  and dT the difference of successive t. The first call only initialises.
+
+Height (a choice beyond the paper): Eq. 14 alone lets z drift without bound.
+With stance feet, z is taken from them instead: z = ground_height_m +
+mean over stance legs of -(R p_i_in_base)_z, i.e. the feet are assumed on flat
+ground at ground_height_m (0 by default). x and y stay Eq. 14's integral (they
+are unobservable from the feet: every new foothold is placed relative to the
+estimate itself). Without any stance foot, z is integrated like x and y.
+
+The paper's CoM is the base centre (Sec. 3.5.1: the CoM "coincides with the
+geometric center of the body"); p_com_in_world here is the base frame origin.
+"""
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from quad_stability.kinematics import feet_jacobians_in_base, feet_positions_in_base
+from quad_stability.legs import N_JOINTS, N_LEGS, leg_slice
+from quad_stability.rotations import quat_to_rotation, rotation_to_rpy
+
+
+@dataclass
+class EstimatorState:
+    t: float  # s, time of the last accepted input
+    p_com_in_world: np.ndarray  # (3,) m
+    v_com_in_world: np.ndarray  # (3,) m/s, low-pass filtered
+    quat_xyzw: np.ndarray  # (4,) base -> world, unit
+    rpy: np.ndarray  # (3,) rad, ZYX roll, pitch, yaw
+    omega_in_base: np.ndarray  # (3,) rad/s, the gyro
+    omega_in_world: np.ndarray  # (3,) rad/s
+    p_feet_in_world: np.ndarray  # (4, 3) m, Eq. 8, all four feet
+    n_stance: int  # stance legs used for the velocity this tick
+    healthy: bool
+    message: str
+
+
+def lowpass_alpha(dt_s, cutoff_hz):
+    """First-order low-pass gain alpha = dt / (dt + 1/(2 pi fc)); 1 (no filter) when fc is None."""
+    if cutoff_hz is None or not np.isfinite(cutoff_hz):
+        return 1.0
+    return dt_s / (dt_s + 1.0 / (2.0 * np.pi * cutoff_hz))
+
+
+class LegOdometry:
+    """Leg-odometry estimator (Sec. 3.4). Call update() once per control tick.
+
+    lowpass_cutoff_hz: cut-off of the velocity filter (None: no filter).
+    p_init_in_world: position at the first update (z is replaced by the stance-feet
+        height when there are stance feet and height_from_stance_feet is set).
+    ground_height_m: height of the (flat) ground the stance feet stand on.
+    height_from_stance_feet: take z from the stance feet (see module docstring);
+        False integrates z with Eq. 14 like x and y.
+    contact_fz_threshold_N: if set, and update() gets fz_N, a leg counts as stance
+        only when its contact flag is true and its vertical force is at least this.
+    """
+
+    def __init__(self, lowpass_cutoff_hz=50.0, p_init_in_world=(0.0, 0.0, 0.315),
+                 ground_height_m=0.0, height_from_stance_feet=True,
+                 contact_fz_threshold_N=None):
+        self.lowpass_cutoff_hz = lowpass_cutoff_hz
+        self.p_init_in_world = np.array(p_init_in_world, dtype=float)
+        self.ground_height_m = float(ground_height_m)
+        self.height_from_stance_feet = height_from_stance_feet
+        self.contact_fz_threshold_N = contact_fz_threshold_N
+        self.reset()
+
+    def reset(self, p_init_in_world=None):
+        """Forget the history; the next update() initialises again."""
+        if p_init_in_world is not None:
+            self.p_init_in_world = np.array(p_init_in_world, dtype=float)
+        self.state = None  # the last EstimatorState returned
+        self._last_accepted = None  # the last state computed from accepted input
+
+    def _initial_state(self, t):
+        return EstimatorState(
+            t=float(t), p_com_in_world=self.p_init_in_world.copy(),
+            v_com_in_world=np.zeros(3), quat_xyzw=np.array([0.0, 0.0, 0.0, 1.0]),
+            rpy=np.zeros(3), omega_in_base=np.zeros(3), omega_in_world=np.zeros(3),
+            p_feet_in_world=np.full((N_LEGS, 3), np.nan), n_stance=0, healthy=False,
+            message="no valid input yet")
+
+    def _reject(self, t, message):
+        """Keep the last state, flagged unhealthy."""
+        last = self._last_accepted if self._last_accepted is not None else self._initial_state(t)
+        self.state = replace(last, healthy=False, message=message)
+        return self.state
+
+    def update(self, t, q12, qd12, quat_xyzw, omega_in_base, contact, fz_N=None):
+        """One tick at time t (s). Returns the new EstimatorState (also kept in self.state)."""
+        q12 = np.asarray(q12, dtype=float)
+        qd12 = np.asarray(qd12, dtype=float)
+        quat = np.asarray(quat_xyzw, dtype=float)
+        omega_in_base = np.asarray(omega_in_base, dtype=float)
+        stance = np.asarray(contact, dtype=bool)
+        if q12.shape != (N_JOINTS,) or qd12.shape != (N_JOINTS,) or quat.shape != (4,) \
+                or omega_in_base.shape != (3,) or stance.shape != (N_LEGS,):
+            return self._reject(t, "input of the wrong shape: state held")
+        inputs_finite = all(np.all(np.isfinite(a)) for a in (q12, qd12, quat, omega_in_base))
+        if not (np.isfinite(t) and inputs_finite):
+            return self._reject(t, "non-finite input: state held")
+        quat_norm = np.linalg.norm(quat)
+        if quat_norm < 0.5:
+            return self._reject(t, "degenerate IMU quaternion: state held")
+        if fz_N is not None and self.contact_fz_threshold_N is not None:
+            stance = stance & (np.asarray(fz_N, dtype=float) >= self.contact_fz_threshold_N)
+
+        previous = self._last_accepted
+        if previous is not None and t < previous.t:
+            return self._reject(t, "time went backwards: state held (call reset())")
+
+        quat = quat / quat_norm
+        R_world_from_base = quat_to_rotation(quat)
+        p_feet_in_base = feet_positions_in_base(q12)
+        J_feet = feet_jacobians_in_base(q12)
+
+        # Eq. 13 per stance leg: v_com = -R (omega x p_i + J_i qd_i).
+        v_per_leg_in_world = []
+        for leg in np.flatnonzero(stance):
+            v_foot_in_base = J_feet[leg] @ qd12[leg_slice(leg)]  # Eq. 11
+            v_per_leg_in_world.append(
+                -R_world_from_base @ (np.cross(omega_in_base, p_feet_in_base[leg]) + v_foot_in_base))
+        n_stance = len(v_per_leg_in_world)
+
+        if previous is None:  # first accepted input: initialise
+            dt = 0.0
+            p_com = self.p_init_in_world.copy()
+            v_filtered = np.mean(v_per_leg_in_world, axis=0) if n_stance else np.zeros(3)
+        else:
+            dt = float(t - previous.t)
+            p_com = previous.p_com_in_world.copy()
+            v_filtered = previous.v_com_in_world.copy()
+            if n_stance:
+                alpha = lowpass_alpha(dt, self.lowpass_cutoff_hz) if dt > 0.0 else 0.0
+                v_filtered += alpha * (np.mean(v_per_leg_in_world, axis=0) - v_filtered)
+            # else: no stance leg, the last velocity is held
+            p_com += v_filtered * dt  # Eq. 14
+
+        if n_stance and self.height_from_stance_feet:
+            p_feet_rel_in_world = p_feet_in_base[stance] @ R_world_from_base.T
+            p_com[2] = self.ground_height_m - np.mean(p_feet_rel_in_world[:, 2])
+
+        p_feet_in_world = p_com + p_feet_in_base @ R_world_from_base.T  # Eq. 8
+        message = "ok" if n_stance else "no stance leg: velocity held"
+        self.state = EstimatorState(
+            t=float(t), p_com_in_world=p_com, v_com_in_world=v_filtered, quat_xyzw=quat,
+            rpy=rotation_to_rpy(R_world_from_base), omega_in_base=omega_in_base.copy(),
+            omega_in_world=R_world_from_base @ omega_in_base, p_feet_in_world=p_feet_in_world,
+            n_stance=n_stance, healthy=bool(n_stance), message=message)
+        self._last_accepted = self.state
+        return self.state

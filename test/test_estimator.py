@@ -1,0 +1,302 @@
+"""Leg odometry (Sec. 3.4, Eq. 8, 13, 14) on synthetic trot data, and the rotation helpers.
+
+The data come from a known base trajectory (smooth sinusoids, known velocity)
+and world footholds held fixed during stance: joint angles by the analytic IK
+of R^T (p_foot_in_world - p_base), joint velocities by J^-1 of the base-frame
+foot velocity, orientation and gyro from the trajectory (pinocchio's rpy).
+"""
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from quad_stability import kinematics as kin
+from quad_stability.estimator import LegOdometry, lowpass_alpha
+from quad_stability.legs import N_LEGS, LegGeometry, leg_slice
+from quad_stability.robot_model import RobotModel
+from quad_stability.rotations import (quat_to_rotation, rotation_to_quat, rotation_to_rpy,
+                                      rpy_to_rotation, skew, wrap_angle, yaw_rotation)
+
+DT = 0.002  # s, 500 Hz
+SEGMENT_S = 0.25  # s, trot half period: one diagonal pair swings per segment
+PAIR_A = (0, 2)  # LF, RH swing in even segments; RF, LH in odd ones
+STEP_HEIGHT = 0.06  # m
+G = LegGeometry()
+NOMINAL_XY = np.array([G.nominal_foot_in_base(i, 0.3)[:2] for i in range(N_LEGS)])
+
+
+def signal(t, c0=0.0, c1=0.0, c2=0.0, amp=0.0, freq_hz=0.0, phase=0.0):
+    """c0 + c1 t + c2 t^2 / 2 + amp sin(2 pi f t + phase), and its time derivative."""
+    w = 2.0 * np.pi * freq_hz
+    value = c0 + c1 * t + 0.5 * c2 * t * t + amp * np.sin(w * t + phase)
+    rate = c1 + c2 * t + amp * w * np.cos(w * t + phase)
+    return value, rate
+
+
+WAVY = {  # the accuracy test's base trajectory (m, rad)
+    "x": dict(c1=0.2, amp=0.02, freq_hz=1.0), "y": dict(amp=0.03, freq_hz=0.5),
+    "z": dict(c0=0.30, amp=0.01, freq_hz=1.5), "roll": dict(amp=0.05, freq_hz=1.0),
+    "pitch": dict(amp=0.04, freq_hz=0.8, phase=0.3), "yaw": dict(c1=0.15, amp=0.05, freq_hz=0.5),
+}
+
+
+def base_pose(traj, t):
+    """p_base_in_world, v_base_in_world, rpy, rpy rate at t."""
+    values = {k: signal(t, **traj.get(k, {})) for k in ("x", "y", "z", "roll", "pitch", "yaw")}
+    p = np.array([values[k][0] for k in "xyz"])
+    v = np.array([values[k][1] for k in "xyz"])
+    rpy = np.array([values[k][0] for k in ("roll", "pitch", "yaw")])
+    rpy_rate = np.array([values[k][1] for k in ("roll", "pitch", "yaw")])
+    return p, v, rpy, rpy_rate
+
+
+def omega_in_world(rpy, rpy_rate):
+    """Angular velocity of R = Rz(yaw) Ry(pitch) Rx(roll) from the Euler rates."""
+    _, pitch, yaw = rpy
+    Rz = pin.rpy.rpyToMatrix(0.0, 0.0, yaw)
+    Rzy = pin.rpy.rpyToMatrix(0.0, pitch, yaw)
+    return rpy_rate[2] * np.array([0, 0, 1.0]) + rpy_rate[1] * Rz[:, 1] + rpy_rate[0] * Rzy[:, 0]
+
+
+def foothold(traj, leg, segment):
+    """World foothold for the stance in `segment`: under the hip at mid-stance, z = 0."""
+    p, _, rpy, _ = base_pose(traj, (segment + 0.5) * SEGMENT_S)
+    xy = p[:2] + pin.rpy.rpyToMatrix(0.0, 0.0, rpy[2])[:2, :2] @ NOMINAL_XY[leg]
+    return np.array([xy[0], xy[1], 0.0])
+
+
+def foot_in_world(traj, leg, t):
+    """(p_foot_in_world, v_foot_in_world, in_stance) of a trot with fixed stance footholds."""
+    segment = int(np.floor(t / SEGMENT_S + 1e-9))
+    swinging = (segment % 2 == 0) == (leg in PAIR_A)
+    if not swinging:
+        return foothold(traj, leg, segment), np.zeros(3), True
+    start, end = foothold(traj, leg, segment - 1), foothold(traj, leg, segment + 1)
+    tau = t / SEGMENT_S - segment
+    s, s_rate = 0.5 * (1 - np.cos(np.pi * tau)), 0.5 * np.pi * np.sin(np.pi * tau) / SEGMENT_S
+    lift = np.array([0, 0, STEP_HEIGHT * np.sin(np.pi * tau) ** 2])
+    lift_rate = np.array([0, 0, STEP_HEIGHT * np.pi * np.sin(2 * np.pi * tau) / SEGMENT_S])
+    return start + s * (end - start) + lift, s_rate * (end - start) + lift_rate, False
+
+
+def synthesize(traj, duration_s=2.0):
+    """Sensor data and truth at 500 Hz."""
+    n = int(round(duration_s / DT)) + 1
+    data = {k: [] for k in ("t", "q", "qd", "quat", "omega_b", "contact", "p", "v", "rpy", "feet")}
+    for k in range(n):
+        t = k * DT
+        p, v, rpy, rpy_rate = base_pose(traj, t)
+        R = pin.rpy.rpyToMatrix(*rpy)
+        omega_b = R.T @ omega_in_world(rpy, rpy_rate)
+        feet = [foot_in_world(traj, leg, t) for leg in range(N_LEGS)]
+        p_feet_in_base = np.array([R.T @ (pf - p) for pf, _, _ in feet])
+        q12, reachable = kin.inverse_kinematics(p_feet_in_base)
+        assert reachable.all()
+        assert np.allclose(kin.feet_positions_in_base(q12), p_feet_in_base, atol=1e-9)
+        J = kin.feet_jacobians_in_base(q12)
+        qd12 = np.zeros(12)
+        for leg, (_, vf, _) in enumerate(feet):
+            # d/dt [R^T (p_f - p)] = -omega_b x p_f_in_base + R^T (v_f - v)
+            v_foot_in_base = -np.cross(omega_b, p_feet_in_base[leg]) + R.T @ (vf - v)
+            qd12[leg_slice(leg)] = np.linalg.solve(J[leg], v_foot_in_base)
+        data["t"].append(t)
+        data["q"].append(q12)
+        data["qd"].append(qd12)
+        data["quat"].append(pin.Quaternion(R).coeffs().copy())  # x, y, z, w
+        data["omega_b"].append(omega_b)
+        data["contact"].append([c for _, _, c in feet])
+        data["p"].append(p)
+        data["v"].append(v)
+        data["rpy"].append(rpy)
+        data["feet"].append([pf for pf, _, _ in feet])
+    return {k: np.array(v) for k, v in data.items()}
+
+
+def run(estimator, data, qd_noise=None, gyro_noise=None):
+    states = []
+    for k in range(len(data["t"])):
+        qd = data["qd"][k] + (0 if qd_noise is None else qd_noise[k])
+        omega = data["omega_b"][k] + (0 if gyro_noise is None else gyro_noise[k])
+        states.append(estimator.update(data["t"][k], data["q"][k], qd, data["quat"][k],
+                                       omega, data["contact"][k]))
+    return states
+
+
+@pytest.fixture(scope="module")
+def wavy():
+    return synthesize(WAVY)
+
+
+def test_recovers_position_and_velocity(wavy):
+    est = LegOdometry(lowpass_cutoff_hz=250.0, p_init_in_world=wavy["p"][0])
+    states = run(est, wavy)
+    p_est = np.array([s.p_com_in_world for s in states])
+    v_est = np.array([s.v_com_in_world for s in states])
+    assert all(s.healthy and s.n_stance == 2 for s in states)
+    assert np.abs(p_est - wavy["p"]).max() < 0.01  # m, over 2 s and 0.4 m of travel
+    assert np.abs(p_est[:, 2] - wavy["p"][:, 2]).max() < 1e-9  # z from the stance feet
+    v_rmse = np.sqrt(np.mean((v_est - wavy["v"]) ** 2, axis=0))
+    assert (v_rmse < 0.002).all(), v_rmse  # m/s (the filter at 250 Hz lags ~0.6 ms)
+    for s, rpy, quat, omega_b in zip(states, wavy["rpy"], wavy["quat"], wavy["omega_b"]):
+        assert np.allclose(s.rpy, rpy, atol=1e-9)
+        assert np.allclose(s.omega_in_world, pin.Quaternion(quat).matrix() @ omega_b, atol=1e-12)
+
+
+def test_feet_in_world_eq8(wavy):
+    est = LegOdometry(lowpass_cutoff_hz=250.0, p_init_in_world=wavy["p"][0])
+    states = run(est, wavy)
+    robot = RobotModel.load()
+    for k in range(0, len(states), 50):
+        s = states[k]
+        # Eq. 8 against pinocchio on the URDF at the estimated base pose
+        pin_feet = robot.feet_positions_in_world(s.p_com_in_world, s.quat_xyzw, wavy["q"][k])
+        assert np.allclose(s.p_feet_in_world, pin_feet, atol=1e-9)
+        stance = wavy["contact"][k]
+        assert np.abs(s.p_feet_in_world[stance] - wavy["feet"][k][stance]).max() < 0.01
+
+
+def test_lowpass_lag_is_first_order():
+    """Constant acceleration a: the filter's steady lag is a / (2 pi fc) exactly."""
+    accel = 0.4  # m/s^2
+    data = synthesize({"x": dict(c2=accel), "z": dict(c0=0.30)}, duration_s=1.0)
+    cutoff_hz = 5.0
+    states = run(LegOdometry(lowpass_cutoff_hz=cutoff_hz, p_init_in_world=data["p"][0]), data)
+    lag = data["v"][:, 0] - np.array([s.v_com_in_world[0] for s in states])
+    settled = data["t"] > 0.3
+    assert np.allclose(lag[settled], accel / (2 * np.pi * cutoff_hz), rtol=0.01)
+    # and the unfiltered estimate has no lag
+    states = run(LegOdometry(lowpass_cutoff_hz=None, p_init_in_world=data["p"][0]), data)
+    assert np.allclose([s.v_com_in_world[0] for s in states], data["v"][:, 0], atol=1e-9)
+
+
+def test_lowpass_alpha():
+    assert lowpass_alpha(0.002, None) == 1.0
+    assert lowpass_alpha(0.002, 1.0 / (2 * np.pi * 0.002)) == pytest.approx(0.5)
+
+
+def test_lowpass_reduces_velocity_noise():
+    data = synthesize({"x": dict(c1=0.1, amp=0.01, freq_hz=0.5), "z": dict(c0=0.30)}, 1.0)
+    rng = np.random.default_rng(7)
+    qd_noise = rng.normal(0.0, 0.3, data["qd"].shape)  # rad/s
+    gyro_noise = rng.normal(0.0, 0.02, data["omega_b"].shape)  # rad/s
+
+    def rmse(cutoff_hz):
+        est = LegOdometry(lowpass_cutoff_hz=cutoff_hz, p_init_in_world=data["p"][0])
+        v = np.array([s.v_com_in_world for s in run(est, data, qd_noise, gyro_noise)])
+        return np.sqrt(np.mean((v - data["v"]) ** 2))
+
+    raw, filtered = rmse(None), rmse(20.0)
+    assert raw > 0.02  # the noise is visible
+    assert filtered < 0.5 * raw
+
+
+def test_nan_input_keeps_last_state(wavy):
+    est = LegOdometry(lowpass_cutoff_hz=250.0, p_init_in_world=wavy["p"][0])
+    k_bad = 100
+    for k in range(k_bad):
+        last = est.update(wavy["t"][k], wavy["q"][k], wavy["qd"][k], wavy["quat"][k],
+                          wavy["omega_b"][k], wavy["contact"][k])
+    qd_bad = wavy["qd"][k_bad].copy()
+    qd_bad[4] = np.nan
+    bad = est.update(wavy["t"][k_bad], wavy["q"][k_bad], qd_bad, wavy["quat"][k_bad],
+                     wavy["omega_b"][k_bad], wavy["contact"][k_bad])
+    assert not bad.healthy and "non-finite" in bad.message
+    assert bad.t == last.t
+    assert np.array_equal(bad.p_com_in_world, last.p_com_in_world)
+    assert np.array_equal(bad.v_com_in_world, last.v_com_in_world)
+    quat_inf = np.array([0, 0, np.inf, 1.0])
+    assert not est.update(wavy["t"][k_bad], wavy["q"][k_bad], wavy["qd"][k_bad], quat_inf,
+                          wavy["omega_b"][k_bad], wavy["contact"][k_bad]).healthy
+    # recovers on the next good sample, integrating over the gap
+    for k in range(k_bad + 1, len(wavy["t"])):
+        s = est.update(wavy["t"][k], wavy["q"][k], wavy["qd"][k], wavy["quat"][k],
+                       wavy["omega_b"][k], wavy["contact"][k])
+        assert s.healthy
+    assert np.abs(s.p_com_in_world - wavy["p"][-1]).max() < 0.01
+
+
+def test_nan_on_first_call():
+    est = LegOdometry(p_init_in_world=(1.0, 2.0, 0.3))
+    s = est.update(0.0, np.full(12, np.nan), np.zeros(12), (0, 0, 0, 1), np.zeros(3), [True] * 4)
+    assert not s.healthy
+    assert np.array_equal(s.p_com_in_world, [1.0, 2.0, 0.3])
+
+
+def test_no_stance_holds_velocity(wavy):
+    est = LegOdometry(lowpass_cutoff_hz=250.0, p_init_in_world=wavy["p"][0])
+    for k in range(60):
+        last = est.update(wavy["t"][k], wavy["q"][k], wavy["qd"][k], wavy["quat"][k],
+                          wavy["omega_b"][k], wavy["contact"][k])
+    for k in range(60, 65):
+        s = est.update(wavy["t"][k], wavy["q"][k], wavy["qd"][k], wavy["quat"][k],
+                       wavy["omega_b"][k], [False] * 4)
+        assert not s.healthy and s.n_stance == 0 and "no stance" in s.message
+        assert np.array_equal(s.v_com_in_world, last.v_com_in_world)
+    # position: integrated with the held velocity (Eq. 14)
+    assert np.allclose(s.p_com_in_world, last.p_com_in_world + 5 * DT * last.v_com_in_world)
+    s = est.update(wavy["t"][65], wavy["q"][65], wavy["qd"][65], wavy["quat"][65],
+                   wavy["omega_b"][65], wavy["contact"][65])
+    assert s.healthy and s.n_stance == 2
+
+
+def test_contact_force_threshold(wavy):
+    est = LegOdometry(p_init_in_world=wavy["p"][0], contact_fz_threshold_N=10.0)
+    s = est.update(0.0, wavy["q"][0], wavy["qd"][0], wavy["quat"][0], wavy["omega_b"][0],
+                   [True] * 4, fz_N=[0.0, 40.0, 0.0, 40.0])
+    assert s.n_stance == 2  # the swing pair is all-True in the flags but carries no force
+
+
+def test_first_call_initialises(wavy):
+    est = LegOdometry(p_init_in_world=(0.5, -0.2, 99.0))
+    s = est.update(wavy["t"][0], wavy["q"][0], wavy["qd"][0], wavy["quat"][0],
+                   wavy["omega_b"][0], wavy["contact"][0])
+    assert s.healthy
+    assert np.allclose(s.p_com_in_world[:2], [0.5, -0.2])
+    assert s.p_com_in_world[2] == pytest.approx(wavy["p"][0][2], abs=1e-9)  # from the feet
+    assert np.allclose(s.v_com_in_world, wavy["v"][0], atol=1e-9)
+
+
+def test_time_going_backwards_is_rejected(wavy):
+    est = LegOdometry(p_init_in_world=wavy["p"][0])
+    args = (wavy["q"][0], wavy["qd"][0], wavy["quat"][0], wavy["omega_b"][0], wavy["contact"][0])
+    est.update(1.0, *args)
+    assert not est.update(0.5, *args).healthy
+    est.reset()
+    assert est.update(0.5, *args).healthy
+
+
+# ---------------------------------------------------------------- rotation helpers
+
+def random_rpy(rng, n=200):
+    return np.column_stack([rng.uniform(-np.pi, np.pi, n), rng.uniform(-1.5, 1.5, n),
+                            rng.uniform(-np.pi, np.pi, n)])
+
+
+def test_rpy_matches_pinocchio():
+    for rpy in random_rpy(np.random.default_rng(3)):
+        R_pin = pin.rpy.rpyToMatrix(*rpy)
+        assert np.allclose(rpy_to_rotation(rpy), R_pin, atol=1e-12)
+        assert np.allclose(rotation_to_rpy(R_pin), pin.rpy.matrixToRpy(R_pin), atol=1e-9)
+        assert np.allclose(rotation_to_rpy(rpy_to_rotation(rpy)), rpy, atol=1e-9)
+
+
+def test_quaternions_match_pinocchio():
+    for rpy in random_rpy(np.random.default_rng(4)):
+        R = pin.rpy.rpyToMatrix(*rpy)
+        coeffs = pin.Quaternion(R).coeffs()  # x, y, z, w
+        assert np.allclose(quat_to_rotation(coeffs), R, atol=1e-12)
+        assert np.allclose(quat_to_rotation(-2.0 * coeffs), R, atol=1e-12)  # normalised, sign-free
+        q = rotation_to_quat(R)
+        assert q[3] >= 0.0
+        assert np.allclose(q, coeffs if coeffs[3] >= 0 else -coeffs, atol=1e-9)
+
+
+def test_rotation_to_quat_near_half_turns():
+    for R in (np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]), np.diag([-1.0, -1, 1])):
+        assert np.allclose(quat_to_rotation(rotation_to_quat(R)), R, atol=1e-12)
+
+
+def test_yaw_skew_wrap():
+    assert np.allclose(yaw_rotation(0.7), pin.rpy.rpyToMatrix(0.0, 0.0, 0.7))
+    a, b = np.array([0.1, -2.0, 0.5]), np.array([1.0, 0.3, -0.4])
+    assert np.allclose(skew(a) @ b, np.cross(a, b))
+    assert np.allclose(wrap_angle([np.pi + 0.1, -np.pi - 0.1, 0.2]), [-np.pi + 0.1, np.pi - 0.1, 0.2])
