@@ -1,0 +1,209 @@
+"""Ground reaction force (GRF) distribution, paper Section 3.5 (Eq. 15-23).
+
+All vectors are in the world frame unless a name says otherwise. f_i is the
+force the ground exerts on foot i (N); leg order LF, RF, RH, LH (legs.py).
+The decision vector is f = [f_LF, f_RF, f_RH, f_LH] (12,).
+"""
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from proxsuite import proxqp
+
+from quad_stability.legs import N_LEGS
+from quad_stability.rotations import skew, wrap_angle
+
+
+def desired_accelerations(p_com_d, p_com, v_com_d, v_com, rpy_d, rpy, omega_d, omega,
+                          kp_lin, kd_lin, kp_ang, kd_ang):
+    """Eq. 15: PD law for the CoM acceleration (m/s^2) and base angular
+    acceleration (rad/s^2), world frame. Gains are the diagonals (3,).
+
+    As in the paper, the roll-pitch-yaw error is used directly as an angular
+    error (a small-angle reading); every angle error is wrapped to (-pi, pi].
+    """
+    a_com_d = (np.asarray(kp_lin, float) * (np.asarray(p_com_d, float) - np.asarray(p_com, float))
+               + np.asarray(kd_lin, float) * (np.asarray(v_com_d, float) - np.asarray(v_com, float)))
+    rpy_err_rad = wrap_angle(np.asarray(rpy_d, float) - np.asarray(rpy, float))
+    omega_dot_d = (np.asarray(kp_ang, float) * rpy_err_rad
+                   + np.asarray(kd_ang, float) * (np.asarray(omega_d, float) - np.asarray(omega, float)))
+    return a_com_d, omega_dot_d
+
+
+def desired_wrench(mass, a_com_d, omega_dot_d, inertia_in_base, R_world_from_base, gravity=9.81):
+    """Eq. 16 right-hand side b = [m (a + g_up); I_world omega_dot] (6,), world frame.
+
+    g_up = (0, 0, g), so a robot standing still needs sum f_z = m g.
+    I_world = R I_base R^T.
+    """
+    R = np.asarray(R_world_from_base, float)
+    inertia_in_world = R @ np.asarray(inertia_in_base, float) @ R.T
+    force_n = mass * (np.asarray(a_com_d, float) + np.array([0.0, 0.0, gravity]))
+    torque_nm = inertia_in_world @ np.asarray(omega_dot_d, float)
+    return np.concatenate([force_n, torque_nm])
+
+
+def wrench_matrix(r_feet_in_world):
+    """Eq. 16: A = [[I I I I], [r1x r2x r3x r4x]] (6, 12), r_i = CoM -> foot i."""
+    A = np.zeros((6, 3 * N_LEGS))
+    for leg in range(N_LEGS):
+        A[0:3, 3 * leg:3 * leg + 3] = np.eye(3)
+        A[3:6, 3 * leg:3 * leg + 3] = skew(r_feet_in_world[leg])
+    return A
+
+
+@dataclass
+class QpResult:
+    f_world: np.ndarray  # (4, 3) ground-on-foot forces, N
+    ok: bool
+    status: str  # proxsuite status name, or a reason for skipping the solver
+    iterations: int
+    solve_time_us: float  # wall time around the solver call (a metric only)
+    fallback: bool
+
+
+class GrfQp:
+    """Eq. 17-23 solved with ProxQP (dense), built once and updated each tick.
+
+    Constraints, per leg i:
+      friction pyramid (Eq. 22, linearised cone): |fx| <= mu fz, |fy| <= mu fz
+        -> 4 rows of C per leg: fx - mu fz <= 0, fx + mu fz >= 0, same for y;
+      force bounds (Eq. 21) as box bounds: fz_min <= fz <= fz_max (stance);
+      swing legs (Eq. 23): box l = u = 0 on all three components.
+    Problem dimensions never change: 12 variables, 0 equalities, 16 rows, box.
+    """
+
+    N_VAR = 3 * N_LEGS
+    N_IN = 4 * N_LEGS
+
+    def __init__(self, S_diag, W_leg_diag, delta, mu, fz_min, fz_max, eco=True,
+                 regularization=1e-6, eps_abs=1e-9, max_iter=1000, warm_start=True):
+        if fz_min < 0.0 or fz_max < fz_min:
+            raise ValueError("need 0 <= fz_min <= fz_max")
+        self.S_diag = np.asarray(S_diag, float).reshape(6)
+        self.W_diag = np.tile(np.asarray(W_leg_diag, float).reshape(3), N_LEGS)  # Table 2 pattern per leg
+        self.delta = float(delta)
+        self.mu = float(mu)
+        self.fz_min = float(fz_min)
+        self.fz_max = float(fz_max)
+        self.eco = bool(eco)
+        self.regularization = float(regularization)
+        self.warm_start = bool(warm_start)
+
+        self._qp = proxqp.dense.QP(self.N_VAR, 0, self.N_IN, True)
+        self._qp.settings.eps_abs = eps_abs
+        self._qp.settings.eps_rel = 0.0
+        self._qp.settings.max_iter = max_iter
+        self._qp.settings.verbose = False
+        # The QP is feasible by construction (f_z = fz_min on stance legs, 0 else)
+        # and H is positive definite, so an infeasibility report is spurious: with
+        # the default thresholds (1e-4) ProxQP now and then flagged
+        # PRIMAL_INFEASIBLE after 2-3 warm-started iterations (mostly eco=False).
+        # Make the certificates strict.
+        self._qp.settings.eps_primal_inf = 1e-12
+        self._qp.settings.eps_dual_inf = 1e-12
+        self._initialized = False
+        self._reset_warm_start = False
+        self._last_contact = None
+        self._last_weight_n = 0.0  # last finite b[2], used by the fallback if b is not finite
+
+        # Friction rows are constant: only the bounds differ between stance and swing.
+        self._C = np.zeros((self.N_IN, self.N_VAR))
+        for leg in range(N_LEGS):
+            ix, iy, iz = 3 * leg, 3 * leg + 1, 3 * leg + 2
+            rows = 4 * leg
+            self._C[rows + 0, [ix, iz]] = [1.0, -self.mu]  # fx - mu fz <= 0
+            self._C[rows + 1, [ix, iz]] = [1.0, self.mu]   # fx + mu fz >= 0
+            self._C[rows + 2, [iy, iz]] = [1.0, -self.mu]  # fy - mu fz <= 0
+            self._C[rows + 3, [iy, iz]] = [1.0, self.mu]   # fy + mu fz >= 0
+        self._C_lower = np.tile([-np.inf, 0.0, -np.inf, 0.0], N_LEGS)
+        self._C_upper = np.tile([0.0, np.inf, 0.0, np.inf], N_LEGS)
+
+    @property
+    def solver_settings(self):
+        """ProxQP settings object (eps_abs, max_iter, ...), live."""
+        return self._qp.settings
+
+    def qp_matrices(self, r_feet_in_world, contact, b):
+        """(H, g, C, l, u, l_box, u_box) of Eq. 19-23 for this tick.
+
+        Swing legs' columns of A are zeroed (they cannot act on the body), and
+        their box bounds are l = u = 0.
+        """
+        contact = np.asarray(contact, bool).reshape(N_LEGS)
+        stance_var = np.repeat(contact, 3)
+        r = np.where(contact[:, None], np.asarray(r_feet_in_world, float).reshape(N_LEGS, 3), 0.0)
+        A = wrench_matrix(r) * stance_var[None, :]
+        b = np.asarray(b, float).reshape(6)
+        ATS = A.T * self.S_diag[None, :]
+        H = 2.0 * ATS @ A  # Eq. 20
+        if self.eco:
+            H += 2.0 * self.delta * np.diag(self.W_diag)  # Eq. 20, energy (ECO) term
+        else:
+            H += self.regularization * np.eye(self.N_VAR)  # keeps H strictly convex without ECO
+        H = 0.5 * (H + H.T)
+        g = -2.0 * ATS @ b  # Eq. 20
+
+        fxy_max = self.mu * self.fz_max
+        l_box = np.tile([-fxy_max, -fxy_max, self.fz_min], N_LEGS) * stance_var  # Eq. 21, 23
+        u_box = np.tile([fxy_max, fxy_max, self.fz_max], N_LEGS) * stance_var
+        return H, g, self._C, self._C_lower, self._C_upper, l_box, u_box
+
+    def fallback_forces(self, contact, b):
+        """Pure vertical forces sharing max(b_z, 0) equally over the stance legs."""
+        contact = np.asarray(contact, bool).reshape(N_LEGS)
+        f_world = np.zeros((N_LEGS, 3))
+        n_stance = int(np.count_nonzero(contact))
+        if n_stance == 0:
+            return f_world
+        weight_n = b[2] if np.isfinite(b[2]) else self._last_weight_n
+        fz_n = np.clip(max(weight_n, 0.0) / n_stance, self.fz_min, self.fz_max)
+        f_world[contact, 2] = fz_n
+        return f_world
+
+    def _fail(self, contact, b, status, iterations=0, solve_time_us=0.0):
+        self._reset_warm_start = True
+        return QpResult(self.fallback_forces(contact, b), False, status, iterations,
+                        solve_time_us, True)
+
+    def solve(self, r_feet_in_world, contact, b):
+        contact = np.asarray(contact, bool).reshape(N_LEGS)
+        b = np.asarray(b, float).reshape(6)
+        r = np.asarray(r_feet_in_world, float).reshape(N_LEGS, 3)
+        if np.isfinite(b[2]):
+            self._last_weight_n = float(b[2])
+        if not contact.any():
+            return self._fail(contact, b, "NO_STANCE_LEG")
+        if not (np.all(np.isfinite(b)) and np.all(np.isfinite(r[contact]))):
+            return self._fail(contact, b, "NON_FINITE_INPUT")
+
+        H, g, C, l, u, l_box, u_box = self.qp_matrices(r, contact, b)
+        qp = self._qp
+        if not self._initialized:
+            qp.settings.initial_guess = proxqp.InitialGuess.NO_INITIAL_GUESS
+            qp.init(H, g, None, None, C, l, u, l_box, u_box)
+            self._initialized = True
+        else:
+            # Warm start only while the contact set is unchanged: after a switch the
+            # old box multipliers of the l = u = 0 legs mislead ProxQP (it reported
+            # PRIMAL_INFEASIBLE on feasible problems in tests).
+            cold = (self._reset_warm_start or not self.warm_start
+                    or not np.array_equal(contact, self._last_contact))
+            qp.settings.initial_guess = (proxqp.InitialGuess.NO_INITIAL_GUESS if cold else
+                                         proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT)
+            qp.update(H, g, None, None, None, l, u, l_box, u_box)  # C is constant
+        t0 = time.perf_counter()
+        qp.solve()
+        solve_time_us = (time.perf_counter() - t0) * 1e6
+        self._last_contact = contact.copy()
+
+        info = qp.results.info
+        status = info.status.name
+        iterations = int(info.iter)
+        x = np.array(qp.results.x, dtype=float)
+        if info.status != proxqp.QPSolverOutput.PROXQP_SOLVED or not np.all(np.isfinite(x)):
+            return self._fail(contact, b, status, iterations, solve_time_us)
+        self._reset_warm_start = False
+        f_world = x.reshape(N_LEGS, 3)
+        f_world[~contact] = 0.0  # Eq. 23 exactly (the solver meets l = u = 0 to eps_abs)
+        return QpResult(f_world, True, status, iterations, solve_time_us, False)

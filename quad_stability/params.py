@@ -1,0 +1,186 @@
+"""Every node's parameters in one typed place: name, default, meaning, allowed range.
+
+The defaults are the paper's (Tables 1 and 2) where it gives a value; the rest
+are chosen here, each with its reason in `config/paper.yaml`. The ROS nodes
+declare these (nodes/common.py); the ROS-free tools read the same YAML files
+with `load_yaml` and check them with `resolve`, so a value means the same thing
+on both paths.
+"""
+from dataclasses import dataclass
+from typing import Any
+
+import yaml
+
+
+class ParameterError(ValueError):
+    """A parameter value outside its allowed range or of the wrong type."""
+
+
+@dataclass(frozen=True)
+class Param:
+    name: str
+    default: Any  # bool, int, float, str or a list of floats
+    description: str
+    low: float | None = None  # inclusive bounds for numbers (each element of a list)
+    high: float | None = None
+    choices: tuple = ()
+    length: int | None = None  # required length of a list
+
+    def allowed(self) -> str:
+        if self.choices:
+            return "one of " + ", ".join(self.choices)
+        parts = []
+        if self.length is not None:
+            parts.append(f"{self.length} numbers")
+        if self.low is not None or self.high is not None:
+            lo = "-inf" if self.low is None else f"{self.low:g}"
+            hi = "inf" if self.high is None else f"{self.high:g}"
+            parts.append(f"each in [{lo}, {hi}]" if self.length else f"in [{lo}, {hi}]")
+        return ", ".join(parts) or type(self.default).__name__
+
+    def check(self, value: Any, node: str = "") -> Any:
+        """The value converted to the parameter's type, or ParameterError naming it."""
+        where = f"{node}: " if node else ""
+        bad = ParameterError(f"{where}parameter '{self.name}' = {value!r} is invalid: allowed {self.allowed()}")
+        d = self.default
+        if isinstance(d, bool):
+            if not isinstance(value, bool):
+                raise bad
+            return value
+        if isinstance(d, str):
+            if not isinstance(value, str) or (self.choices and value not in self.choices):
+                raise bad
+            return value
+        if isinstance(d, (list, tuple)):
+            if not isinstance(value, (list, tuple)) or (self.length is not None and len(value) != self.length):
+                raise bad
+            items = [self._number(v, float, bad) for v in value]
+            return items
+        return self._number(value, type(d), bad)
+
+    def _number(self, value, kind, bad):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise bad
+        if kind is int and not float(value).is_integer():
+            raise bad
+        value = kind(value)
+        if value != value or (self.low is not None and value < self.low) or (self.high is not None and value > self.high):
+            raise bad  # NaN fails here too
+        return value
+
+
+def P(name, default, description, low=None, high=None, choices=(), length=None):
+    return Param(name, default, description, low, high, tuple(choices), length)
+
+
+CONTROL_RATE = P("control_rate_hz", 500.0, "Control loop rate: one command per sensor tick (Hz).", 50.0, 2000.0)
+
+GAIT_SCHEDULER = (
+    CONTROL_RATE,
+    P("gait", "walk", "Gait pattern; changing it at run time passes through a stand.", choices=("walk", "trot", "stand")),
+    P("walk_period_s", 1.0, "Walk cycle time T (s), Sec. 3.1.", 0.2, 5.0),
+    P("walk_duty", 0.75, "Walk duty factor: stance share of the cycle.", 0.5, 0.95),
+    P("trot_period_s", 0.5, "Trot cycle time (s).", 0.2, 5.0),
+    P("trot_duty", 0.5, "Trot duty factor.", 0.3, 0.9),
+    P("cmd_timeout_s", 0.5, "Without a /cmd_vel for this long the robot comes to a stand (s).", 0.05, 60.0),
+)
+
+COM_PLANNER = (
+    CONTROL_RATE,
+    P("scheme", "synchronous", "CoM-swing cooperation: the paper's synchronous, asynchronous (Fig. 4a) or none (baseline).",
+      choices=("synchronous", "asynchronous", "none")),
+    P("walk_period_s", 1.0, "Walk cycle time T (s); must match the gait scheduler.", 0.2, 5.0),
+    P("walk_duty", 0.75, "Walk duty factor; must match the gait scheduler.", 0.5, 0.95),
+    P("trot_period_s", 0.5, "Trot cycle time (s); must match the gait scheduler.", 0.2, 5.0),
+    P("trot_duty", 0.5, "Trot duty factor; must match the gait scheduler.", 0.3, 0.9),
+    P("stability_margin_m", 0.05, "Stability margin d of Eq. 4 (m), Table 2.", 0.0, 0.2),
+    P("raibert_k", 0.1, "Velocity-error gain k of Eq. 2 (s).", 0.0, 1.0),
+    P("step_height_m", 0.06, "Swing apex height H_sw above the higher end point (m).", 0.0, 0.2),
+    P("body_height_m", 0.315, "Desired base height H_d (m), Table 2.", 0.15, 0.40),
+    P("max_vx", 0.6, "|linear.x| limit of /cmd_vel (m/s).", 0.0, 2.0),
+    P("max_vy", 0.4, "|linear.y| limit of /cmd_vel (m/s).", 0.0, 2.0),
+    P("max_wz", 0.8, "|angular.z| limit of /cmd_vel (rad/s).", 0.0, 4.0),
+    P("max_linear_accel", 1.0, "Ramp limit on the commanded linear velocity (m/s^2).", 0.01, 20.0),
+    P("max_yaw_accel", 2.0, "Ramp limit on the commanded yaw rate (rad/s^2).", 0.01, 50.0),
+    P("cmd_timeout_s", 0.5, "Without a /cmd_vel for this long the command ramps to zero (s).", 0.05, 60.0),
+)
+
+STATE_ESTIMATOR = (
+    CONTROL_RATE,
+    P("lowpass_cutoff_hz", 30.0, "Cut-off of the first-order low-pass on the leg-odometry velocity (Hz).", 0.5, 250.0),
+    P("initial_height_m", 0.315, "Base height at start-up (m).", 0.05, 1.0),
+)
+
+GRF_CONTROLLER = (
+    CONTROL_RATE,
+    P("mass_kg", 10.5, "Robot mass m (kg), Table 1.", 0.1, 200.0),
+    P("inertia_diag", [0.31, 1.09, 1.12], "Base inertia I_G about the CoM, base frame (kg m^2), Table 2.", 1e-4, 100.0, length=3),
+    P("friction_mu", 0.6, "Friction coefficient mu of Eq. 22, Table 2.", 0.05, 2.0),
+    P("kp_com", [50.0, 50.0, 50.0], "CoM position gain k_pa of Eq. 15 (1/s^2), Table 2.", 0.0, 5000.0, length=3),
+    P("kd_com", [10.0, 10.0, 10.0], "CoM velocity gain k_da of Eq. 15 (1/s), Table 2.", 0.0, 500.0, length=3),
+    P("kp_base", [50.0, 50.0, 50.0], "Orientation gain k_pb of Eq. 15 (1/s^2), Table 2.", 0.0, 5000.0, length=3),
+    P("kd_base", [10.0, 10.0, 10.0], "Angular-velocity gain k_db of Eq. 15 (1/s), Table 2.", 0.0, 500.0, length=3),
+    P("kp_swing", [100.0, 100.0, 100.0], "Swing joint stiffness k_p(high), HAA HFE KFE (N m/rad), Table 2.", 0.0, 1000.0, length=3),
+    P("kd_swing", [12.0, 10.0, 7.0], "Swing joint damping k_d(high) (N m s/rad), Table 2.", 0.0, 100.0, length=3),
+    P("kp_stance", [10.0, 10.0, 10.0], "Stance joint stiffness k_p(low) (N m/rad), Table 2.", 0.0, 1000.0, length=3),
+    P("kd_stance", [5.0, 4.5, 3.0], "Stance joint damping k_d(low) (N m s/rad), Table 2.", 0.0, 100.0, length=3),
+    P("qp_S", [5.0, 5.0, 10.0, 10.0, 10.0, 10.0], "Wrench-error weight S of Eq. 17, Table 2.", 1e-6, 1e6, length=6),
+    P("qp_W_leg", [0.5, 0.5, 0.2], "Force weight W of Eq. 17 per leg (x, y, z), Table 2.", 0.0, 1e6, length=3),
+    P("qp_delta", 10.0, "Weight delta of the energy term delta f^T W f, Table 2.", 0.0, 1e6),
+    P("eco", True, "Energy-consumption optimisation: keep the delta f^T W f term of Eq. 17."),
+    P("qp_regularization", 1e-4, "Tiny diagonal added to H when eco is off, to keep the QP strictly convex.", 0.0, 1e-2),
+    P("fz_min_N", 1.0, "Lower bound on a stance foot's normal force (N), Eq. 21.", 0.0, 100.0),
+    P("fz_max_N", 150.0, "Upper bound on a stance foot's normal force (N), Eq. 21.", 1.0, 2000.0),
+    P("sensor_timeout_s", 0.05, "Sensor data older than this (sim time) puts the controller in safe mode (s).", 0.001, 10.0),
+    P("safe_mode_kd", 1.0, "Joint damping in safe mode (N m s/rad).", 0.0, 50.0),
+)
+
+SIMULATOR = (
+    CONTROL_RATE,
+    P("mode", "lockstep", "lockstep: step when the command for the tick arrived; realtime: step on a wall timer.",
+      choices=("lockstep", "realtime")),
+    P("physics_rate_hz", 1000.0, "Physics step rate (Hz).", 100.0, 10000.0),
+    P("lockstep_timeout_s", 1.0, "Wall time to wait for a command in lockstep before counting a missed deadline (s).", 0.001, 60.0),
+    P("seed", 0, "Seed of the sensor noise.", 0, 2**31 - 1),
+    P("encoder_noise_rad", 0.0, "Joint position noise std (rad).", 0.0, 1.0),
+    P("encoder_velocity_noise_rad_s", 0.0, "Joint velocity noise std (rad/s).", 0.0, 10.0),
+    P("gyro_noise_rad_s", 0.0, "Gyro noise std (rad/s).", 0.0, 10.0),
+    P("gyro_bias_rad_s", 0.0, "Gyro bias on each axis (rad/s).", -1.0, 1.0),
+    P("accel_noise_m_s2", 0.0, "Accelerometer noise std (m/s^2).", 0.0, 50.0),
+    P("accel_bias_m_s2", 0.0, "Accelerometer bias on each axis (m/s^2).", -10.0, 10.0),
+    P("orientation_noise_rad", 0.0, "IMU orientation noise std (rad).", 0.0, 1.0),
+    P("motor_delay_s", 0.0, "First-order lag of the motor torque (s); 0 = ideal.", 0.0, 0.1),
+    P("motor_viscous_friction", 0.0, "Joint viscous friction (N m s/rad).", 0.0, 5.0),
+    P("ground_friction", 1.0, "Lateral friction of the ground plane.", 0.05, 5.0),
+    P("gui", False, "Open the pybullet GUI."),
+)
+
+NODE_PARAMS = {
+    "gait_scheduler": GAIT_SCHEDULER,
+    "com_planner": COM_PLANNER,
+    "state_estimator": STATE_ESTIMATOR,
+    "grf_controller": GRF_CONTROLLER,
+    "pybullet_sim": SIMULATOR,
+}
+
+
+def load_yaml(path: str, node_name: str) -> dict:
+    """The ros__parameters for `node_name` in a ROS params file, '/**' first, then the node's own."""
+    with open(path) as f:
+        doc = yaml.safe_load(f) or {}
+    if not isinstance(doc, dict):
+        raise ParameterError(f"{path}: not a ROS parameter file (top level must be a mapping)")
+    values = {}
+    for key in ("/**", node_name, "/" + node_name):
+        section = doc.get(key) or {}
+        values.update(section.get("ros__parameters") or {})
+    return values
+
+
+def resolve(node_name: str, overrides: dict | None = None) -> dict:
+    """Defaults of `node_name`'s parameters, updated by `overrides` (unknown names ignored), checked."""
+    values = {}
+    overrides = overrides or {}
+    for spec in NODE_PARAMS[node_name]:
+        values[spec.name] = spec.check(overrides.get(spec.name, spec.default), node_name)
+    return values

@@ -1,0 +1,300 @@
+"""Tests for quad_stability.grf_qp (paper Eq. 15-23)."""
+import numpy as np
+import pytest
+import quadprog
+
+from quad_stability.grf_qp import (GrfQp, desired_accelerations, desired_wrench,
+                                   wrap_angle, wrench_matrix)
+
+# Table 2
+S_DIAG = np.array([5.0, 5.0, 10.0, 10.0, 10.0, 10.0])
+W_LEG = np.array([0.5, 0.5, 0.2])
+DELTA_TABLE2 = 10.0
+MU = 0.6
+FZ_MIN, FZ_MAX = 0.0, 150.0
+MASS_KG = 10.5
+INERTIA_IN_BASE = np.diag([0.31, 1.09, 1.12])
+
+# CoM -> foot, nominal stance (m), leg order LF, RF, RH, LH
+R_NOMINAL = np.array([[0.19, 0.111, -0.3], [0.19, -0.111, -0.3],
+                      [-0.19, -0.111, -0.3], [-0.19, 0.111, -0.3]])
+CONTACTS = [
+    (True, True, True, True),
+    (True, False, True, False), (False, True, False, True),  # trot pairs
+    (False, True, True, True), (True, False, True, True),   # static-walk sets
+    (True, True, False, True), (True, True, True, False),
+]
+CONSTRAINT_TOL = 1e-6
+QUADPROG_TOL = 1e-5
+
+
+def make_qp(delta=DELTA_TABLE2, **kw):
+    kw.setdefault("fz_min", FZ_MIN)
+    return GrfQp(S_DIAG, W_LEG, delta, MU, fz_max=FZ_MAX, **kw)
+
+
+def random_feasible_force(rng, contact, fz_min=FZ_MIN, fz_max=FZ_MAX):
+    """f* inside the friction pyramid and the fz bounds, zero on swing legs."""
+    f = np.zeros((4, 3))
+    for leg in range(4):
+        if contact[leg]:
+            fz = rng.uniform(max(fz_min, 5.0), 0.6 * fz_max)
+            f[leg] = [rng.uniform(-0.95, 0.95) * MU * fz, rng.uniform(-0.95, 0.95) * MU * fz, fz]
+    return f
+
+
+def solve_with_quadprog(H, g, C, l, u, l_box, u_box):
+    """Same QP with quadprog: min 1/2 x^T H x + g^T x s.t. M^T x >= m."""
+    rows, rhs, eq_rows, eq_rhs = [], [], [], []
+    for M, lo, hi in ((C, l, u), (np.eye(H.shape[0]), l_box, u_box)):
+        for i in range(M.shape[0]):
+            if lo[i] == hi[i]:
+                eq_rows.append(M[i])
+                eq_rhs.append(lo[i])
+                continue
+            if np.isfinite(lo[i]):
+                rows.append(M[i])
+                rhs.append(lo[i])
+            if np.isfinite(hi[i]):
+                rows.append(-M[i])
+                rhs.append(-hi[i])
+    M = np.array(eq_rows + rows).T
+    m = np.array(eq_rhs + rhs)
+    return quadprog.solve_qp(H, -g, M, m, len(eq_rows))[0]
+
+
+def assert_constraints(qp, f_world, contact):
+    f = f_world.reshape(12)
+    for leg in range(4):
+        fx, fy, fz = f_world[leg]
+        if contact[leg]:
+            assert FZ_MIN - CONSTRAINT_TOL <= fz <= FZ_MAX + CONSTRAINT_TOL  # Eq. 21
+            assert qp.fz_min - CONSTRAINT_TOL <= fz
+            assert abs(fx) <= MU * fz + CONSTRAINT_TOL  # Eq. 22
+            assert abs(fy) <= MU * fz + CONSTRAINT_TOL
+        else:
+            assert np.all(np.abs(f_world[leg]) <= 1e-9)  # Eq. 23
+    assert np.all(np.isfinite(f))
+
+
+def weighted_wrench_error(f_world, r, b):
+    e = wrench_matrix(r) @ f_world.reshape(12) - b
+    return float(e @ (S_DIAG * e))
+
+
+def energy_term(f_world):
+    f = f_world.reshape(12)
+    return float(f @ (np.tile(W_LEG, 4) * f))
+
+
+# --- Eq. 15, 16 -----------------------------------------------------------
+
+def test_wrap_angle_range():
+    x = np.array([np.pi, -np.pi, 3 * np.pi, 0.0, -0.1, 2 * np.pi - 0.1])
+    w = wrap_angle(x)
+    assert np.allclose(w, [-np.pi, -np.pi, -np.pi, 0.0, -0.1, -0.1])  # rotations.wrap_angle: [-pi, pi)
+    assert np.all(w >= -np.pi) and np.all(w < np.pi)
+
+
+def test_desired_accelerations_pd_and_yaw_wrap():
+    kp, kd = np.full(3, 50.0), np.full(3, 10.0)
+    a, wdot = desired_accelerations(
+        p_com_d=[1.0, 0.0, 0.3], p_com=[0.9, 0.0, 0.3], v_com_d=[0.2, 0, 0], v_com=[0.0, 0, 0],
+        rpy_d=[0.0, 0.0, np.pi - 0.05], rpy=[0.0, 0.0, -np.pi + 0.05],
+        omega_d=np.zeros(3), omega=[0.0, 0.0, 0.1], kp_lin=kp, kd_lin=kd, kp_ang=kp, kd_ang=kd)
+    assert np.allclose(a, [50 * 0.1 + 10 * 0.2, 0, 0])
+    # yaw error is -0.1 rad across the +-pi seam, not 2 pi - 0.1
+    assert np.allclose(wdot, [0, 0, 50 * -0.1 + 10 * -0.1])
+
+
+def test_desired_wrench_standing_and_rotated_inertia():
+    b = desired_wrench(MASS_KG, np.zeros(3), np.zeros(3), INERTIA_IN_BASE, np.eye(3))
+    assert np.allclose(b, [0, 0, MASS_KG * 9.81, 0, 0, 0])
+    yaw90 = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    b = desired_wrench(MASS_KG, np.zeros(3), [1.0, 0.0, 0.0], INERTIA_IN_BASE, yaw90)
+    # world x is the base's -y axis after a 90 deg yaw, so it sees I_yy
+    assert np.allclose(b[3:], [1.09, 0.0, 0.0])
+
+
+# --- Eq. 17-23 ------------------------------------------------------------
+
+def test_random_states_constraints_quadprog_and_wrench():
+    rng = np.random.default_rng(20230415)
+    qp_table2 = make_qp()
+    # With Table 2's delta = 10 the energy term trades wrench error for smaller
+    # forces (a standing robot gets about 5 % less than m g), so "A f = b" is
+    # only expected for a small delta; 1e-4 keeps H strictly convex. Its smallest
+    # eigenvalue is then 2 delta W_z = 4e-5, and ProxQP's error in f is about
+    # eps_abs / 4e-5, so this instance needs eps_abs = 1e-10 to meet 1e-5.
+    delta_small = 1e-4
+    qp_small = make_qp(delta=delta_small, eps_abs=1e-10)
+    n_reachable = 0
+    worst_wrench_err = 0.0
+    for k in range(600):
+        contact = CONTACTS[rng.integers(len(CONTACTS))]
+        r = R_NOMINAL + rng.normal(0.0, [0.03, 0.02, 0.02], size=(4, 3))
+        reachable = k % 5 != 4
+        if reachable:
+            f_star = random_feasible_force(rng, contact)
+            b = wrench_matrix(r) @ f_star.reshape(12)
+        else:
+            b = np.concatenate([rng.normal(0, 150.0, 3), rng.normal(0, 40.0, 3)])
+        for qp in (qp_table2, qp_small):
+            res = qp.solve(r, contact, b)
+            assert res.ok and not res.fallback, res.status
+            assert_constraints(qp, res.f_world, contact)
+            f_ref = solve_with_quadprog(*qp.qp_matrices(r, contact, b))
+            assert np.max(np.abs(res.f_world.reshape(12) - f_ref)) < QUADPROG_TOL
+        if reachable:
+            n_reachable += 1
+            # Optimality against the feasible f*: err_S + delta P(f) <= delta P(f*),
+            # so the S-weighted squared wrench error is at most delta P(f*)
+            # (a few N^2 * 1e-4); also ask for an absolute 0.01 N / N m.
+            err_s = weighted_wrench_error(res.f_world, r, b)
+            assert err_s <= delta_small * energy_term(f_star) + 1e-8
+            abs_err = np.max(np.abs(wrench_matrix(r) @ res.f_world.reshape(12) - b))
+            worst_wrench_err = max(worst_wrench_err, abs_err)
+            assert abs_err < 0.01
+    assert n_reachable >= 450
+    print(f"worst wrench error, delta={delta_small}: {worst_wrench_err:.2e}")
+
+
+def test_eco_lowers_energy_and_raises_wrench_error():
+    rng = np.random.default_rng(7)
+    reg = 1e-6
+    qp_eco = make_qp(eco=True)
+    qp_off = make_qp(eco=False, regularization=reg)
+    strictly_lower = 0
+    for k in range(100):
+        contact = CONTACTS[k % len(CONTACTS)]
+        r = R_NOMINAL + rng.normal(0.0, 0.02, size=(4, 3))
+        b = wrench_matrix(r) @ random_feasible_force(rng, contact).reshape(12)
+        on, off = qp_eco.solve(r, contact, b), qp_off.solve(r, contact, b)
+        assert on.ok and off.ok
+        assert_constraints(qp_off, off.f_world, contact)
+        p_on, p_off = energy_term(on.f_world), energy_term(off.f_world)
+        e_on, e_off = weighted_wrench_error(on.f_world, r, b), weighted_wrench_error(off.f_world, r, b)
+        # From both optimality conditions: delta (P_on - P_off) <= reg (|f_on|^2 - |f_off|^2)
+        # and E_on - E_off >= -reg (|f_on|^2 - |f_off|^2); slack = that reg term.
+        slack = reg * abs(np.sum(on.f_world ** 2) - np.sum(off.f_world ** 2)) + 1e-6
+        assert p_on <= p_off + slack / DELTA_TABLE2
+        assert e_on >= e_off - slack
+        strictly_lower += p_on < p_off - 1e-3
+    assert strictly_lower >= 95
+
+
+def test_warm_start_matches_cold_solves():
+    rng = np.random.default_rng(3)
+    warm = make_qp()
+    r = R_NOMINAL.copy()
+    b = np.array([0.0, 0.0, MASS_KG * 9.81, 0.0, 0.0, 0.0])
+    iters_warm, iters_cold = 0, 0
+    for k in range(300):
+        contact = CONTACTS[(k // 60) % 3]  # all four, then the two trot pairs
+        r = r + rng.normal(0.0, 1e-4, size=(4, 3))
+        b = b + rng.normal(0.0, 0.2, size=6)
+        res_warm = warm.solve(r, contact, b)
+        res_cold = make_qp().solve(r, contact, b)  # a fresh QP: no previous result
+        assert res_warm.ok and res_cold.ok
+        assert np.max(np.abs(res_warm.f_world - res_cold.f_world)) < 1e-6
+        iters_warm += res_warm.iterations
+        iters_cold += res_cold.iterations
+    assert iters_warm <= iters_cold
+
+
+def test_result_metrics_populated():
+    res = make_qp().solve(R_NOMINAL, CONTACTS[0], [0, 0, MASS_KG * 9.81, 0, 0, 0])
+    assert res.ok and not res.fallback
+    assert res.status == "PROXQP_SOLVED"
+    assert res.iterations >= 1
+    assert res.solve_time_us > 0.0
+    assert res.f_world.shape == (4, 3)
+
+
+def test_standing_delta_table2_undershoots_weight():
+    # Documents the ECO trade-off: per leg fz = m g 8 S_z / (4 (8 S_z + 2 delta W_z)) for
+    # four symmetric legs (r symmetric so the moment rows vanish): 80/84 of m g / 4.
+    res = make_qp().solve(R_NOMINAL, CONTACTS[0], [0, 0, MASS_KG * 9.81, 0, 0, 0])
+    assert np.allclose(res.f_world[:, 2], MASS_KG * 9.81 / 4 * 80 / 84, atol=1e-6)
+    assert np.allclose(res.f_world[:, :2], 0.0, atol=1e-6)
+
+
+# --- failures and degenerate inputs ----------------------------------------
+
+def assert_fallback(res, qp, contact, weight_n):
+    assert not res.ok and res.fallback
+    assert np.all(np.isfinite(res.f_world))
+    n = sum(contact)
+    expected = np.clip(max(weight_n, 0.0) / n, qp.fz_min, qp.fz_max) if n else 0.0
+    for leg in range(4):
+        if contact[leg]:
+            assert np.allclose(res.f_world[leg], [0.0, 0.0, expected])
+        else:
+            assert np.all(res.f_world[leg] == 0.0)
+
+
+def test_nan_in_stance_foot_position_falls_back():
+    qp = make_qp()
+    r = R_NOMINAL.copy()
+    r[0, 1] = np.nan
+    b = np.array([0, 0, 100.0, 0, 0, 0])
+    res = qp.solve(r, CONTACTS[0], b)
+    assert_fallback(res, qp, CONTACTS[0], 100.0)
+    assert res.status == "NON_FINITE_INPUT"
+
+
+def test_nan_in_swing_foot_position_is_ignored():
+    qp = make_qp()
+    r = R_NOMINAL.copy()
+    r[1] = np.nan  # RF swings in this trot pair
+    res = qp.solve(r, CONTACTS[1], [0, 0, 100.0, 0, 0, 0])
+    assert res.ok and not res.fallback
+    assert_constraints(qp, res.f_world, CONTACTS[1])
+
+
+def test_nan_in_wrench_falls_back_to_last_weight():
+    qp = make_qp()
+    qp.solve(R_NOMINAL, CONTACTS[0], [0, 0, 100.0, 0, 0, 0])
+    res = qp.solve(R_NOMINAL, CONTACTS[0], [0, 0, np.nan, 0, 0, 0])
+    assert_fallback(res, qp, CONTACTS[0], 100.0)
+    res = make_qp().solve(R_NOMINAL, CONTACTS[1], [np.inf, 0, 80.0, 0, 0, 0])
+    assert_fallback(res, qp, CONTACTS[1], 80.0)
+
+
+def test_no_stance_leg_gives_zero_forces():
+    res = make_qp().solve(R_NOMINAL, (False,) * 4, [0, 0, 100.0, 0, 0, 0])
+    assert_fallback(res, make_qp(), (False,) * 4, 100.0)
+    assert np.all(res.f_world == 0.0)
+    assert res.status == "NO_STANCE_LEG"
+
+
+def test_wrench_pulling_down_with_positive_fz_min():
+    # Feasible QP: the best it can do is push as little as allowed.
+    qp = make_qp(fz_min=5.0)
+    res = qp.solve(R_NOMINAL, CONTACTS[0], [0, 0, -50.0, 0, 0, 0])
+    assert res.ok and not res.fallback
+    assert_constraints(qp, res.f_world, CONTACTS[0])
+    assert np.allclose(res.f_world[:, 2], 5.0, atol=1e-6)
+    f_ref = solve_with_quadprog(*qp.qp_matrices(R_NOMINAL, CONTACTS[0], [0, 0, -50.0, 0, 0, 0]))
+    assert np.max(np.abs(res.f_world.reshape(12) - f_ref)) < QUADPROG_TOL
+
+
+def test_solver_failure_falls_back_and_resets_warm_start():
+    qp = make_qp(max_iter=1)
+    b = np.array([30.0, -20.0, 150.0, 5.0, 3.0, 2.0])
+    res = qp.solve(R_NOMINAL, CONTACTS[0], b)
+    assert res.status == "PROXQP_MAX_ITER_REACHED"
+    assert_fallback(res, qp, CONTACTS[0], 150.0)
+    assert res.iterations >= 1
+    # same instance, enough iterations again: the next solve is a cold start
+    qp.solver_settings.max_iter = 1000
+    res = qp.solve(R_NOMINAL, CONTACTS[0], b)
+    assert res.ok and not res.fallback
+    ref = make_qp().solve(R_NOMINAL, CONTACTS[0], b)
+    assert np.max(np.abs(res.f_world - ref.f_world)) < 1e-6
+
+
+def test_bad_bounds_rejected():
+    with pytest.raises(ValueError):
+        make_qp(fz_min=-1.0)
+
