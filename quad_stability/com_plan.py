@@ -1,0 +1,215 @@
+"""Dynamic CoM planning (paper Sec. 3.3): the support triangle of the
+synchronous scheme, the CoM target of Eq. 3-7, the minimum-jerk quintic CoM
+trajectory and the signed distance used as the stability margin (Sec. 4.4).
+
+Points are ground projections in the world frame (x, y), in metres.
+Leg order LF, RF, RH, LH (0..3); LF and RF are the front legs.
+"""
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+from quad_stability.legs import N_LEGS, SIGN_X
+
+_FRONT_LEGS = tuple(i for i in range(N_LEGS) if SIGN_X[i] > 0)  # LF, RF
+
+
+def support_triangle(gait_state, p_feet_in_world, p_footholds_in_world):
+    """Support triangle of the synchronous scheme (Sec. 3.3.1, Fig. 5b-c).
+
+    Returns (vertices (3, 2), legs (3,) ints, ascending). A stance leg's vertex is
+    its current foot position, a swing leg's vertex its planned foothold.
+
+    - One leg swinging (walk): the legs other than the next swing leg; the
+      swinging leg's vertex is its planned foothold.
+    - Two legs swinging (trot): the two stance feet and the planned foothold of
+      the forward swing leg, the one that is a front leg (LF or RF). If both or
+      neither swinging leg is a front leg, the lower index is taken.
+    - No leg swinging (stand, or a four-support window between phases): the
+      three legs other than next_swing_leg. For stand (next_swing_leg = -1),
+      the three feet spanning the largest triangle.
+    - Three or four legs swinging (a flight phase, not used by the gaits here):
+      the stance legs, then the front swing legs, then the rest, first three.
+    """
+    p_feet = np.asarray(p_feet_in_world, dtype=float)
+    p_holds = np.asarray(p_footholds_in_world, dtype=float)
+    contact = np.asarray(gait_state.contact, dtype=bool)
+    nxt = gait_state.next_swing_leg
+    swinging = [i for i in range(N_LEGS) if not contact[i]]
+    stance = [i for i in range(N_LEGS) if contact[i]]
+
+    if len(swinging) == 0 and nxt < 0:
+        legs = max(_triples(), key=lambda tri: abs(_area2(p_feet[list(tri), :2])))
+    elif len(swinging) <= 1:
+        legs = [i for i in range(N_LEGS) if i != nxt]
+    elif len(swinging) == 2:
+        front = [i for i in swinging if i in _FRONT_LEGS]
+        forward = front[0] if len(front) == 1 else swinging[0]
+        legs = stance + [forward]
+    else:
+        ordered = stance + [i for i in swinging if i in _FRONT_LEGS] + [i for i in swinging if i not in _FRONT_LEGS]
+        legs = ordered[:3]
+    legs = np.array(sorted(legs), dtype=int)
+    vertices = np.array([p_feet[i, :2] if contact[i] else p_holds[i, :2] for i in legs])
+    return vertices, legs
+
+
+def _triples():
+    return [tuple(i for i in range(N_LEGS) if i != skip) for skip in range(N_LEGS)]
+
+
+def _area2(vertices):
+    """Twice the signed area of a polygon (positive counter-clockwise)."""
+    x, y = vertices[:, 0], vertices[:, 1]
+    return float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+
+
+def longest_edge_midpoint(vertices):
+    """Eq. 3: midpoint P0 of the longest edge P_i P_j of a triangle.
+
+    Returns (P0 (2,), i, j, k_opposite) with vertex indices into `vertices`;
+    the first longest edge in the order (0,1), (1,2), (2,0) wins ties.
+    """
+    v = np.asarray(vertices, dtype=float)[:, :2]
+    edges = [(0, 1, 2), (1, 2, 0), (2, 0, 1)]
+    i, j, k = max(edges, key=lambda e: np.linalg.norm(v[e[1]] - v[e[0]]))
+    p0 = 0.5 * (v[i] + v[j])  # Eq. 3
+    return p0, i, j, k
+
+
+@dataclass
+class ComTarget:
+    """CoM ground-projection target P_xy,d(t_m) and how it was found."""
+
+    p_xy: np.ndarray       # (2,) target, world
+    p0: np.ndarray         # (2,) midpoint of the longest edge (Eq. 3)
+    direction: np.ndarray  # (2,) unit vector from P0 to the target (zeros if degenerate)
+    pulled_in: bool        # True if Eq. 5 / inside-the-triangle forced the P0 -> P3 direction
+
+
+def com_target(vertices, v_cmd_xy, margin_d, min_inside_m=None, v_eps=1e-6):
+    """CoM target of Eq. 4-7 for a support triangle.
+
+    Target = P0 + d (cos theta, sin theta), theta the direction of travel:
+    cos theta = v_x / |v| (Eq. 7), sin theta with the sign of v_y, i.e. the unit
+    vector v / |v|; then |target - P0| = d (Eq. 4, 6).
+
+    The target is pulled in if it breaks Eq. 5 (|P3 - target| <= |P3 - P0|, P3
+    the vertex opposite the longest edge), or is not inside the triangle by at
+    least min_inside_m (default d / 4; a target on or next to an edge, as when
+    the travel direction runs along the longest edge, is no use as a margin),
+    or if |v| < v_eps (no travel direction). Pulled in: direction = unit vector
+    P0 -> P3, distance min(d, |P3 - P0| / 2), pulled_in = True. A degenerate
+    triangle (P3 at P0) gives target = P0 and direction zero.
+    """
+    if min_inside_m is None:
+        min_inside_m = margin_d / 4.0
+    v = np.asarray(vertices, dtype=float)[:, :2]
+    p0, _, _, k = longest_edge_midpoint(v)
+    p3 = v[k]
+    v_cmd = np.asarray(v_cmd_xy, dtype=float)[:2]
+    speed = float(np.linalg.norm(v_cmd))
+    if speed >= v_eps:
+        direction = v_cmd / speed  # Eq. 6-7
+        target = p0 + margin_d * direction  # Eq. 4
+        eq5_ok = np.linalg.norm(p3 - target) <= np.linalg.norm(p3 - p0)  # Eq. 5
+        if eq5_ok and signed_distance_to_polygon(target, v) >= min_inside_m:
+            return ComTarget(target, p0, direction, False)
+    to_p3 = p3 - p0
+    dist_p3 = float(np.linalg.norm(to_p3))
+    if dist_p3 < 1e-12:
+        return ComTarget(p0.copy(), p0, np.zeros(2), True)
+    direction = to_p3 / dist_p3
+    target = p0 + min(margin_d, dist_p3 / 2.0) * direction
+    return ComTarget(target, p0, direction, True)
+
+
+class QuinticTrajectory:
+    """Minimum-jerk quintic from p_start to p_end (Sec. 3.3.2):
+
+        p(s) = p_start + (p_end - p_start)(10 s^3 - 15 s^4 + 6 s^5), s = (t - t_start)/duration,
+
+    with zero velocity and acceleration at both ends. Works for positions of any
+    shape. Outside [t_start, t_start + duration] the trajectory is held at its end.
+    """
+
+    def __init__(self, p_start, p_end, t_start, duration_s):
+        if not duration_s > 0.0:
+            raise ValueError(f"duration_s must be > 0 s, got {duration_s}")
+        self.p_start = np.asarray(p_start, dtype=float).copy()
+        self.p_end = np.asarray(p_end, dtype=float).copy()
+        self.t_start = float(t_start)
+        self.duration_s = float(duration_s)
+
+    @property
+    def t_end(self) -> float:
+        return self.t_start + self.duration_s
+
+    def evaluate(self, t):
+        """(p, v, a) at time t, each of p_start's shape."""
+        T = self.duration_s
+        s = min(max((t - self.t_start) / T, 0.0), 1.0)
+        delta = self.p_end - self.p_start
+        b = 10 * s**3 - 15 * s**4 + 6 * s**5
+        db = 30 * s**2 - 60 * s**3 + 30 * s**4
+        ddb = 60 * s - 180 * s**2 + 120 * s**3
+        return self.p_start + delta * b, delta * db / T, delta * ddb / T**2
+
+
+def _convex_hull(points):
+    """Counter-clockwise convex hull (Andrew's monotone chain), collinear points dropped."""
+    pts = sorted(set(map(tuple, points)))
+    if len(pts) <= 2:
+        return np.array(pts, dtype=float).reshape(-1, 2)
+
+    def cross(o, a, b):
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    lower, upper = [], []
+    for p in pts:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
+            lower.pop()
+        lower.append(p)
+    for p in reversed(pts):
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
+            upper.pop()
+        upper.append(p)
+    return np.array(lower[:-1] + upper[:-1], dtype=float)
+
+
+def _distance_to_segment(p, a, b):
+    ab = b - a
+    denom = float(np.dot(ab, ab))
+    s = 0.0 if denom == 0.0 else min(max(float(np.dot(p - a, ab)) / denom, 0.0), 1.0)
+    return float(np.linalg.norm(p - (a + s * ab)))
+
+
+def signed_distance_to_polygon(point, vertices):
+    """Stability margin of a ground point against a convex support polygon (Sec. 4.4).
+
+    Positive inside: the distance to the nearest edge. Negative outside: minus
+    the distance to the polygon. Vertices may come in any order (the convex
+    hull is taken). With two distinct vertices (a line segment, e.g. the two
+    stance feet of a trot) the result is minus the distance to the segment
+    (zero on it); with fewer than two vertices it is float('-inf') (no support).
+    """
+    p = np.asarray(point, dtype=float)[:2]
+    v = np.asarray(vertices, dtype=float)
+    if v.size == 0:
+        return float("-inf")
+    hull = _convex_hull(v.reshape(-1, v.shape[-1])[:, :2])
+    n = len(hull)
+    if n < 2:
+        return float("-inf")
+    if n == 2:
+        return -_distance_to_segment(p, hull[0], hull[1])
+    inside = True
+    nearest = math.inf
+    for a, b in zip(hull, np.roll(hull, -1, axis=0)):
+        edge = b - a
+        # Counter-clockwise hull: the interior is to the left of each edge.
+        if edge[0] * (p[1] - a[1]) - edge[1] * (p[0] - a[0]) < 0.0:
+            inside = False
+        nearest = min(nearest, _distance_to_segment(p, a, b))
+    return nearest if inside else -nearest

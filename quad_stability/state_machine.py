@@ -1,0 +1,261 @@
+"""The motion state machine of Sec. 3.3.3 (Fig. 6): gait schedule, footholds,
+swing trajectories, support triangle and CoM trajectory, in one planner.
+
+Each control tick, `LocomotionPlanner.update(t, ...)` returns a `Plan`:
+
+- Per leg it keeps the stance/swing state S_i. On lift-off (stance -> swing)
+  it computes the foothold (Eq. 2, `raibert_foothold`) and a `CubicSwing`
+  from the current foot position; on touch-down the foot's reference stays
+  at the foothold.
+- When the support set changes (any lift-off or touch-down, and on the first
+  call) it recomputes the support triangle and the CoM target (Eq. 3-7) and
+  plans a `QuinticTrajectory` from the current CoM reference to the target:
+  * 'synchronous' (Fig. 4b, 5): over the time until the next support change
+    (the swing duration in a walk with duty 0.75), so the CoM moves while
+    the leg swings;
+  * 'asynchronous' (Fig. 4a): only over the four-support windows, towards the
+    triangle of the next three stance legs; the CoM stands still while a leg
+    swings (its triangle is then the three stance feet);
+  * 'none' (the baseline without CoM planning): the CoM reference integrates
+    the commanded velocity; the triangle and target are still computed for
+    the metrics.
+- The desired yaw integrates the commanded yaw rate; commanded velocities are
+  rotated into the world with the desired yaw.
+
+Footholds are anchored to the commanded path: the hip positions used in
+Eq. 2 are those of a nominal body that integrates the command (x-y and yaw)
+from the first call, not of the CoM reference. The CoM reference is placed
+relative to the feet (target = P0 + d ...), so if the feet were in turn
+placed relative to the CoM reference, the target's offset would be added
+again at every step and the reference would run ahead of the command
+(measured with feet at the CoM reference's hips: 0.241 m/s for a synchronous
+walk commanded at 0.2 m/s, T = 1 s). Anchored this way the feet, hence the
+targets, advance with the command, and the CoM reference's mean velocity is
+the commanded one. p_com_in_world and yaw are read on the first call (and
+after reset()) to start the reference; v_com_in_world feeds Eq. 2's
+tracking-error term; p_feet_in_world gives the swing start points and the
+stance vertices of the support triangle. Each quintic starts at the previous
+reference, so the reference is continuous. With a zero command the robot
+steps in place.
+
+Foot positions are foot-sphere centres (legs.FOOT_RADIUS): footholds are at
+ground_z + FOOT_RADIUS. Frames: world x-y-z (z up), base frame for the
+command. Units m, s, rad.
+"""
+from dataclasses import dataclass, field
+import math
+
+import numpy as np
+
+from quad_stability.com_plan import ComTarget, QuinticTrajectory, com_target, support_triangle
+from quad_stability.gait import GaitPattern, GaitSchedule, GaitState, has_four_leg_support
+from quad_stability.legs import FOOT_RADIUS, LEG_NAMES, N_LEGS, LegGeometry
+from quad_stability.swing import CubicSwing, raibert_foothold
+
+SCHEMES = ("synchronous", "asynchronous", "none")
+_MIN_DURATION_S = 1e-6  # shorter CoM segments are not planned (the reference holds)
+_MIN_SWING_S = 1e-3     # a swing detected this close to its touch-down still gets a spline
+
+
+@dataclass
+class Plan:
+    """References for one control tick, in the world frame."""
+
+    t: float
+    contact: np.ndarray      # (4,) bool, True = stance (S_i = 1)
+    p_com_d: np.ndarray      # (3,) z = ground_z + body_height
+    v_com_d: np.ndarray      # (3,) z velocity 0
+    a_com_d: np.ndarray      # (3,)
+    yaw_d: float             # rad
+    yaw_rate_d: float        # rad/s
+    p_feet_d: np.ndarray     # (4, 3) swing legs from the spline; stance legs at touch-down
+    v_feet_d: np.ndarray     # (4, 3)
+    a_feet_d: np.ndarray     # (4, 3)
+    triangle: np.ndarray     # (3, 2) support triangle vertices (x, y)
+    triangle_legs: np.ndarray  # (3,) leg index of each vertex
+    com_target: ComTarget
+    footholds: np.ndarray    # (4, 3) last planned foothold of each leg
+    gait: GaitState
+    events: list = field(default_factory=list)
+
+
+def _rot2(yaw):
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s], [s, c]])
+
+
+class LocomotionPlanner:
+    """Motion state machine (Sec. 3.3.3); see the module docstring.
+
+    hip_offsets_in_base: (4, 2) or (4, 3), the x-y position of each leg's
+    hip/shoulder in the base frame, the p_i,r of Eq. 2 (default: the feet of
+    legs.LegGeometry's nominal stance, under the HFE axes).
+    """
+
+    def __init__(self, pattern: GaitPattern, scheme: str = "synchronous", margin_d: float = 0.05,
+                 raibert_k: float = 0.1, step_height: float = 0.06, body_height: float = 0.315,
+                 hip_offsets_in_base=None, ground_z: float = 0.0, t0: float = 0.0):
+        if scheme not in SCHEMES:
+            raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
+        if scheme == "asynchronous" and not has_four_leg_support(pattern):
+            raise ValueError(
+                f"the asynchronous scheme needs a four-leg support window, but the {pattern.name} pattern "
+                f"with duty {pattern.duty} has none (walk needs duty > 0.75, trot duty > 0.5)")
+        if hip_offsets_in_base is None:
+            geometry = LegGeometry()
+            hip_offsets_in_base = [geometry.nominal_foot_in_base(i, 0.0) for i in range(N_LEGS)]
+        hips = np.asarray(hip_offsets_in_base, dtype=float)
+        if hips.shape not in ((N_LEGS, 2), (N_LEGS, 3)):
+            raise ValueError(f"hip_offsets_in_base must be (4, 2) or (4, 3), got {hips.shape}")
+        self.pattern = pattern
+        self.scheme = scheme
+        self.margin_d = float(margin_d)
+        self.raibert_k = float(raibert_k)
+        self.step_height = float(step_height)
+        self.body_height = float(body_height)
+        self.ground_z = float(ground_z)
+        self.hip_xy_in_base = hips[:, :2].copy()
+        self.schedule = GaitSchedule(pattern, t0)
+        self.reset()
+
+    def reset(self):
+        """Forget the state: the next update() starts again from the measured state."""
+        self._t_prev = None
+
+    def _start(self, t, p_com_in_world, yaw, p_feet_in_world):
+        p_com = np.asarray(p_com_in_world, dtype=float)
+        self._t_prev = float(t)
+        self._yaw_d = float(yaw)
+        self._p_nominal_xy = p_com[:2].copy()  # the commanded path (integrated command)
+        self._com_traj = QuinticTrajectory(p_com[:2], p_com[:2], t, 1.0)  # hold
+        self._contact = np.ones(N_LEGS, dtype=bool)  # legs swinging at start lift off now
+        self._p_stance = np.array(p_feet_in_world, dtype=float)  # stance foot references
+        self._footholds = self._p_stance.copy()
+        self._swings = [None] * N_LEGS
+        self._triangle = None
+        self._triangle_legs = None
+        self._target = None
+
+    def _hip_xy_in_world(self, leg):
+        """Hip of the nominal body (the commanded path) in the world, and its offset from it."""
+        r_xy = _rot2(self._yaw_d) @ self.hip_xy_in_base[leg]
+        return self._p_nominal_xy + r_xy, r_xy
+
+    def update(self, t, p_com_in_world, v_com_in_world, yaw, p_feet_in_world, v_cmd, gait: GaitState = None) -> Plan:
+        """One control tick at time t (s). v_cmd = (vx, vy, wz) in the base frame.
+
+        `gait`: the schedule at t as the gait scheduler sent it; None uses this
+        planner's own schedule of `pattern`.
+        """
+        events = []
+        p_feet = np.asarray(p_feet_in_world, dtype=float)
+        vx, vy, wz = (float(c) for c in v_cmd)
+        first = self._t_prev is None
+        if first:
+            self._start(t, p_com_in_world, yaw, p_feet)
+            events.append("start")
+        else:
+            dt = float(t) - self._t_prev
+            if dt < 0.0:
+                raise ValueError(f"time went backwards: t = {t} < previous t = {self._t_prev}")
+            # Integrate the commanded twist (midpoint yaw, exact for a constant turn rate's heading).
+            self._p_nominal_xy = self._p_nominal_xy + _rot2(self._yaw_d + wz * dt / 2) @ np.array([vx, vy]) * dt
+            self._yaw_d += wz * dt
+            self._t_prev = float(t)
+        v_cmd_xy_world = _rot2(self._yaw_d) @ np.array([vx, vy])
+        if gait is None:
+            gait = self.schedule.state(t)
+
+        support_changed = first
+        for leg in range(N_LEGS):
+            was_stance, is_stance = self._contact[leg], gait.contact[leg]
+            if was_stance and not is_stance:
+                self._lift_off(leg, t, gait, p_feet[leg], v_com_in_world, v_cmd_xy_world, wz)
+                events.append(f"{LEG_NAMES[leg]} lift-off")
+                support_changed = True
+            elif is_stance and not was_stance:
+                self._p_stance[leg] = self._footholds[leg]
+                self._swings[leg] = None
+                events.append(f"{LEG_NAMES[leg]} touch-down")
+                support_changed = True
+        self._contact = gait.contact.copy()
+
+        if support_changed:
+            self._replan_com(t, gait, p_feet, v_cmd_xy_world, events)
+
+        return self._plan(t, gait, v_cmd_xy_world, wz, events)
+
+    def _lift_off(self, leg, t, gait, p_foot, v_com_in_world, v_cmd_xy_world, wz):
+        """Stance -> swing: foothold by Eq. 2 and the cubic swing from the current foot."""
+        p_hip_xy, r_hip_xy = self._hip_xy_in_world(leg)
+        foothold = raibert_foothold(
+            np.append(p_hip_xy, 0.0), v_com_in_world, np.append(v_cmd_xy_world, 0.0), wz,
+            np.append(r_hip_xy, 0.0), gait.stance_duration_s, gait.time_left_s[leg],
+            k=self.raibert_k, ground_z=self.ground_z + FOOT_RADIUS)  # foot centres ride FOOT_RADIUS up
+        self._footholds[leg] = foothold
+        duration = max(float(gait.time_left_s[leg]), _MIN_SWING_S)
+        self._swings[leg] = CubicSwing(p_foot, foothold, t, duration, self.step_height)
+
+    def _replan_com(self, t, gait, p_feet, v_cmd_xy_world, events):
+        """Support set changed: new triangle and target, and a new CoM quintic (per scheme)."""
+        p_ref_xy = self._com_traj.evaluate(t)[0]
+        async_swing = self.scheme == "asynchronous" and not gait.contact.all()
+        if async_swing and gait.contact.sum() == 3:
+            # Asynchronous, a leg swinging: the three stance feet support; the CoM holds.
+            legs = np.flatnonzero(gait.contact)
+            triangle = p_feet[legs, :2].copy()
+        else:
+            triangle, legs = support_triangle(gait, p_feet, self._footholds)
+        self._triangle, self._triangle_legs = triangle, legs
+        events.append("triangle recomputed")
+
+        if async_swing:
+            self._com_traj = QuinticTrajectory(p_ref_xy, p_ref_xy, t, 1.0)  # hold (Fig. 4c)
+            if self._target is None:
+                self._target = com_target(triangle, v_cmd_xy_world, self.margin_d)
+            return
+        self._target = com_target(triangle, v_cmd_xy_world, self.margin_d)
+        if self._target.pulled_in:
+            events.append("target pulled in")
+        if self.scheme == "none":
+            return
+        # Time until the next support change (synchronous: the swing; asynchronous:
+        # the four-support window, which ends at the next lift-off).
+        duration = float(np.min(gait.time_left_s))
+        if math.isfinite(duration) and duration > _MIN_DURATION_S:
+            self._com_traj = QuinticTrajectory(p_ref_xy, self._target.p_xy, t, duration)
+            events.append("CoM trajectory planned")
+        else:
+            self._com_traj = QuinticTrajectory(p_ref_xy, p_ref_xy, t, 1.0)  # stand: hold
+
+    def _plan(self, t, gait, v_cmd_xy_world, wz, events) -> Plan:
+        if self.scheme == "none":
+            p_xy = self._p_nominal_xy.copy()
+            v_xy = v_cmd_xy_world
+            a_xy = wz * np.array([-v_cmd_xy_world[1], v_cmd_xy_world[0]])  # the command rotates with yaw
+        else:
+            p_xy, v_xy, a_xy = self._com_traj.evaluate(t)
+        p_feet_d = self._p_stance.copy()
+        v_feet_d = np.zeros((N_LEGS, 3))
+        a_feet_d = np.zeros((N_LEGS, 3))
+        for leg, swing in enumerate(self._swings):
+            if swing is not None:
+                p_feet_d[leg], v_feet_d[leg], a_feet_d[leg] = swing.evaluate(t)
+        return Plan(
+            t=float(t),
+            contact=gait.contact.copy(),
+            p_com_d=np.array([p_xy[0], p_xy[1], self.ground_z + self.body_height]),
+            v_com_d=np.array([v_xy[0], v_xy[1], 0.0]),
+            a_com_d=np.array([a_xy[0], a_xy[1], 0.0]),
+            yaw_d=self._yaw_d,
+            yaw_rate_d=wz,
+            p_feet_d=p_feet_d,
+            v_feet_d=v_feet_d,
+            a_feet_d=a_feet_d,
+            triangle=self._triangle.copy(),
+            triangle_legs=np.asarray(self._triangle_legs).copy(),
+            com_target=self._target,
+            footholds=self._footholds.copy(),
+            gait=gait,
+            events=events,
+        )
