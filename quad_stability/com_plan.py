@@ -88,59 +88,134 @@ class ComTarget:
     pulled_in: bool        # True if Eq. 5 / inside-the-triangle forced the P0 -> P3 direction
 
 
-def com_target(vertices, v_cmd_xy, margin_d, min_inside_m=None, v_eps=1e-6):
+def support_edge(legs):
+    """Indices (into the triangle's vertices) of its diagonal edge, or None.
+
+    Each triangle of the walk and the trot has exactly one diagonal (LF-RH or
+    RF-LH): the edge it shares with the next support triangle, and at the
+    nominal stance its longest edge, which Eq. 3 takes as P1 P2. Once a planned
+    foothold lies a step ahead, a side edge can become the longest; taking the
+    side edge then would swing the CoM target ~7 cm sideways every step
+    (measured), so the planner keeps the diagonal as P1 P2.
+    """
+    legs = list(legs)
+    for a, b in ((0, 2), (1, 3)):
+        if a in legs and b in legs:
+            return legs.index(a), legs.index(b)
+    return None
+
+
+def com_target(vertices, v_cmd_xy, margin_d, edge=None, min_inside_m=None, v_eps=1e-6, still_at_p0=False):
     """CoM target of Eq. 4-7 for a support triangle.
 
-    Target = P0 + d (cos theta, sin theta), theta the direction of travel:
-    cos theta = v_x / |v| (Eq. 7), sin theta with the sign of v_y, i.e. the unit
-    vector v / |v|; then |target - P0| = d (Eq. 4, 6).
+    P0 is the midpoint of the edge `edge` (a pair of vertex indices), or of the
+    longest edge (Eq. 3) when None. Target = P0 + d (cos theta, sin theta), theta
+    the direction of travel: cos theta = v_x / |v| (Eq. 7), sin theta with the
+    sign of v_y, i.e. the unit vector v / |v|; then |target - P0| = d (Eq. 4, 6).
+    Without a travel direction (|v| < v_eps) the raw target is P0 itself.
 
     The target is pulled in if it breaks Eq. 5 (|P3 - target| <= |P3 - P0|, P3
-    the vertex opposite the longest edge), or is not inside the triangle by at
-    least min_inside_m (default d / 4; a target on or next to an edge, as when
-    the travel direction runs along the longest edge, is no use as a margin),
-    or if |v| < v_eps (no travel direction). Pulled in: direction = unit vector
-    P0 -> P3, distance min(d, |P3 - P0| / 2), pulled_in = True. A degenerate
-    triangle (P3 at P0) gives target = P0 and direction zero.
+    the vertex opposite the edge) or is not inside the triangle by at least
+    min_inside_m (default d / 2): it becomes the nearest point to the raw target
+    that is inside by min_inside_m (the incentre if the triangle is too thin),
+    so the CoM keeps as much of the travel direction as the support allows, and
+    pulled_in = True. With still_at_p0 (the trot's two-foot support) a robot
+    without a travel direction keeps the CoM at P0, over its support line.
     """
     if min_inside_m is None:
-        min_inside_m = margin_d / 4.0
+        min_inside_m = margin_d / 2.0
     v = np.asarray(vertices, dtype=float)[:, :2]
-    p0, _, _, k = longest_edge_midpoint(v)
+    if edge is None:
+        p0, i, j, k = longest_edge_midpoint(v)
+    else:
+        i, j = edge
+        k = 3 - i - j
+        p0 = 0.5 * (v[i] + v[j])  # Eq. 3
     p3 = v[k]
     v_cmd = np.asarray(v_cmd_xy, dtype=float)[:2]
     speed = float(np.linalg.norm(v_cmd))
     if speed >= v_eps:
         direction = v_cmd / speed  # Eq. 6-7
         target = p0 + margin_d * direction  # Eq. 4
-        eq5_ok = np.linalg.norm(p3 - target) <= np.linalg.norm(p3 - p0)  # Eq. 5
-        if eq5_ok and signed_distance_to_polygon(target, v) >= min_inside_m:
+    else:
+        direction, target = np.zeros(2), p0.copy()
+        if still_at_p0:
             return ComTarget(target, p0, direction, False)
-    to_p3 = p3 - p0
-    dist_p3 = float(np.linalg.norm(to_p3))
-    if dist_p3 < 1e-12:
-        return ComTarget(p0.copy(), p0, np.zeros(2), True)
-    direction = to_p3 / dist_p3
-    target = p0 + min(margin_d, dist_p3 / 2.0) * direction
-    return ComTarget(target, p0, direction, True)
+    eq5_ok = np.linalg.norm(p3 - target) <= np.linalg.norm(p3 - p0) + 1e-12  # Eq. 5
+    if eq5_ok and signed_distance_to_polygon(target, v) >= min_inside_m:
+        return ComTarget(target, p0, direction, False)
+    pulled = _nearest_point_inside(target, v, min_inside_m)
+    offset = pulled - p0
+    norm = float(np.linalg.norm(offset))
+    return ComTarget(pulled, p0, offset / norm if norm > 1e-12 else np.zeros(2), True)
+
+
+def nearest_target(vertices, p_nominal_xy, margin_d) -> ComTarget:
+    """The CoM target nearest to where the commanded path puts the CoM, `p_nominal_xy`,
+    among the points at least margin_d inside the triangle (the incentre if it is
+    thinner than that). A planner option beside Eq. 4-7: it keeps the margin d and
+    the synchronous timing, without Eq. 4-7's jumps of a stride when the diagonal
+    changes. `p0` is the nominal point; pulled_in tells whether it had to move.
+    """
+    v = np.asarray(vertices, dtype=float)[:, :2]
+    nominal = np.asarray(p_nominal_xy, dtype=float)[:2]
+    target = _nearest_point_inside(nominal, v, margin_d)
+    offset = target - nominal
+    norm = float(np.linalg.norm(offset))
+    return ComTarget(target, nominal, offset / norm if norm > 1e-12 else np.zeros(2), norm > 1e-12)
+
+
+def _nearest_point_inside(point, vertices, inset_m):
+    """The point nearest to `point` that lies at least inset_m inside the triangle."""
+    v = np.asarray(vertices, dtype=float)
+    a, b, c = (np.linalg.norm(v[1] - v[2]), np.linalg.norm(v[2] - v[0]), np.linalg.norm(v[0] - v[1]))
+    perimeter = a + b + c
+    area = abs(_area2(v)) / 2.0
+    if perimeter < 1e-12:
+        return v[0].copy()
+    incentre = (a * v[0] + b * v[1] + c * v[2]) / perimeter
+    inradius = 2.0 * area / perimeter
+    if inradius <= inset_m:
+        return incentre
+    inner = incentre + (v - incentre) * (1.0 - inset_m / inradius)  # the inset triangle
+    if signed_distance_to_polygon(point, inner) >= 0.0:
+        return np.asarray(point, dtype=float).copy()
+    candidates = [_closest_on_segment(point, inner[m], inner[(m + 1) % 3]) for m in range(3)]
+    return min(candidates, key=lambda q: float(np.linalg.norm(q - point)))
+
+
+def _closest_on_segment(p, a, b):
+    ab = b - a
+    denom = float(np.dot(ab, ab))
+    s = 0.0 if denom == 0.0 else min(max(float(np.dot(p - a, ab)) / denom, 0.0), 1.0)
+    return a + s * ab
 
 
 class QuinticTrajectory:
-    """Minimum-jerk quintic from p_start to p_end (Sec. 3.3.2):
-
-        p(s) = p_start + (p_end - p_start)(10 s^3 - 15 s^4 + 6 s^5), s = (t - t_start)/duration,
-
-    with zero velocity and acceleration at both ends. Works for positions of any
-    shape. Outside [t_start, t_start + duration] the trajectory is held at its end.
+    """Quintic from (p_start, v_start) to (p_end, v_end) with zero acceleration at both
+    ends (Sec. 3.3.2). With zero end velocities (the paper's choice) it is the
+    minimum-jerk curve p_start + (p_end - p_start)(10 s^3 - 15 s^4 + 6 s^5),
+    s = (t - t_start)/duration. Works for positions of any shape. Outside
+    [t_start, t_start + duration] it holds its end point (and the end velocity
+    is not extrapolated).
     """
 
-    def __init__(self, p_start, p_end, t_start, duration_s):
+    def __init__(self, p_start, p_end, t_start, duration_s, v_start=0.0, v_end=0.0):
         if not duration_s > 0.0:
             raise ValueError(f"duration_s must be > 0 s, got {duration_s}")
         self.p_start = np.asarray(p_start, dtype=float).copy()
         self.p_end = np.asarray(p_end, dtype=float).copy()
         self.t_start = float(t_start)
         self.duration_s = float(duration_s)
+        T = self.duration_s
+        # In s in [0, 1]: p = p0 + T v0 s + c3 s^3 + c4 s^4 + c5 s^5 (zero end accelerations).
+        v0 = np.broadcast_to(np.asarray(v_start, dtype=float), self.p_start.shape) * T
+        v1 = np.broadcast_to(np.asarray(v_end, dtype=float), self.p_start.shape) * T
+        h = self.p_end - self.p_start
+        self._v0 = v0
+        self._c3 = 10 * h - 6 * v0 - 4 * v1
+        self._c4 = -15 * h + 8 * v0 + 7 * v1
+        self._c5 = 6 * h - 3 * v0 - 3 * v1
 
     @property
     def t_end(self) -> float:
@@ -149,12 +224,15 @@ class QuinticTrajectory:
     def evaluate(self, t):
         """(p, v, a) at time t, each of p_start's shape."""
         T = self.duration_s
-        s = min(max((t - self.t_start) / T, 0.0), 1.0)
-        delta = self.p_end - self.p_start
-        b = 10 * s**3 - 15 * s**4 + 6 * s**5
-        db = 30 * s**2 - 60 * s**3 + 30 * s**4
-        ddb = 60 * s - 180 * s**2 + 120 * s**3
-        return self.p_start + delta * b, delta * db / T, delta * ddb / T**2
+        s = (t - self.t_start) / T
+        if s >= 1.0:
+            return self.p_end.copy(), np.zeros_like(self.p_end), np.zeros_like(self.p_end)
+        s = max(s, 0.0)
+        c3, c4, c5 = self._c3, self._c4, self._c5
+        p = self.p_start + self._v0 * s + c3 * s**3 + c4 * s**4 + c5 * s**5
+        dp = self._v0 + 3 * c3 * s**2 + 4 * c4 * s**3 + 5 * c5 * s**4
+        ddp = 6 * c3 * s + 12 * c4 * s**2 + 20 * c5 * s**3
+        return p, dp / T, ddp / T**2
 
 
 def _convex_hull(points):
@@ -179,10 +257,7 @@ def _convex_hull(points):
 
 
 def _distance_to_segment(p, a, b):
-    ab = b - a
-    denom = float(np.dot(ab, ab))
-    s = 0.0 if denom == 0.0 else min(max(float(np.dot(p - a, ab)) / denom, 0.0), 1.0)
-    return float(np.linalg.norm(p - (a + s * ab)))
+    return float(np.linalg.norm(p - _closest_on_segment(p, a, b)))
 
 
 def signed_distance_to_polygon(point, vertices):

@@ -94,6 +94,10 @@ COM_PLANNER = (
     P("trot_period_s", 0.5, "Trot cycle time (s); must match the gait scheduler.", 0.2, 5.0),
     P("trot_duty", 0.5, "Trot duty factor; must match the gait scheduler.", 0.3, 0.9),
     P("stability_margin_m", 0.05, "Stability margin d of Eq. 4 (m), Table 2.", 0.0, 0.2),
+    P("com_boundary_velocity", "zero", "CoM quintic end velocities: zero (Sec. 3.3.2) or the command.",
+      choices=("zero", "command")),
+    P("com_target_rule", "paper", "CoM target: paper (Eq. 3-7) or nearest (the point d inside the triangle "
+      "nearest to the commanded path).", choices=("paper", "nearest")),
     P("raibert_k", 0.1, "Velocity-error gain k of Eq. 2 (s).", 0.0, 1.0),
     P("step_height_m", 0.06, "Swing apex height H_sw above the higher end point (m).", 0.0, 0.2),
     P("body_height_m", 0.315, "Desired base height H_d (m), Table 2.", 0.15, 0.40),

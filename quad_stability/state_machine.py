@@ -47,7 +47,8 @@ import math
 
 import numpy as np
 
-from quad_stability.com_plan import ComTarget, QuinticTrajectory, com_target, support_triangle
+from quad_stability.com_plan import (ComTarget, QuinticTrajectory, com_target, nearest_target, support_edge,
+                                     support_triangle)
 from quad_stability.gait import GaitPattern, GaitSchedule, GaitState, has_four_leg_support
 from quad_stability.legs import FOOT_RADIUS, LEG_NAMES, N_LEGS, LegGeometry
 from quad_stability.swing import CubicSwing, raibert_foothold
@@ -94,7 +95,8 @@ class LocomotionPlanner:
 
     def __init__(self, pattern: GaitPattern, scheme: str = "synchronous", margin_d: float = 0.05,
                  raibert_k: float = 0.1, step_height: float = 0.06, body_height: float = 0.315,
-                 hip_offsets_in_base=None, ground_z: float = 0.0, t0: float = 0.0):
+                 hip_offsets_in_base=None, ground_z: float = 0.0, t0: float = 0.0,
+                 com_boundary_velocity: str = "zero", com_target_rule: str = "paper"):
         if scheme not in SCHEMES:
             raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
         if scheme == "asynchronous" and not has_four_leg_support(pattern):
@@ -107,8 +109,18 @@ class LocomotionPlanner:
         hips = np.asarray(hip_offsets_in_base, dtype=float)
         if hips.shape not in ((N_LEGS, 2), (N_LEGS, 3)):
             raise ValueError(f"hip_offsets_in_base must be (4, 2) or (4, 3), got {hips.shape}")
+        if com_boundary_velocity not in ("zero", "command"):
+            raise ValueError(f"com_boundary_velocity must be 'zero' or 'command', got {com_boundary_velocity!r}")
         self.pattern = pattern
         self.scheme = scheme
+        # 'zero': each CoM quintic starts and ends at rest (Sec. 3.3.2); 'command': it
+        # starts at the reference's velocity and ends at the commanded one.
+        self.com_boundary_velocity = com_boundary_velocity
+        if com_target_rule not in ("paper", "nearest"):
+            raise ValueError(f"com_target_rule must be 'paper' or 'nearest', got {com_target_rule!r}")
+        # 'paper': Eq. 3-7 (P0 + d along the travel direction); 'nearest': the point d
+        # inside the triangle nearest to the commanded path (com_plan.nearest_target).
+        self.com_target_rule = com_target_rule
         self.margin_d = float(margin_d)
         self.raibert_k = float(raibert_k)
         self.step_height = float(step_height)
@@ -131,13 +143,23 @@ class LocomotionPlanner:
         self._contact = np.ones(N_LEGS, dtype=bool)  # legs swinging at start lift off now
         self._p_stance = np.array(p_feet_in_world, dtype=float)  # stance foot references
         self._footholds = self._p_stance.copy()
+        # The same on the commanded path: where the feet would be if the robot tracked
+        # the command exactly. The support triangle and the CoM targets live here.
+        self._p_stance_nominal = self._p_stance.copy()
+        self._footholds_nominal = self._p_stance.copy()
+        self._p_com_measured_xy = p_com[:2].copy()
+        self._yaw_measured = float(yaw)
         self._swings = [None] * N_LEGS
         self._triangle = None
         self._triangle_legs = None
         self._target = None
 
-    def _hip_xy_in_world(self, leg):
-        """Hip of the nominal body (the commanded path) in the world, and its offset from it."""
+    def _hip_xy_in_world(self, leg, measured: bool):
+        """Hip of the measured body, or of the nominal body on the commanded path, in the
+        world, and its offset from that body's centre."""
+        if measured:
+            r_xy = _rot2(self._yaw_measured) @ self.hip_xy_in_base[leg]
+            return self._p_com_measured_xy + r_xy, r_xy
         r_xy = _rot2(self._yaw_d) @ self.hip_xy_in_base[leg]
         return self._p_nominal_xy + r_xy, r_xy
 
@@ -162,6 +184,8 @@ class LocomotionPlanner:
             self._p_nominal_xy = self._p_nominal_xy + _rot2(self._yaw_d + wz * dt / 2) @ np.array([vx, vy]) * dt
             self._yaw_d += wz * dt
             self._t_prev = float(t)
+            self._p_com_measured_xy = np.asarray(p_com_in_world, dtype=float)[:2].copy()
+            self._yaw_measured = float(yaw)
         v_cmd_xy_world = _rot2(self._yaw_d) @ np.array([vx, vy])
         if gait is None:
             gait = self.schedule.state(t)
@@ -175,6 +199,7 @@ class LocomotionPlanner:
                 support_changed = True
             elif is_stance and not was_stance:
                 self._p_stance[leg] = self._footholds[leg]
+                self._p_stance_nominal[leg] = self._footholds_nominal[leg]
                 self._swings[leg] = None
                 events.append(f"{LEG_NAMES[leg]} touch-down")
                 support_changed = True
@@ -186,35 +211,59 @@ class LocomotionPlanner:
         return self._plan(t, gait, v_cmd_xy_world, wz, events)
 
     def _lift_off(self, leg, t, gait, p_foot, v_com_in_world, v_cmd_xy_world, wz):
-        """Stance -> swing: foothold by Eq. 2 and the cubic swing from the current foot."""
-        p_hip_xy, r_hip_xy = self._hip_xy_in_world(leg)
-        foothold = raibert_foothold(
-            np.append(p_hip_xy, 0.0), v_com_in_world, np.append(v_cmd_xy_world, 0.0), wz,
-            np.append(r_hip_xy, 0.0), gait.stance_duration_s, gait.time_left_s[leg],
-            k=self.raibert_k, ground_z=self.ground_z + FOOT_RADIUS)  # foot centres ride FOOT_RADIUS up
-        self._footholds[leg] = foothold
+        """Stance -> swing: foothold by Eq. 2 and the cubic swing from the current foot.
+
+        The foot goes under the measured hip (Raibert: placing it relative to the body
+        is what keeps a trot upright); its twin on the commanded path, without the
+        tracking-error term, is the vertex the support triangle uses.
+        """
+        v_cmd = np.append(v_cmd_xy_world, 0.0)
+        for measured in (True, False):
+            p_hip_xy, r_hip_xy = self._hip_xy_in_world(leg, measured)
+            foothold = raibert_foothold(  # Eq. 2
+                np.append(p_hip_xy, 0.0), v_com_in_world if measured else v_cmd, v_cmd, wz,
+                np.append(r_hip_xy, 0.0), gait.stance_duration_s, gait.time_left_s[leg],
+                k=self.raibert_k, ground_z=self.ground_z + FOOT_RADIUS)  # foot centres ride FOOT_RADIUS up
+            if measured:
+                self._footholds[leg] = foothold
+            else:
+                self._footholds_nominal[leg] = foothold
         duration = max(float(gait.time_left_s[leg]), _MIN_SWING_S)
-        self._swings[leg] = CubicSwing(p_foot, foothold, t, duration, self.step_height)
+        self._swings[leg] = CubicSwing(p_foot, self._footholds[leg], t, duration, self.step_height)
+
+    def _com_target(self, triangle, legs, gait, v_cmd_xy_world):
+        """Eq. 3-7 on the triangle's diagonal (com_plan.support_edge), a trot at rest keeping
+        the CoM over its two-foot support line; or the 'nearest' rule."""
+        trot = int(np.sum(~gait.contact)) == 2
+        if self.com_target_rule == "nearest":
+            t_left = float(np.min(gait.time_left_s))
+            t_left = t_left if math.isfinite(t_left) else 0.0
+            return nearest_target(triangle, self._p_nominal_xy + v_cmd_xy_world * t_left, self.margin_d)
+        return com_target(triangle, v_cmd_xy_world, self.margin_d, edge=support_edge(legs), still_at_p0=trot)
 
     def _replan_com(self, t, gait, p_feet, v_cmd_xy_world, events):
         """Support set changed: new triangle and target, and a new CoM quintic (per scheme)."""
-        p_ref_xy = self._com_traj.evaluate(t)[0]
+        p_ref_xy, v_ref_xy, _ = self._com_traj.evaluate(t)
+        if self.com_boundary_velocity == "zero":
+            v_start, v_end = 0.0, 0.0
+        else:
+            v_start, v_end = v_ref_xy, v_cmd_xy_world
         async_swing = self.scheme == "asynchronous" and not gait.contact.all()
         if async_swing and gait.contact.sum() == 3:
             # Asynchronous, a leg swinging: the three stance feet support; the CoM holds.
             legs = np.flatnonzero(gait.contact)
-            triangle = p_feet[legs, :2].copy()
+            triangle = self._p_stance_nominal[legs, :2].copy()
         else:
-            triangle, legs = support_triangle(gait, p_feet, self._footholds)
+            triangle, legs = support_triangle(gait, self._p_stance_nominal, self._footholds_nominal)
         self._triangle, self._triangle_legs = triangle, legs
         events.append("triangle recomputed")
 
         if async_swing:
             self._com_traj = QuinticTrajectory(p_ref_xy, p_ref_xy, t, 1.0)  # hold (Fig. 4c)
             if self._target is None:
-                self._target = com_target(triangle, v_cmd_xy_world, self.margin_d)
+                self._target = self._com_target(triangle, legs, gait, v_cmd_xy_world)
             return
-        self._target = com_target(triangle, v_cmd_xy_world, self.margin_d)
+        self._target = self._com_target(triangle, legs, gait, v_cmd_xy_world)
         if self._target.pulled_in:
             events.append("target pulled in")
         if self.scheme == "none":
@@ -223,7 +272,7 @@ class LocomotionPlanner:
         # the four-support window, which ends at the next lift-off).
         duration = float(np.min(gait.time_left_s))
         if math.isfinite(duration) and duration > _MIN_DURATION_S:
-            self._com_traj = QuinticTrajectory(p_ref_xy, self._target.p_xy, t, duration)
+            self._com_traj = QuinticTrajectory(p_ref_xy, self._target.p_xy, t, duration, v_start, v_end)
             events.append("CoM trajectory planned")
         else:
             self._com_traj = QuinticTrajectory(p_ref_xy, p_ref_xy, t, 1.0)  # stand: hold

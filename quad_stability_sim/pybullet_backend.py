@@ -175,6 +175,9 @@ class PybulletBackend:
         self.torque_limits = self._vector12(self.config.torque_limits, urdf_torque_limits)
         self.velocity_limits = self._vector12(self.config.velocity_limits, urdf_velocity_limits)
 
+        # pybullet's base pose and velocity are those of the base's inertial frame (its CoM);
+        # everything here speaks of the base_link frame, this far from it.
+        self._base_com_in_base = np.array(self.client.getDynamicsInfo(self.robot_id, -1)[3])
         # No artificial damping: motor friction is the motor model's job.
         for link in [-1] + list(range(self.client.getNumJoints(self.robot_id))):
             self.client.changeDynamics(self.robot_id, link, linearDamping=0.0, angularDamping=0.0)
@@ -209,7 +212,8 @@ class PybulletBackend:
         self._place_base(self.initial_base_z_m)
 
     def _place_base(self, z_m):
-        self.client.resetBasePositionAndOrientation(self.robot_id, [0.0, 0.0, z_m], [0.0, 0.0, 0.0, 1.0])
+        p_com = np.array([0.0, 0.0, z_m]) + self._base_com_in_base  # level base
+        self.client.resetBasePositionAndOrientation(self.robot_id, p_com.tolist(), [0.0, 0.0, 0.0, 1.0])
         self.client.resetBaseVelocity(self.robot_id, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
 
     def _reset_bookkeeping(self):
@@ -231,11 +235,12 @@ class PybulletBackend:
         self._qd = np.array([s[1] for s in joint_states])
         p, quat = self.client.getBasePositionAndOrientation(self.robot_id)
         v, omega = self.client.getBaseVelocity(self.robot_id)
-        self._p_base_in_world = np.array(p)
         self._quat_base_xyzw = np.array(quat)
         self._R_world_from_base = np.array(self.client.getMatrixFromQuaternion(quat)).reshape(3, 3)
-        self._v_base_in_world = np.array(v)
         self._omega_base_in_world = np.array(omega)
+        r_com_in_world = self._R_world_from_base @ self._base_com_in_base
+        self._p_base_in_world = np.array(p) - r_com_in_world
+        self._v_base_in_world = np.array(v) - np.cross(self._omega_base_in_world, r_com_in_world)
 
     # ----- commands and stepping -----
 

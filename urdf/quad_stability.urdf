@@ -3,7 +3,7 @@
 <robot name="quad_stability">
   <link name="base_link">
     <inertial>
-      <origin xyz="0 0 0"/>
+      <origin xyz="0.01241 -0 0.02078"/>
       <mass value="8"/>
       <inertia ixx="0.0333333" ixy="0" ixz="0" iyy="0.113333" iyz="0" izz="0.133333"/>
     </inertial>

@@ -1,0 +1,51 @@
+"""The velocity command as the planner uses it: checked, clamped, ramped, timed out.
+
+/cmd_vel's linear.x, linear.y (m/s, base frame) and angular.z (rad/s) are used.
+A non-finite command is dropped; values beyond the limits are clamped; the
+used command moves towards the latest one at bounded acceleration, and after
+`timeout_s` without a command it ramps to zero (the robot comes to a stand).
+"""
+import math
+
+import numpy as np
+
+
+class CommandFilter:
+    def __init__(self, max_vx, max_vy, max_wz, max_linear_accel, max_yaw_accel, timeout_s):
+        self.limits = np.array([max_vx, max_vy, max_wz], float)
+        self.accel = np.array([max_linear_accel, max_linear_accel, max_yaw_accel], float)
+        self.timeout_s = float(timeout_s)
+        self.target = np.zeros(3)
+        self.current = np.zeros(3)
+        self.t_last_command = None
+        self.t_prev = None
+
+    @classmethod
+    def from_params(cls, p: dict) -> "CommandFilter":
+        return cls(p["max_vx"], p["max_vy"], p["max_wz"], p["max_linear_accel"], p["max_yaw_accel"],
+                   p["cmd_timeout_s"])
+
+    def set(self, t: float, vx: float, vy: float, wz: float) -> str:
+        """Takes a new command at time t; returns '' or why it was changed or dropped."""
+        raw = np.array([vx, vy, wz], float)
+        if not np.all(np.isfinite(raw)):
+            return "non-finite command dropped"
+        self.target = np.clip(raw, -self.limits, self.limits)
+        self.t_last_command = t
+        return "clamped to the limits" if np.any(self.target != raw) else ""
+
+    def timed_out(self, t: float) -> bool:
+        return self.t_last_command is None or t - self.t_last_command > self.timeout_s
+
+    def update(self, t: float) -> np.ndarray:
+        """The command to use at t: (vx, vy, wz), ramped towards the target (zero after a timeout)."""
+        target = np.zeros(3) if self.timed_out(t) else self.target
+        dt = 0.0 if self.t_prev is None else max(t - self.t_prev, 0.0)
+        self.t_prev = t
+        step = self.accel * dt
+        self.current = self.current + np.clip(target - self.current, -step, step)
+        return self.current.copy()
+
+    @property
+    def is_zero(self) -> bool:
+        return bool(np.all(np.abs(self.current) < 1e-9)) and not math.isnan(self.current[0])

@@ -1,0 +1,119 @@
+"""The GRF/torque controller of one control tick (Fig. 2, right half): Eq. 15-26.
+
+Inputs are the estimated base state, the joint measurements, the contact
+states and the plan; the output is the joint torque command. It is the core of
+the grf_controller node and of the ROS-free closed loop.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+
+from quad_stability import kinematics
+from quad_stability.grf_qp import GrfQp, QpResult, desired_accelerations, desired_wrench
+from quad_stability.legs import N_LEGS, leg_slice
+from quad_stability.rotations import rotation_to_rpy, yaw_rotation
+from quad_stability.torque import joint_pd_torque, stance_feedforward_torque, stance_swing_gains, total_torque
+
+
+@dataclass
+class BaseState:
+    """Estimated base state, world frame (odom) unless named otherwise."""
+
+    p_com_in_world: np.ndarray  # (3,) m
+    v_com_in_world: np.ndarray  # (3,) m/s
+    R_world_from_base: np.ndarray  # (3, 3)
+    omega_in_world: np.ndarray  # (3,) rad/s
+
+
+@dataclass
+class Reference:
+    """What the planner asks for at this tick, world frame."""
+
+    p_com_in_world: np.ndarray  # (3,)
+    v_com_in_world: np.ndarray  # (3,)
+    yaw: float
+    yaw_rate: float
+    p_feet_in_world: np.ndarray  # (4, 3): swing legs on their spline, stance legs where they stand
+    v_feet_in_world: np.ndarray  # (4, 3)
+
+
+@dataclass
+class ControlOutput:
+    tau: np.ndarray  # (12,) N m, within the limits
+    tau_ff: np.ndarray  # (12,) Eq. 25
+    tau_fb: np.ndarray  # (12,) Eq. 26
+    q_d: np.ndarray  # (12,) rad
+    qd_d: np.ndarray  # (12,) rad/s
+    f_world: np.ndarray  # (4, 3) N, ground on foot
+    qp: QpResult
+    saturated: np.ndarray  # (12,) bool
+    ik_reachable: np.ndarray  # (4,) bool
+
+
+class GrfController:
+    def __init__(self, params: dict, effort_limit: np.ndarray):
+        """`params`: the grf_controller parameters (params.resolve('grf_controller', ...))."""
+        p = params
+        self.mass = p["mass_kg"]
+        self.inertia_in_base = np.diag(p["inertia_diag"])
+        self.gains = {k: np.asarray(p[k], float) for k in
+                      ("kp_com", "kd_com", "kp_base", "kd_base", "kp_swing", "kd_swing", "kp_stance", "kd_stance")}
+        self.effort_limit = np.asarray(effort_limit, float)
+        self.safe_mode_kd = p["safe_mode_kd"]
+        self.qp = GrfQp(S_diag=p["qp_S"], W_leg_diag=p["qp_W_leg"], delta=p["qp_delta"], mu=p["friction_mu"],
+                        fz_min=p["fz_min_N"], fz_max=p["fz_max_N"], eco=p["eco"],
+                        regularization=p["qp_regularization"])
+
+    def compute(self, base: BaseState, q: np.ndarray, qd: np.ndarray, contact: np.ndarray,
+                ref: Reference) -> ControlOutput:
+        R = base.R_world_from_base
+        rpy = np.array(rotation_to_rpy(R))
+        rpy_d = np.array([0.0, 0.0, ref.yaw])  # roll and pitch held level (Sec. 3.2: omega_x,y,d = 0)
+        omega_d = np.array([0.0, 0.0, ref.yaw_rate])
+        g = self.gains
+        a_d, omega_dot_d = desired_accelerations(  # Eq. 15
+            ref.p_com_in_world, base.p_com_in_world, ref.v_com_in_world, base.v_com_in_world,
+            rpy_d, rpy, omega_d, base.omega_in_world, g["kp_com"], g["kd_com"], g["kp_base"], g["kd_base"])
+        b = desired_wrench(self.mass, a_d, omega_dot_d, self.inertia_in_base, R)  # Eq. 16, right side
+        p_feet_in_base = kinematics.feet_positions_in_base(q)
+        J = kinematics.feet_jacobians_in_base(q)
+        r_feet_in_world = p_feet_in_base @ R.T  # CoM -> foot (Eq. 8 without the translation)
+        qp = self.qp.solve(r_feet_in_world, contact, b)  # Eq. 17-23
+        tau_ff = stance_feedforward_torque(J, qp.f_world, R, contact)  # Eq. 25
+
+        q_d, qd_d, reachable = self._joint_targets(base, ref, contact, q)
+        kp, kd = stance_swing_gains(contact, g["kp_stance"], g["kd_stance"], g["kp_swing"], g["kd_swing"])
+        tau_fb = joint_pd_torque(q_d, q, qd_d, qd, kp, kd)  # Eq. 26
+        tau, saturated = total_torque(tau_ff, tau_fb, self.effort_limit)  # Eq. 24
+        return ControlOutput(tau, tau_ff, tau_fb, q_d, qd_d, qp.f_world, qp, saturated, reachable)
+
+    def _joint_targets(self, base: BaseState, ref: Reference, contact, q):
+        """q_d, qd_d by IK of the foot references (Sec. 3.3.3).
+
+        Swing feet: their spline point relative to the measured base. Stance feet:
+        where they stand relative to the *desired* base pose, so that the low-gain
+        stance PD pulls the same way as the GRFs.
+        """
+        R = base.R_world_from_base
+        R_d = yaw_rotation(ref.yaw)  # level, at the desired heading
+        p_targets = np.empty((N_LEGS, 3))
+        v_targets = np.empty((N_LEGS, 3))
+        for i in range(N_LEGS):
+            if contact[i]:
+                p_targets[i] = R_d.T @ (ref.p_feet_in_world[i] - ref.p_com_in_world)
+                v_targets[i] = R_d.T @ (-ref.v_com_in_world)
+            else:
+                p_targets[i] = R.T @ (ref.p_feet_in_world[i] - base.p_com_in_world)
+                v_targets[i] = R.T @ (ref.v_feet_in_world[i] - base.v_com_in_world)
+        q_d, reachable = kinematics.inverse_kinematics(p_targets)
+        J_d = kinematics.feet_jacobians_in_base(q_d)
+        qd_d = np.zeros(12)
+        for i in range(N_LEGS):
+            qd_d[leg_slice(i)] = np.linalg.lstsq(J_d[i], v_targets[i], rcond=1e-6)[0]
+        return q_d, qd_d, reachable
+
+    def safe_torque(self, qd: np.ndarray) -> np.ndarray:
+        """Damped safe mode: pure joint damping, within the limits, never NaN."""
+        qd = np.nan_to_num(np.asarray(qd, float))
+        return np.clip(-self.safe_mode_kd * qd, -self.effort_limit, self.effort_limit)
+

@@ -1,0 +1,81 @@
+"""The gait scheduler: which pattern runs now, and safe switches between patterns.
+
+A switch (walk <-> trot, or to a stand when commands stop) never cuts a swing
+short: a stepping gait is left at the first tick with a touch-down, when every
+foot is down, and the new gait starts after `settle_s` of four-leg stand.
+
+The schedule travels between nodes as three numbers per leg (phase, period,
+duty; see conversions.gait_msg); `gait_state_from_phases` rebuilds the full
+GaitState from them, so every node derives contacts the same way.
+"""
+import math
+
+import numpy as np
+
+from quad_stability.gait import GaitPattern, GaitSchedule, GaitState
+from quad_stability.legs import N_LEGS
+
+
+def patterns_from_params(p: dict) -> dict:
+    return {
+        "walk": GaitPattern.walk(p["walk_period_s"], p["walk_duty"]),
+        "trot": GaitPattern.trot(p["trot_period_s"], p["trot_duty"]),
+        "stand": GaitPattern.stand(),
+    }
+
+
+class GaitScheduler:
+    def __init__(self, patterns: dict, gait: str, t0: float = 0.0, settle_s: float = 0.3):
+        self.patterns = patterns
+        self.settle_s = settle_s
+        self.requested = gait
+        self.schedule = GaitSchedule(patterns["stand"], t0)  # start from the initial stand
+        self.t_prev = None
+
+    @property
+    def current(self) -> str:
+        return self.schedule.pattern.name
+
+    def request(self, gait: str) -> None:
+        if gait not in self.patterns:
+            raise ValueError(f"unknown gait {gait!r}: expected one of {sorted(self.patterns)}")
+        self.requested = gait
+
+    def update(self, t: float) -> GaitState:
+        """The schedule at t, after any switch that is due."""
+        if self.requested != self.current:
+            if self.current == "stand":
+                if t - self.schedule.t0 >= self.settle_s - 1e-9:
+                    self.schedule = GaitSchedule(self.patterns[self.requested], t)
+            elif self.t_prev is not None and self.schedule.legs_touching_down(self.t_prev, t):
+                self.schedule = GaitSchedule(self.patterns["stand"], t)
+        self.t_prev = t
+        return self.schedule.state(t)
+
+    def wire(self, state: GaitState):
+        """(phase, period_s, duty) per leg as sent on /gait/state."""
+        p = self.schedule.pattern
+        if p.is_stand:
+            return np.zeros(N_LEGS), np.zeros(N_LEGS), np.ones(N_LEGS)
+        return state.phase.copy(), np.full(N_LEGS, p.period_s), np.full(N_LEGS, p.duty)
+
+
+def gait_state_from_phases(t: float, phase, period_s, duty) -> GaitState:
+    """The GaitState that (phase, period, duty) per leg describe (period 0 or duty 1: stand)."""
+    phase = np.asarray(phase, float)
+    period = float(np.max(period_s))
+    d = float(np.min(duty))
+    if period <= 0.0 or d >= 1.0:
+        return GaitState(t=t, phase=np.zeros(N_LEGS), contact=np.ones(N_LEGS, bool),
+                         swing_progress=np.zeros(N_LEGS), time_left_s=np.full(N_LEGS, math.inf),
+                         next_swing_leg=-1, swing_duration_s=0.0, stance_duration_s=math.inf)
+    sw = 1.0 - d
+    contact = phase >= sw
+    progress = np.where(contact, 0.0, np.minimum(phase / sw, 1.0))
+    time_left = np.where(contact, 1.0 - phase, sw - phase) * period
+    to_lift_off = np.where(contact, time_left, time_left + d * period)
+    candidates = np.flatnonzero(contact) if contact.any() else np.arange(N_LEGS)
+    best = to_lift_off[candidates].min()
+    next_leg = int(min(i for i in candidates if to_lift_off[i] <= best + 1e-9 * period))
+    return GaitState(t=t, phase=phase, contact=contact, swing_progress=progress, time_left_s=time_left,
+                     next_swing_leg=next_leg, swing_duration_s=sw * period, stance_duration_s=d * period)

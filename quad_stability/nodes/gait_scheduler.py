@@ -1,0 +1,67 @@
+"""gait_scheduler node: publishes /gait/state at every control tick of /clock."""
+from geometry_msgs.msg import Twist
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from sensor_msgs.msg import JointState
+
+from quad_stability.gait_scheduler import GaitScheduler, patterns_from_params
+from quad_stability.nodes import common
+from quad_stability.nodes.conversions import gait_msg
+
+
+class GaitSchedulerNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("gait_scheduler", **kwargs)
+        self.p = common.declare_parameters(self, "gait_scheduler")
+        self.scheduler = GaitScheduler(patterns_from_params(self.p), self.p["gait"])
+        self.tick_ns = round(1e9 / self.p["control_rate_hz"])
+        self.last_cmd_ns = None
+        self.last_tick_ns = None
+        self.pub = self.create_publisher(JointState, "/gait/state", common.QOS_STREAM)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
+        self.create_subscription(Clock, "/clock", self.on_clock, common.QOS_STREAM)
+        self.create_subscription(Twist, "/cmd_vel", self.on_cmd, common.QOS_COMMAND)
+        self.add_on_set_parameters_callback(self.on_set_parameters)
+        self.idle = False
+
+    def on_set_parameters(self, params):
+        for param in params:
+            if param.name == "gait":
+                spec = next(s for s in common.NODE_PARAMS["gait_scheduler"] if s.name == "gait")
+                try:
+                    spec.check(param.value, self.get_name())
+                except common.ParameterError as e:
+                    return SetParametersResult(successful=False, reason=str(e))
+                self.p["gait"] = param.value
+                self.get_logger().info(f"gait -> {param.value} (through a stand)")
+        return SetParametersResult(successful=True)
+
+    def on_cmd(self, msg: Twist):
+        self.last_cmd_ns = self.get_clock().now().nanoseconds
+
+    def on_clock(self, msg: Clock):
+        now_ns = common.stamp_ns(msg.clock)
+        if now_ns % self.tick_ns or now_ns == self.last_tick_ns:
+            return  # not a control tick
+        self.last_tick_ns = now_ns
+        timed_out = self.last_cmd_ns is None or now_ns - self.last_cmd_ns > self.p["cmd_timeout_s"] * 1e9
+        if timed_out != self.idle:
+            self.idle = timed_out
+            self.get_logger().info("no /cmd_vel: coming to a stand" if timed_out else "/cmd_vel received: stepping")
+        self.scheduler.request("stand" if timed_out else self.p["gait"])
+        state = self.scheduler.update(now_ns * 1e-9)
+        phase, period, duty = self.scheduler.wire(state)
+        self.pub.publish(gait_msg(msg.clock, phase, period, duty))
+        if (now_ns // self.tick_ns) % 50 == 0:  # 10 Hz at 500 Hz
+            level = DiagnosticStatus.OK if not timed_out else DiagnosticStatus.WARN
+            common.publish_diagnostics(self, self.diag_pub, [common.diagnostic_status(
+                "gait_scheduler", "quad_stability", level,
+                "cmd_vel timed out: standing" if timed_out else "ok",
+                {"gait": self.scheduler.current, "requested": self.scheduler.requested,
+                 "cmd_vel_timeout": timed_out})])
+
+
+def main(args=None):
+    return common.run(GaitSchedulerNode, args)

@@ -1,0 +1,85 @@
+"""The whole controller and the simulator in one loop, without ROS.
+
+Per control tick it runs exactly what the nodes run (the same core objects in
+the same order: gait scheduler, estimator, planner, controller), so it is the
+quick way to tune and to check the physics, and the oracle the ROS stack is
+compared with. The ROS path is quad_stability_sim.launcher.
+"""
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from quad_stability.command import CommandFilter
+from quad_stability.controller import BaseState, GrfController, Reference
+from quad_stability.estimator import LegOdometry
+from quad_stability.gait_scheduler import GaitScheduler, patterns_from_params
+from quad_stability.legs import FOOT_RADIUS
+from quad_stability.params import load_yaml, resolve
+from quad_stability.rotations import quat_to_rotation
+from quad_stability.state_machine import LocomotionPlanner
+from quad_stability_sim.pybullet_backend import PybulletBackend, SimConfig
+
+
+def node_params(params_file=None, overrides=None) -> dict:
+    """{node: checked parameters} from a params file (or the defaults) and per-node overrides."""
+    overrides = overrides or {}
+    out = {}
+    for node in ("gait_scheduler", "com_planner", "state_estimator", "grf_controller", "pybullet_sim"):
+        values = load_yaml(params_file, node) if params_file else {}
+        values.update(overrides.get(node, {}))
+        out[node] = resolve(node, values)
+    return out
+
+
+def make_planner(p: dict, gait_pattern) -> LocomotionPlanner:
+    return LocomotionPlanner(gait_pattern, scheme=p["scheme"], margin_d=p["stability_margin_m"],
+                             raibert_k=p["raibert_k"], step_height=p["step_height_m"],
+                             body_height=p["body_height_m"], com_boundary_velocity=p["com_boundary_velocity"],
+                             com_target_rule=p["com_target_rule"])
+
+
+@dataclass
+class TickLog:
+    t: list = field(default_factory=list)
+    p_true: list = field(default_factory=list)
+    rpy_est: list = field(default_factory=list)
+
+
+class ClosedLoop:
+    def __init__(self, params_file=None, overrides=None, sim_config: SimConfig | None = None):
+        self.p = node_params(params_file, overrides)
+        self.sim = PybulletBackend(sim_config or SimConfig())
+        pg, pp, pe = self.p["gait_scheduler"], self.p["com_planner"], self.p["state_estimator"]
+        self.patterns = patterns_from_params(pg)
+        self.scheduler = GaitScheduler(self.patterns, pg["gait"])
+        self.estimator = LegOdometry(lowpass_cutoff_hz=pe["lowpass_cutoff_hz"],
+                                     p_init_in_world=(0.0, 0.0, pe["initial_height_m"]), ground_height_m=FOOT_RADIUS)
+        self.command = CommandFilter.from_params(pp)
+        self.planner = make_planner(pp, self.patterns[pg["gait"]])
+        self.controller = GrfController(self.p["grf_controller"], self.sim.torque_limits)
+        self.control_dt = 1.0 / pg["control_rate_hz"]
+        self.steps_per_tick = int(round(self.control_dt / self.sim.dt))
+        self.t = 0.0
+        self.gait = pg["gait"]
+
+    def tick(self):
+        t = self.t
+        s = self.sim.read_sensors()
+        self.scheduler.request("stand" if self.command.timed_out(t) else self.gait)
+        gait = self.scheduler.update(t)
+        est = self.estimator.update(t, s.q, s.qd, s.imu_quat_xyzw, s.imu_gyro_in_base, gait.contact)
+        v_cmd = self.command.update(t)
+        plan = self.planner.update(t, est.p_com_in_world, est.v_com_in_world, est.rpy[2], est.p_feet_in_world,
+                                   v_cmd, gait=gait)
+        R = quat_to_rotation(est.quat_xyzw)
+        base = BaseState(est.p_com_in_world, est.v_com_in_world, R, est.omega_in_world)
+        ref = Reference(plan.p_com_d, plan.v_com_d, plan.yaw_d, plan.yaw_rate_d, plan.p_feet_d, plan.v_feet_d)
+        out = self.controller.compute(base, s.q, s.qd, gait.contact, ref)
+        self.sim.set_torque_command(out.tau)
+        for _ in range(self.steps_per_tick):
+            self.sim.step()
+        self.t = round((t + self.control_dt) * 1e9) / 1e9
+        return est, plan, out
+
+    def close(self):
+        self.sim.close()

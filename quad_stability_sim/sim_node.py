@@ -1,0 +1,196 @@
+"""pybullet_sim node: the robot's motors (torque control) and IMU, and /clock.
+
+Lockstep (default): the node publishes the sensors of tick k and steps the
+physics only when the /joint_commands of tick k (same header stamp) arrived,
+so a run is the same whatever the CPU load. A command that does not come
+within lockstep_timeout_s of wall time is a missed deadline: the last command
+is held and the simulation goes on. Before the first command ever arrives the
+tick-0 sensors are re-sent instead (nodes may still be discovering each other).
+
+Realtime: a wall timer steps the physics at the control rate and applies
+whatever command came last (zero-order hold); a tick whose command did not
+arrive in time is a missed deadline.
+"""
+import sys
+import time
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import WrenchStamped
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock as RclpyClock, ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu, JointState
+from std_srvs.srv import Trigger
+
+from quad_stability.nodes import common
+from quad_stability.nodes.conversions import (MalformedMessage, joint_state_arrays, joint_state_msg, odometry_msg,
+                                              to_quaternion, to_vector3, vec)
+from quad_stability.params import Param
+from quad_stability_sim.pybullet_backend import PybulletBackend, SimConfig
+
+PUSH_POINT = Param("push_point_in_base_m", [0.0, 0.0, 0.0], "Where a /sim/push acts, base frame (m).", -1.0, 1.0, length=3)
+PUSH_DURATION = Param("push_duration_s", 0.1, "How long a /sim/push lasts (s).", 0.001, 10.0)
+
+
+def sim_config(p: dict) -> SimConfig:
+    return SimConfig(
+        physics_dt=1.0 / p["physics_rate_hz"], ground_lateral_friction=p["ground_friction"],
+        motor_delay_s=p["motor_delay_s"], motor_viscous_friction=p["motor_viscous_friction"],
+        encoder_position_noise_std=p["encoder_noise_rad"], encoder_velocity_noise_std=p["encoder_velocity_noise_rad_s"],
+        gyro_noise_std=p["gyro_noise_rad_s"], gyro_bias_in_base=(p["gyro_bias_rad_s"],) * 3,
+        accel_noise_std=p["accel_noise_m_s2"], accel_bias_in_base=(p["accel_bias_m_s2"],) * 3,
+        orientation_noise_std=p["orientation_noise_rad"], seed=p["seed"], gui=p["gui"])
+
+
+def _covariance(std):
+    # sensor_msgs/Imu: row-major 3x3; all zeros would mean "unknown", so a noise-free
+    # simulated sensor reports a tiny variance instead.
+    var = max(std * std, 1e-12)
+    return [var, 0.0, 0.0, 0.0, var, 0.0, 0.0, 0.0, var]
+
+
+class PybulletSimNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("pybullet_sim", **kwargs)
+        self.p = common.declare_parameters(self, "pybullet_sim")
+        self.push_point = np.array(self.declare_parameter(PUSH_POINT.name, PUSH_POINT.default).value)
+        self.push_duration = self.declare_parameter(PUSH_DURATION.name, PUSH_DURATION.default).value
+        ratio = self.p["physics_rate_hz"] / self.p["control_rate_hz"]
+        if abs(ratio - round(ratio)) > 1e-9 or ratio < 1:
+            raise common.ParameterError("pybullet_sim: physics_rate_hz must be a whole multiple of control_rate_hz")
+        self.steps_per_tick = int(round(ratio))
+        self.tick_ns = round(1e9 / self.p["control_rate_hz"])
+        self.backend = PybulletBackend(sim_config(self.p))
+        self.tick = 0
+        self.tau_command = np.zeros(12)
+        self.command_tick = -1  # tick of the last command received
+        self.commands_received = 0
+        self.deadline_misses = 0
+        self.rejected_commands = 0
+        self.wall = RclpyClock(clock_type=ClockType.STEADY_TIME)
+        self.last_publish_wall = time.monotonic()
+
+        # reliable: matches rclpy's best-effort time source and the gait scheduler's reliable tick input
+        self.clock_pub = self.create_publisher(Clock, "/clock", common.QOS_STREAM)
+        self.joint_pub = self.create_publisher(JointState, "/joint_states", common.QOS_STREAM)
+        self.imu_pub = self.create_publisher(Imu, "/imu/data", common.QOS_STREAM)
+        self.truth_pub = self.create_publisher(Odometry, "/ground_truth/odom", common.QOS_STREAM)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
+        self.create_subscription(JointState, "/joint_commands", self.on_command, common.QOS_STREAM)
+        self.create_subscription(WrenchStamped, "/sim/push", self.on_push, common.QOS_COMMAND)
+        self.create_service(Trigger, "/sim/reset", self.on_reset)
+        if self.p["mode"] == "lockstep":
+            self.create_timer(self.p["lockstep_timeout_s"], self.on_lockstep_timeout, clock=self.wall)
+        else:
+            self.create_timer(1.0 / self.p["control_rate_hz"], self.on_realtime_tick, clock=self.wall)
+        self.publish_sensors()
+
+    # -- time --
+    def stamp(self):
+        ns = self.tick * self.tick_ns
+        return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+    def sim_time_s(self) -> float:
+        return self.tick * self.tick_ns * 1e-9
+
+    # -- stepping --
+    def advance(self):
+        self.backend.set_torque_command(self.tau_command)
+        for _ in range(self.steps_per_tick):
+            self.backend.step()
+        self.tick += 1
+        self.publish_sensors()
+
+    def publish_sensors(self):
+        stamp = self.stamp()
+        clock = Clock(clock=stamp)
+        self.clock_pub.publish(clock)
+        s = self.backend.read_sensors()
+        self.joint_pub.publish(joint_state_msg(stamp, s.q, s.qd, s.tau_applied))
+        imu = Imu()
+        imu.header.stamp = stamp
+        imu.header.frame_id = "imu_link"  # coincides with base_link
+        imu.orientation = to_quaternion(s.imu_quat_xyzw)
+        imu.angular_velocity = to_vector3(s.imu_gyro_in_base)
+        imu.linear_acceleration = to_vector3(s.imu_accel_in_base)
+        cfg = self.backend.config
+        imu.orientation_covariance = _covariance(cfg.orientation_noise_std)
+        imu.angular_velocity_covariance = _covariance(cfg.gyro_noise_std)
+        imu.linear_acceleration_covariance = _covariance(cfg.accel_noise_std)
+        self.imu_pub.publish(imu)
+        g = self.backend.ground_truth()
+        self.truth_pub.publish(odometry_msg(stamp, g.p_base_in_world, g.quat_base_xyzw, g.v_base_in_world,
+                                            g.omega_base_in_base))
+        self.last_publish_wall = time.monotonic()
+        if self.tick % 250 == 0:
+            self.publish_diagnostics()
+
+    def publish_diagnostics(self):
+        fell = self.backend.fell()
+        level = DiagnosticStatus.ERROR if fell else (DiagnosticStatus.WARN if self.deadline_misses else DiagnosticStatus.OK)
+        common.publish_diagnostics(self, self.diag_pub, [common.diagnostic_status(
+            "pybullet_sim", "quad_stability", level, "fell" if fell else "ok",
+            {"mode": self.p["mode"], "sim_time_s": self.sim_time_s(), "deadline_misses": self.deadline_misses,
+             "commands_received": self.commands_received, "rejected_commands": self.rejected_commands,
+             "fell": fell})])
+
+    # -- callbacks --
+    def on_command(self, msg: JointState):
+        try:
+            (tau,) = joint_state_arrays(msg, ("effort",))
+        except MalformedMessage as e:
+            self.rejected_commands += 1
+            self.get_logger().warn(f"/joint_commands rejected: {e}", throttle_duration_sec=1.0)
+            return
+        tick = common.stamp_ns(msg.header.stamp) // self.tick_ns
+        self.tau_command = tau
+        self.command_tick = tick
+        self.commands_received += 1
+        if self.p["mode"] == "lockstep" and tick == self.tick:
+            self.advance()
+
+    def on_lockstep_timeout(self):
+        if time.monotonic() - self.last_publish_wall < self.p["lockstep_timeout_s"]:
+            return
+        if self.commands_received == 0:
+            self.publish_sensors()  # nobody listening yet: offer tick 0 again
+            return
+        self.deadline_misses += 1
+        self.get_logger().warn(f"no command for tick {self.tick}: deadline missed, last command held",
+                               throttle_duration_sec=1.0)
+        self.advance()
+
+    def on_realtime_tick(self):
+        if self.tick > 0 and self.command_tick != self.tick - 1 and self.commands_received:
+            self.deadline_misses += 1
+        self.advance()
+
+    def on_push(self, msg: WrenchStamped):
+        force = vec(msg.wrench.force)
+        if not np.all(np.isfinite(force)):
+            self.get_logger().warn("/sim/push with a non-finite force ignored")
+            return
+        self.backend.apply_external_force(force, self.push_point, self.push_duration)
+        self.get_logger().info(f"push {force.round(2).tolist()} N for {self.push_duration} s")
+
+    def on_reset(self, request, response):
+        self.backend.reset()
+        self.tau_command = np.zeros(12)
+        response.success = True
+        response.message = f"robot reset to the initial stand at sim time {self.sim_time_s():.3f} s"
+        return response
+
+    def destroy_node(self):
+        self.backend.close()
+        return super().destroy_node()
+
+
+def main(args=None):
+    argv = list(sys.argv if args is None else args)
+    if "--gui" in argv:  # a plain flag for the common case; -p gui:=true works too
+        argv.remove("--gui")
+        argv += ["--ros-args", "-p", "gui:=true"]
+    return common.run(PybulletSimNode, argv)
