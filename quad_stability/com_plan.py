@@ -225,7 +225,7 @@ class QuinticTrajectory:
         """(p, v, a) at time t, each of p_start's shape."""
         T = self.duration_s
         s = (t - self.t_start) / T
-        if s >= 1.0:
+        if s > 1.0:  # past the end (at s == 1 the polynomial gives p_end, v_end)
             return self.p_end.copy(), np.zeros_like(self.p_end), np.zeros_like(self.p_end)
         s = max(s, 0.0)
         c3, c4, c5 = self._c3, self._c4, self._c5

@@ -29,7 +29,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from quad_stability.kinematics import feet_jacobians_in_base, feet_positions_in_base
-from quad_stability.legs import N_JOINTS, N_LEGS, leg_slice
+from quad_stability.legs import FOOT_RADIUS, N_JOINTS, N_LEGS, leg_slice
 from quad_stability.rotations import quat_to_rotation, rotation_to_rpy
 
 
@@ -77,6 +77,13 @@ class LegOdometry:
         self.height_from_stance_feet = height_from_stance_feet
         self.contact_fz_threshold_N = contact_fz_threshold_N
         self.reset()
+
+    @classmethod
+    def from_params(cls, p: dict) -> "LegOdometry":
+        """The estimator of state_estimator's parameters: stance feet (sphere centres) on flat
+        ground at z = 0, so FOOT_RADIUS above it."""
+        return cls(lowpass_cutoff_hz=p["lowpass_cutoff_hz"], p_init_in_world=(0.0, 0.0, p["initial_height_m"]),
+                   ground_height_m=FOOT_RADIUS)
 
     def reset(self, p_init_in_world=None):
         """Forget the history; the next update() initialises again."""

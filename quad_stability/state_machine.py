@@ -130,6 +130,15 @@ class LocomotionPlanner:
         self.schedule = GaitSchedule(pattern, t0)
         self.reset()
 
+    @classmethod
+    def from_params(cls, p: dict) -> "LocomotionPlanner":
+        """The planner of com_planner's parameters (params.COM_PLANNER). The pattern is the
+        walk's: the asynchronous scheme's four-leg windows are checked on it."""
+        walk = GaitPattern.walk(p["walk_period_s"], p["walk_duty"])
+        return cls(walk, scheme=p["scheme"], margin_d=p["stability_margin_m"], raibert_k=p["raibert_k"],
+                   step_height=p["step_height_m"], body_height=p["body_height_m"],
+                   com_boundary_velocity=p["com_boundary_velocity"], com_target_rule=p["com_target_rule"])
+
     def reset(self):
         """Forget the state: the next update() starts again from the measured state."""
         self._t_prev = None

@@ -5,15 +5,12 @@ the same order: gait scheduler, estimator, planner, controller), so it is the
 quick way to tune and to check the physics, and the oracle the ROS stack is
 compared with. The ROS path is quad_stability_sim.launcher.
 """
-from dataclasses import dataclass, field
-
 import numpy as np
 
 from quad_stability.command import CommandFilter
 from quad_stability.controller import BaseState, GrfController, Reference
 from quad_stability.estimator import LegOdometry
 from quad_stability.gait_scheduler import GaitScheduler, patterns_from_params
-from quad_stability.legs import FOOT_RADIUS
 from quad_stability.params import load_yaml, resolve
 from quad_stability.rotations import quat_to_rotation
 from quad_stability.state_machine import LocomotionPlanner
@@ -31,20 +28,6 @@ def node_params(params_file=None, overrides=None) -> dict:
     return out
 
 
-def make_planner(p: dict, gait_pattern) -> LocomotionPlanner:
-    return LocomotionPlanner(gait_pattern, scheme=p["scheme"], margin_d=p["stability_margin_m"],
-                             raibert_k=p["raibert_k"], step_height=p["step_height_m"],
-                             body_height=p["body_height_m"], com_boundary_velocity=p["com_boundary_velocity"],
-                             com_target_rule=p["com_target_rule"])
-
-
-@dataclass
-class TickLog:
-    t: list = field(default_factory=list)
-    p_true: list = field(default_factory=list)
-    rpy_est: list = field(default_factory=list)
-
-
 class ClosedLoop:
     def __init__(self, params_file=None, overrides=None, sim_config: SimConfig | None = None):
         self.p = node_params(params_file, overrides)
@@ -52,10 +35,9 @@ class ClosedLoop:
         pg, pp, pe = self.p["gait_scheduler"], self.p["com_planner"], self.p["state_estimator"]
         self.patterns = patterns_from_params(pg)
         self.scheduler = GaitScheduler(self.patterns, pg["gait"])
-        self.estimator = LegOdometry(lowpass_cutoff_hz=pe["lowpass_cutoff_hz"],
-                                     p_init_in_world=(0.0, 0.0, pe["initial_height_m"]), ground_height_m=FOOT_RADIUS)
+        self.estimator = LegOdometry.from_params(pe)
         self.command = CommandFilter.from_params(pp)
-        self.planner = make_planner(pp, self.patterns[pg["gait"]])
+        self.planner = LocomotionPlanner.from_params(pp)
         self.controller = GrfController(self.p["grf_controller"], self.sim.torque_limits)
         self.control_dt = 1.0 / pg["control_rate_hz"]
         self.steps_per_tick = int(round(self.control_dt / self.sim.dt))

@@ -78,7 +78,7 @@ class StampSync:
 
 
 def diagnostic_status(name: str, hardware_id: str, level: int, message: str, values: dict) -> DiagnosticStatus:
-    return DiagnosticStatus(level=bytes([level]), name=name, hardware_id=hardware_id, message=message,
+    return DiagnosticStatus(level=level, name=name, hardware_id=hardware_id, message=message,
                             values=[KeyValue(key=k, value=_fmt(v)) for k, v in values.items()])
 
 

@@ -14,8 +14,7 @@ class StateEstimatorNode(Node):
     def __init__(self, **kwargs):
         super().__init__("state_estimator", **kwargs)
         self.p = common.declare_parameters(self, "state_estimator")
-        self.odometry = LegOdometry(lowpass_cutoff_hz=self.p["lowpass_cutoff_hz"],
-                                    p_init_in_world=(0.0, 0.0, self.p["initial_height_m"]))
+        self.odometry = LegOdometry.from_params(self.p)
         self.sync = common.StampSync(["joints", "imu", "gait"])
         self.rejected = 0
         self.published = 0

@@ -1,0 +1,95 @@
+"""com_planner node: footholds, swing splines, support triangle and CoM plan (Sec. 3.2-3.3).
+
+Inputs of tick k (same stamp): /odom, /gait/state, /joint_states; plus /cmd_vel
+whenever it comes. Outputs, stamped k: /plan/reference and /plan/support_triangle.
+"""
+import math
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import MultiDOFJointTrajectory
+from visualization_msgs.msg import MarkerArray
+
+from quad_stability.command import CommandFilter
+from quad_stability.gait_scheduler import gait_state_from_phases
+from quad_stability.kinematics import feet_positions_in_world
+from quad_stability.nodes import common
+from quad_stability.nodes.conversions import (MalformedMessage, gait_arrays, joint_state_arrays, odometry_arrays,
+                                              plan_msg, triangle_markers)
+from quad_stability.rotations import rotation_to_rpy
+from quad_stability.state_machine import LocomotionPlanner
+
+
+def make_planner(p: dict) -> LocomotionPlanner:
+    try:
+        return LocomotionPlanner.from_params(p)
+    except ValueError as e:
+        raise common.ParameterError(f"com_planner: parameters 'scheme' and 'walk_duty': {e}") from None
+
+
+class ComPlannerNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("com_planner", **kwargs)
+        self.p = common.declare_parameters(self, "com_planner")
+        self.planner = make_planner(self.p)
+        self.command = CommandFilter.from_params(self.p)
+        self.sync = common.StampSync(["odom", "gait", "joints"])
+        self.rejected = 0
+        self.ticks = 0
+        self.pulled_in = 0
+        self.pub = self.create_publisher(MultiDOFJointTrajectory, "/plan/reference", common.QOS_STREAM)
+        self.triangle_pub = self.create_publisher(MarkerArray, "/plan/support_triangle", common.QOS_STREAM)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
+        self.create_subscription(Odometry, "/odom", lambda m: self.on_input("odom", m), common.QOS_STREAM)
+        self.create_subscription(JointState, "/gait/state", lambda m: self.on_input("gait", m), common.QOS_STREAM)
+        self.create_subscription(JointState, "/joint_states", lambda m: self.on_input("joints", m), common.QOS_STREAM)
+        self.create_subscription(Twist, "/cmd_vel", self.on_cmd, common.QOS_COMMAND)
+
+    def on_cmd(self, msg: Twist):
+        note = self.command.set(self.get_clock().now().nanoseconds * 1e-9, msg.linear.x, msg.linear.y, msg.angular.z)
+        if note:
+            self.get_logger().warn(f"/cmd_vel {note}", throttle_duration_sec=1.0)
+
+    def on_input(self, name, msg):
+        ns = self.sync.put(name, msg)
+        if not self.sync.ready(ns):
+            return
+        m = self.sync.latest
+        t = ns * 1e-9
+        try:
+            p_com, _, R, v_com, _ = odometry_arrays(m["odom"])
+            gait = gait_state_from_phases(t, *gait_arrays(m["gait"]))
+            (q,) = joint_state_arrays(m["joints"], ("position",))
+        except MalformedMessage as e:
+            self.rejected += 1
+            self.get_logger().warn(f"input rejected: {e}", throttle_duration_sec=1.0)
+            return
+        if not (np.all(np.isfinite(p_com)) and np.all(np.isfinite(v_com))):
+            self.rejected += 1
+            self.get_logger().warn("input rejected: /odom is not finite", throttle_duration_sec=1.0)
+            return
+        v_cmd = self.command.update(t)
+        p_feet = feet_positions_in_world(p_com, R, q)  # Eq. 8
+        plan = self.planner.update(t, p_com, v_com, rotation_to_rpy(R)[2], p_feet, v_cmd, gait=gait)
+        stamp = m["odom"].header.stamp
+        self.pub.publish(plan_msg(stamp, plan.p_com_d, plan.v_com_d, plan.a_com_d, plan.yaw_d, plan.yaw_rate_d,
+                                  plan.p_feet_d, plan.v_feet_d, plan.a_feet_d))
+        self.triangle_pub.publish(triangle_markers(stamp, plan.triangle, plan.com_target.p_xy))
+        self.ticks += 1
+        self.pulled_in += "target pulled in" in plan.events
+        if self.ticks % 50 == 1:
+            timed_out = self.command.timed_out(t)
+            level = DiagnosticStatus.WARN if timed_out or self.rejected else DiagnosticStatus.OK
+            common.publish_diagnostics(self, self.diag_pub, [common.diagnostic_status(
+                "com_planner", "quad_stability", level, "cmd_vel timed out" if timed_out else "ok",
+                {"scheme": self.p["scheme"], "cmd_vx": v_cmd[0], "cmd_vy": v_cmd[1], "cmd_wz": v_cmd[2],
+                 "cmd_vel_timeout": timed_out, "targets_pulled_in": self.pulled_in,
+                 "rejected_inputs": self.rejected, "yaw_d": math.remainder(plan.yaw_d, 2 * math.pi)})])
+
+
+def main(args=None):
+    return common.run(ComPlannerNode, args)

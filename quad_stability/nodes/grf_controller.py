@@ -1,0 +1,119 @@
+"""grf_controller node: Eq. 15-26, from the plan and the state to /joint_commands.
+
+Inputs of tick k (same stamp): /joint_states, /odom, /gait/state, /plan/reference.
+When any input is older than sensor_timeout_s of sim time, or the last inputs
+were malformed, it commands joint damping only (safe mode) and says so; a sim
+clock tick without fresh inputs still gets a (safe) command, so a lockstep
+simulator is never left waiting.
+"""
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+from quad_stability.controller import BaseState, GrfController, Reference
+from quad_stability.gait_scheduler import gait_state_from_phases
+from quad_stability.nodes import common
+from quad_stability.nodes.conversions import (MalformedMessage, gait_arrays, joint_state_arrays, joint_state_msg,
+                                              odometry_arrays, plan_arrays)
+from quad_stability.robot_model import RobotModel
+
+INPUTS = ("joints", "odom", "gait", "plan")
+
+
+class GrfControllerNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("grf_controller", **kwargs)
+        self.p = common.declare_parameters(self, "grf_controller")
+        self.effort_limit = RobotModel.load().effort_limit
+        self.controller = GrfController(self.p, self.effort_limit)
+        self.tick_ns = round(1e9 / self.p["control_rate_hz"])
+        self.timeout_ns = round(self.p["sensor_timeout_s"] * 1e9)
+        self.sync = common.StampSync(INPUTS)
+        self.newest_ns = {name: None for name in INPUTS}
+        self.last_qd = np.zeros(12)
+        self.last_command_ns = None
+        self.safe_mode = False
+        self.safe_reason = ""
+        self.counts = {"ticks": 0, "qp_failures": 0, "safe_ticks": 0, "rejected_inputs": 0, "saturated_ticks": 0}
+        self.last_qp = None
+        self.pub = self.create_publisher(JointState, "/joint_commands", common.QOS_STREAM)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
+        self.create_subscription(JointState, "/joint_states", lambda m: self.on_input("joints", m), common.QOS_STREAM)
+        self.create_subscription(Odometry, "/odom", lambda m: self.on_input("odom", m), common.QOS_STREAM)
+        self.create_subscription(JointState, "/gait/state", lambda m: self.on_input("gait", m), common.QOS_STREAM)
+        self.create_subscription(MultiDOFJointTrajectory, "/plan/reference", lambda m: self.on_input("plan", m),
+                                 common.QOS_STREAM)
+        self.create_subscription(Clock, "/clock", self.on_clock, common.QOS_STREAM)
+
+    def on_input(self, name, msg):
+        ns = self.sync.put(name, msg)
+        self.newest_ns[name] = ns
+        if self.sync.ready(ns):
+            self.compute(ns)
+
+    def compute(self, ns):
+        m = self.sync.latest
+        t = ns * 1e-9
+        try:
+            q, qd = joint_state_arrays(m["joints"])
+            p_com, _, R, v_com, omega = odometry_arrays(m["odom"])
+            gait = gait_state_from_phases(t, *gait_arrays(m["gait"]))
+            p_com_d, v_com_d, yaw_d, yaw_rate_d, p_feet_d, v_feet_d = plan_arrays(m["plan"])
+            if not all(np.all(np.isfinite(a)) for a in (p_com, R, v_com, omega, p_com_d, v_com_d, p_feet_d, v_feet_d)):
+                raise MalformedMessage("odometry or plan is not finite")
+        except MalformedMessage as e:
+            self.counts["rejected_inputs"] += 1
+            self.get_logger().warn(f"input rejected: {e}", throttle_duration_sec=1.0)
+            return
+        self.last_qd = qd
+        if self.safe_mode:
+            self.get_logger().info("inputs fresh again: leaving safe mode")
+            self.safe_mode = False
+        out = self.controller.compute(BaseState(p_com, v_com, R, omega), q, qd, gait.contact,
+                                      Reference(p_com_d, v_com_d, yaw_d, yaw_rate_d, p_feet_d, v_feet_d))
+        self.last_qp = out.qp
+        self.counts["ticks"] += 1
+        self.counts["qp_failures"] += not out.qp.ok
+        self.counts["saturated_ticks"] += bool(out.saturated.any())
+        self.publish(m["joints"].header.stamp, ns, out.q_d, out.qd_d, out.tau)
+
+    def on_clock(self, msg: Clock):
+        """Watchdog: at a control tick whose inputs have not all arrived, a stale input
+        (older than sensor_timeout_s) means safe mode for this tick."""
+        now_ns = common.stamp_ns(msg.clock)
+        if now_ns % self.tick_ns or now_ns == self.last_command_ns:
+            return
+        stale = [n for n, ns in self.newest_ns.items() if ns is None or now_ns - ns > self.timeout_ns]
+        if not stale or now_ns < self.timeout_ns:  # fresh, or still starting up
+            return
+        reason = "stale inputs: " + ", ".join(f"/{n}" for n in stale)
+        if not self.safe_mode or reason != self.safe_reason:
+            self.get_logger().error(f"SAFE MODE (joint damping only): {reason}")
+        self.safe_mode, self.safe_reason = True, reason
+        self.counts["safe_ticks"] += 1
+        self.publish(msg.clock, now_ns, None, None, self.controller.safe_torque(self.last_qd))
+
+    def publish(self, stamp, ns, q_d, qd_d, tau):
+        self.last_command_ns = ns
+        self.pub.publish(joint_state_msg(stamp, q_d, qd_d, tau))
+        if (ns // self.tick_ns) % 50 == 0:
+            self.publish_diagnostics()
+
+    def publish_diagnostics(self):
+        qp = self.last_qp
+        level = DiagnosticStatus.ERROR if self.safe_mode else (
+            DiagnosticStatus.WARN if qp is not None and not qp.ok else DiagnosticStatus.OK)
+        values = dict(self.counts)
+        values.update({"safe_mode": self.safe_mode,
+                       "qp_status": qp.status if qp else "none", "qp_iterations": qp.iterations if qp else 0,
+                       "qp_solve_us": qp.solve_time_us if qp else 0.0, "qp_fallback": qp.fallback if qp else False})
+        common.publish_diagnostics(self, self.diag_pub, [common.diagnostic_status(
+            "grf_controller", "quad_stability", level, self.safe_reason if self.safe_mode else "ok", values)])
+
+
+def main(args=None):
+    return common.run(GrfControllerNode, args)

@@ -1,0 +1,168 @@
+"""The run's observer and commander: sends a timed /cmd_vel schedule (and gait
+switches), watches /ground_truth/odom, and writes the summary.
+
+Used by the launcher (in its own process, beside the stack) and by the
+in-process stack of the tests.
+"""
+import json
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+
+from quad_stability.nodes import common
+from quad_stability.nodes.conversions import quat_xyzw, vec
+from quad_stability.rotations import quat_to_rotation, rotation_to_rpy
+
+FALL_HEIGHT_M = 0.20  # base below this, or tilted more than FALL_TILT_RAD: fallen
+FALL_TILT_RAD = 0.6
+SETTLE_S = 1.0  # a segment's first second (ramp, gait switch) is left out of its mean velocity
+
+
+@dataclass
+class CommandStep:
+    t_start_s: float
+    vx: float
+    vy: float
+    wz: float
+    gait: str | None = None  # switch the gait scheduler to this gait at t_start_s
+
+    @classmethod
+    def parse(cls, text: str) -> "CommandStep":
+        """'T:VX,VY,WZ[,GAIT]', e.g. '0:0.2,0.1,0.1,walk'."""
+        try:
+            t, rest = text.split(":")
+            parts = rest.split(",")
+            gait = parts[3].strip() if len(parts) > 3 else None
+            if len(parts) not in (3, 4) or gait not in (None, "walk", "trot", "stand"):
+                raise ValueError
+            return cls(float(t), float(parts[0]), float(parts[1]), float(parts[2]), gait)
+        except ValueError:
+            raise ValueError(f"bad command step {text!r}: expected T:VX,VY,WZ[,walk|trot|stand]") from None
+
+
+def paper_omni_schedule(segment_s: float) -> list:
+    """Eq. 27: walk [0.2, 0.1, 0.1], then trot [0.4, 0.2, 0.2] (vx m/s, vy m/s, wz rad/s)."""
+    return [CommandStep(0.0, 0.2, 0.1, 0.1, "walk"), CommandStep(segment_s, 0.4, 0.2, 0.2, "trot")]
+
+
+class Monitor(Node):
+    def __init__(self, schedule=(), cmd_rate_hz=50.0, **kwargs):
+        super().__init__("run_monitor", **kwargs)
+        self.schedule = sorted(schedule, key=lambda s: s.t_start_s)
+        self.cmd_period_ns = round(1e9 / cmd_rate_hz)
+        self.cmd_pub = self.create_publisher(Twist, "/cmd_vel", common.QOS_COMMAND)
+        self.gait_client = self.create_client(SetParameters, "/gait_scheduler/set_parameters")
+        self.create_subscription(Clock, "/clock", self.on_clock, common.QOS_STREAM)
+        self.create_subscription(Odometry, "/ground_truth/odom", self.on_truth, common.QOS_STREAM)
+        self.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, common.QOS_DIAGNOSTICS)
+        self.sim_time_s = 0.0
+        self.last_cmd_ns = None
+        self.gait_sent = set()
+        self.samples = []  # (t, x, y, z, yaw, vx_base, vy_base, wz, tilt)
+        self.fell_at_s = None
+        self.diagnostics = {}
+        self.wall_start = time.monotonic()
+
+    def step_at(self, t: float):
+        current = None
+        for step in self.schedule:
+            if step.t_start_s <= t + 1e-9:
+                current = step
+        return current
+
+    def on_clock(self, msg: Clock):
+        now_ns = common.stamp_ns(msg.clock)
+        self.sim_time_s = now_ns * 1e-9
+        step = self.step_at(self.sim_time_s)
+        if step is None:
+            return
+        if step.gait and id(step) not in self.gait_sent and self.gait_client.service_is_ready():
+            self.gait_sent.add(id(step))
+            self.set_gait(step.gait)
+        if self.last_cmd_ns is None or now_ns - self.last_cmd_ns >= self.cmd_period_ns:
+            self.last_cmd_ns = now_ns
+            cmd = Twist()
+            cmd.linear.x, cmd.linear.y, cmd.angular.z = step.vx, step.vy, step.wz
+            self.cmd_pub.publish(cmd)
+
+    def set_gait(self, gait: str):
+        request = SetParameters.Request(parameters=[ParameterMsg(
+            name="gait", value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=gait))])
+        self.gait_client.call_async(request)
+        self.get_logger().info(f"t = {self.sim_time_s:.2f} s: gait -> {gait}")
+
+    def on_truth(self, msg: Odometry):
+        t = common.stamp_s(msg.header.stamp)
+        R = quat_to_rotation(quat_xyzw(msg.pose.pose.orientation))
+        p = vec(msg.pose.pose.position)
+        tilt = math.acos(max(-1.0, min(1.0, R[2, 2])))
+        v = vec(msg.twist.twist.linear)
+        self.samples.append((t, p[0], p[1], p[2], rotation_to_rpy(R)[2], v[0], v[1], msg.twist.twist.angular.z, tilt))
+        if self.fell_at_s is None and (p[2] < FALL_HEIGHT_M or tilt > FALL_TILT_RAD):
+            self.fell_at_s = t
+            self.get_logger().error(f"the robot fell at t = {t:.2f} s (height {p[2]:.3f} m, tilt {tilt:.2f} rad)")
+
+    def on_diagnostics(self, msg: DiagnosticArray):
+        for status in msg.status:
+            self.diagnostics[status.name] = {kv.key: kv.value for kv in status.values}
+
+    def summary(self) -> dict:
+        """The run in numbers (README: "summary.json")."""
+        a = np.array(self.samples) if self.samples else np.zeros((0, 9))
+        wall = time.monotonic() - self.wall_start
+        out = {"fell": self.fell_at_s is not None, "fell_at_s": self.fell_at_s,
+               "sim_time_s": self.sim_time_s, "wall_time_s": wall,
+               "real_time_factor": self.sim_time_s / wall if wall > 0 else 0.0}
+        if len(a):
+            out["distance_m"] = float(np.hypot(a[-1, 1] - a[0, 1], a[-1, 2] - a[0, 2]))
+            out["min_height_m"] = float(a[:, 3].min())
+            out["max_tilt_rad"] = float(a[:, 8].max())
+        segments = []
+        for i, step in enumerate(self.schedule):
+            t_end = self.schedule[i + 1].t_start_s if i + 1 < len(self.schedule) else self.sim_time_s
+            sel = (a[:, 0] >= step.t_start_s + SETTLE_S) & (a[:, 0] < t_end) if len(a) else np.zeros(0, bool)
+            mean = [float(a[sel, c].mean()) if sel.any() else float("nan") for c in (5, 6, 7)]
+            segments.append({"t_start_s": step.t_start_s, "t_end_s": t_end, "gait": step.gait,
+                             "commanded_velocity": {"vx": step.vx, "vy": step.vy, "wz": step.wz},
+                             "mean_velocity": dict(zip(("vx", "vy", "wz"), mean))})
+        out["segments"] = segments
+        weights = np.array([max(s["t_end_s"] - s["t_start_s"] - SETTLE_S, 0.0) for s in segments])
+        if segments and weights.sum() > 0:
+            for key in ("commanded_velocity", "mean_velocity"):
+                out[key] = {c: float(np.nansum([s[key][c] * w for s, w in zip(segments, weights)]) / weights.sum())
+                            for c in ("vx", "vy", "wz")}
+        sim = self.diagnostics.get("pybullet_sim", {})
+        out["deadline_misses"] = int(sim.get("deadline_misses", 0))
+        return out
+
+    def write_summary(self, path: str) -> dict:
+        summary = self.summary()
+        with open(path, "w") as f:
+            json.dump(summary, f, indent=2, allow_nan=False, default=_json_default)
+        return summary
+
+
+def _json_default(o):
+    return None
+
+
+def format_summary(s: dict) -> str:
+    lines = [f"sim time {s['sim_time_s']:.1f} s in {s['wall_time_s']:.1f} s wall "
+             f"(real-time factor {s['real_time_factor']:.2f}), deadline misses {s['deadline_misses']}",
+             f"fell: {'YES at %.2f s' % s['fell_at_s'] if s['fell'] else 'no'}; "
+             f"distance {s.get('distance_m', 0.0):.2f} m"]
+    for seg in s["segments"]:
+        c, m = seg["commanded_velocity"], seg["mean_velocity"]
+        lines.append(f"  {seg['t_start_s']:5.1f}-{seg['t_end_s']:5.1f} s {seg['gait'] or '':5s} "
+                     f"commanded vx {c['vx']:+.2f} vy {c['vy']:+.2f} wz {c['wz']:+.2f} | "
+                     f"measured vx {m['vx']:+.3f} vy {m['vy']:+.3f} wz {m['wz']:+.3f}")
+    return "\n".join(lines)

@@ -1,0 +1,84 @@
+"""The whole stack in one process on one executor: the simulator, the four
+controller nodes and the monitor, each its own rclpy node. The path the tests
+and `quad-stability-launch --in-process` use."""
+import time
+
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+
+from quad_stability.nodes.com_planner import ComPlannerNode
+from quad_stability.nodes.gait_scheduler import GaitSchedulerNode
+from quad_stability.nodes.grf_controller import GrfControllerNode
+from quad_stability.nodes.state_estimator import StateEstimatorNode
+from quad_stability.paths import share_path
+from quad_stability_sim.monitor import Monitor
+from quad_stability_sim.sim_node import PybulletSimNode
+
+NODE_CLASSES = {"pybullet_sim": PybulletSimNode, "gait_scheduler": GaitSchedulerNode,
+                "state_estimator": StateEstimatorNode, "com_planner": ComPlannerNode,
+                "grf_controller": GrfControllerNode}
+
+
+def default_params_file() -> str:
+    return share_path("config", "tuned.yaml")
+
+
+class InProcessStack:
+    """Build with a params file and per-node overrides ({node: {name: value}}); `run()`."""
+
+    def __init__(self, params_file=None, overrides=None, gait=None, mode="lockstep", schedule=(), nodes=None):
+        self.context = Context()
+        self.context.init()
+        self.params_file = params_file or default_params_file()
+        overrides = {k: dict(v) for k, v in (overrides or {}).items()}
+        overrides.setdefault("pybullet_sim", {})["mode"] = mode
+        if gait:
+            overrides.setdefault("gait_scheduler", {})["gait"] = gait
+        self.nodes = {}
+        try:
+            for name in nodes or NODE_CLASSES:
+                sim_time = name != "pybullet_sim"  # the simulator is the clock
+                params = [Parameter("use_sim_time", value=sim_time)]
+                params += [Parameter(k, value=v) for k, v in overrides.get(name, {}).items()]
+                self.nodes[name] = NODE_CLASSES[name](
+                    context=self.context, cli_args=["--ros-args", "--params-file", self.params_file],
+                    parameter_overrides=params)
+            self.monitor = Monitor(schedule, context=self.context,
+                                   parameter_overrides=[Parameter("use_sim_time", value=True)])
+        except Exception:
+            self.close()
+            raise
+        self.executor = SingleThreadedExecutor(context=self.context)
+        for node in list(self.nodes.values()) + [self.monitor]:
+            self.executor.add_node(node)
+
+    def spin_until(self, condition, wall_timeout_s: float) -> bool:
+        """Spins until condition() or the wall-clock deadline; True if the condition held."""
+        deadline = time.monotonic() + wall_timeout_s
+        while time.monotonic() < deadline:
+            if condition():
+                return True
+            self.executor.spin_once(timeout_sec=0.05)
+        return condition()
+
+    def run(self, duration_s: float, wall_timeout_s: float | None = None, stop_on_fall=True) -> dict:
+        """Runs to `duration_s` of sim time (or a fall); returns the monitor's summary."""
+        wall_timeout_s = wall_timeout_s or 120.0 + 20.0 * duration_s
+        self.spin_until(lambda: self.monitor.sim_time_s >= duration_s - 1e-9
+                        or (stop_on_fall and self.monitor.fell_at_s is not None), wall_timeout_s)
+        return self.monitor.summary()
+
+    def close(self):
+        for node in list(self.nodes.values()) + ([self.monitor] if hasattr(self, "monitor") else []):
+            node.destroy_node()
+        if hasattr(self, "executor"):
+            self.executor.shutdown()
+        if self.context.ok():
+            self.context.shutdown()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
