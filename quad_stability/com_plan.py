@@ -13,6 +13,7 @@ import numpy as np
 from quad_stability.legs import N_LEGS, SIGN_X
 
 _FRONT_LEGS = tuple(i for i in range(N_LEGS) if SIGN_X[i] > 0)  # LF, RF
+_END_TOL = 1e-9  # of a quintic's duration: times this close past its end count as the end
 
 
 def support_triangle(gait_state, p_feet_in_world, p_footholds_in_world):
@@ -225,9 +226,11 @@ class QuinticTrajectory:
         """(p, v, a) at time t, each of p_start's shape."""
         T = self.duration_s
         s = (t - self.t_start) / T
-        if s > 1.0:  # past the end (at s == 1 the polynomial gives p_end, v_end)
+        # Past the end it holds. A tick at the end, up to rounding, gets the end itself
+        # (p_end, v_end): the state machine starts the next quintic from it.
+        if s > 1.0 + _END_TOL:
             return self.p_end.copy(), np.zeros_like(self.p_end), np.zeros_like(self.p_end)
-        s = max(s, 0.0)
+        s = min(max(s, 0.0), 1.0)
         c3, c4, c5 = self._c3, self._c4, self._c5
         p = self.p_start + self._v0 * s + c3 * s**3 + c4 * s**4 + c5 * s**5
         dp = self._v0 + 3 * c3 * s**2 + 4 * c4 * s**3 + 5 * c5 * s**4

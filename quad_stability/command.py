@@ -5,8 +5,6 @@ A non-finite command is dropped; values beyond the limits are clamped; the
 used command moves towards the latest one at bounded acceleration, and after
 `timeout_s` without a command it ramps to zero (the robot comes to a stand).
 """
-import math
-
 import numpy as np
 
 
@@ -48,4 +46,4 @@ class CommandFilter:
 
     @property
     def is_zero(self) -> bool:
-        return bool(np.all(np.abs(self.current) < 1e-9)) and not math.isnan(self.current[0])
+        return bool(np.all(np.abs(self.current) < 1e-9))

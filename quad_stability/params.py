@@ -157,6 +157,8 @@ SIMULATOR = (
     P("motor_viscous_friction", 0.0, "Joint viscous friction (N m s/rad).", 0.0, 5.0),
     P("ground_friction", 1.0, "Lateral friction of the ground plane.", 0.05, 5.0),
     P("gui", False, "Open the pybullet GUI."),
+    P("push_point_in_base_m", [0.0, 0.0, 0.0], "Where a /sim/push acts, base frame (m).", -1.0, 1.0, length=3),
+    P("push_duration_s", 0.1, "How long a /sim/push lasts (s).", 0.001, 10.0),
 )
 
 NODE_PARAMS = {

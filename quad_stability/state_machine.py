@@ -22,21 +22,21 @@ Each control tick, `LocomotionPlanner.update(t, ...)` returns a `Plan`:
 - The desired yaw integrates the commanded yaw rate; commanded velocities are
   rotated into the world with the desired yaw.
 
-Footholds are anchored to the commanded path: the hip positions used in
-Eq. 2 are those of a nominal body that integrates the command (x-y and yaw)
-from the first call, not of the CoM reference. The CoM reference is placed
-relative to the feet (target = P0 + d ...), so if the feet were in turn
-placed relative to the CoM reference, the target's offset would be added
-again at every step and the reference would run ahead of the command
-(measured with feet at the CoM reference's hips: 0.241 m/s for a synchronous
-walk commanded at 0.2 m/s, T = 1 s). Anchored this way the feet, hence the
-targets, advance with the command, and the CoM reference's mean velocity is
-the commanded one. p_com_in_world and yaw are read on the first call (and
-after reset()) to start the reference; v_com_in_world feeds Eq. 2's
-tracking-error term; p_feet_in_world gives the swing start points and the
-stance vertices of the support triangle. Each quintic starts at the previous
-reference, so the reference is continuous. With a zero command the robot
-steps in place.
+Two sets of footholds. The feet go under the *measured* hips (Eq. 2 with the
+measured CoM and yaw): placing the foot relative to the body is what keeps a
+trot upright (with the commanded-path hips the trot fell within 3 s, measured).
+The support triangle and the CoM targets use a twin set on the *commanded
+path* (a nominal body integrating the command, Eq. 2 without the tracking-error
+term): the CoM target is placed relative to the feet, so if those feet followed
+the measured body the target's offset d would be added again every step and the
+robot would run ahead of the command (measured: 0.67 m/s in a trot commanded at
+0.4 m/s). On the commanded path the targets advance with the command, and the
+CoM reference's mean velocity is the commanded one; when the robot tracks the
+command, the two sets coincide. p_com_in_world and yaw are read every tick for
+the footholds; v_com_in_world feeds Eq. 2's tracking-error term;
+p_feet_in_world gives the swing start points. Each quintic starts at the
+previous reference, so the reference is continuous. With a zero command the
+robot steps in place.
 
 Foot positions are foot-sphere centres (legs.FOOT_RADIUS): footholds are at
 ground_z + FOOT_RADIUS. Frames: world x-y-z (z up), base frame for the

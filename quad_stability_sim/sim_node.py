@@ -28,12 +28,7 @@ from std_srvs.srv import Trigger
 from quad_stability.nodes import common
 from quad_stability.nodes.conversions import (MalformedMessage, joint_state_arrays, joint_state_msg, odometry_msg,
                                               to_quaternion, to_vector3, vec)
-from quad_stability.params import Param
 from quad_stability_sim.pybullet_backend import PybulletBackend, SimConfig
-
-PUSH_POINT = Param("push_point_in_base_m", [0.0, 0.0, 0.0], "Where a /sim/push acts, base frame (m).", -1.0, 1.0, length=3)
-PUSH_DURATION = Param("push_duration_s", 0.1, "How long a /sim/push lasts (s).", 0.001, 10.0)
-
 
 def sim_config(p: dict) -> SimConfig:
     return SimConfig(
@@ -56,8 +51,8 @@ class PybulletSimNode(Node):
     def __init__(self, **kwargs):
         super().__init__("pybullet_sim", **kwargs)
         self.p = common.declare_parameters(self, "pybullet_sim")
-        self.push_point = np.array(self.declare_parameter(PUSH_POINT.name, PUSH_POINT.default).value)
-        self.push_duration = self.declare_parameter(PUSH_DURATION.name, PUSH_DURATION.default).value
+        self.push_point = np.array(self.p["push_point_in_base_m"])
+        self.push_duration = self.p["push_duration_s"]
         ratio = self.p["physics_rate_hz"] / self.p["control_rate_hz"]
         if abs(ratio - round(ratio)) > 1e-9 or ratio < 1:
             raise common.ParameterError("pybullet_sim: physics_rate_hz must be a whole multiple of control_rate_hz")
@@ -83,7 +78,7 @@ class PybulletSimNode(Node):
         self.create_subscription(WrenchStamped, "/sim/push", self.on_push, common.QOS_COMMAND)
         self.create_service(Trigger, "/sim/reset", self.on_reset)
         if self.p["mode"] == "lockstep":
-            self.create_timer(self.p["lockstep_timeout_s"], self.on_lockstep_timeout, clock=self.wall)
+            self.create_timer(min(self.p["lockstep_timeout_s"], 0.05), self.on_lockstep_timeout, clock=self.wall)
         else:
             self.create_timer(1.0 / self.p["control_rate_hz"], self.on_realtime_tick, clock=self.wall)
         self.publish_sensors()
@@ -153,10 +148,12 @@ class PybulletSimNode(Node):
             self.advance()
 
     def on_lockstep_timeout(self):
-        if time.monotonic() - self.last_publish_wall < self.p["lockstep_timeout_s"]:
-            return
+        waited = time.monotonic() - self.last_publish_wall
         if self.commands_received == 0:
-            self.publish_sensors()  # nobody listening yet: offer tick 0 again
+            if waited >= 0.05:
+                self.publish_sensors()  # nobody listening yet: offer tick 0 again
+            return
+        if waited < self.p["lockstep_timeout_s"]:
             return
         self.deadline_misses += 1
         self.get_logger().warn(f"no command for tick {self.tick}: deadline missed, last command held",

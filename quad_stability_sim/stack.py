@@ -5,6 +5,7 @@ import time
 
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.parameter import Parameter
 
 from quad_stability.nodes.com_planner import ComPlannerNode
@@ -25,9 +26,14 @@ def default_params_file() -> str:
 
 
 class InProcessStack:
-    """Build with a params file and per-node overrides ({node: {name: value}}); `run()`."""
+    """Build with a params file and per-node overrides ({node: {name: value}}); `run()`.
 
-    def __init__(self, params_file=None, overrides=None, gait=None, mode="lockstep", schedule=(), nodes=None):
+    executor: "events" (rclpy's EventsExecutor, about twice as fast here) or "single"
+    (SingleThreadedExecutor). Either way one executor runs every node in this thread.
+    """
+
+    def __init__(self, params_file=None, overrides=None, gait=None, mode="lockstep", schedule=(), nodes=None,
+                 executor="events"):
         self.context = Context()
         self.context.init()
         self.params_file = params_file or default_params_file()
@@ -49,7 +55,7 @@ class InProcessStack:
         except Exception:
             self.close()
             raise
-        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor = EventsExecutor(context=self.context) if executor == "events" else SingleThreadedExecutor(context=self.context)
         for node in list(self.nodes.values()) + [self.monitor]:
             self.executor.add_node(node)
 

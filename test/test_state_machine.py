@@ -7,17 +7,40 @@ import numpy as np
 import pytest
 
 from quad_stability.com_plan import signed_distance_to_polygon
-from quad_stability.gait import GaitPattern
+from quad_stability.gait import GaitPattern, GaitSchedule
 from quad_stability.legs import FOOT_RADIUS, LEG_NAMES, LegGeometry
 from quad_stability.state_machine import LocomotionPlanner
 
 DT = 0.002
 D = 0.05
 BODY_HEIGHT = 0.315
+K_RAIBERT = 0.1
+HIPS_XY = np.array([LegGeometry().nominal_foot_in_base(i, 0.0)[:2] for i in range(4)])
 
 
-def simulate(planner, v_cmd, t_end, p_com0=(0.0, 0.0), yaw0=0.0):
+def raibert_xy(p_body_xy, leg, v_body_xy, v_cmd_xy, gait):
+    """Eq. 2 for a body at p_body_xy with yaw 0 and no turning, written out here."""
+    t_ahead = gait.time_left_s[leg] + gait.stance_duration_s / 2
+    return (np.asarray(p_body_xy) + HIPS_XY[leg] + np.asarray(v_cmd_xy) * t_ahead
+            + K_RAIBERT * (np.asarray(v_body_xy) - v_cmd_xy))
+
+
+def lift_offs(plan):
+    return [i for i, name in enumerate(LEG_NAMES) if f"{name} lift-off" in plan.events]
+
+
+def diagonal_midpoint(plan):
+    """Midpoint of the triangle's LF-RH or RF-LH edge."""
+    legs = plan.triangle_legs.tolist()
+    ((a, b),) = [pair for pair in ((0, 2), (1, 3)) if set(pair) <= set(legs)]
+    return 0.5 * (plan.triangle[legs.index(a)] + plan.triangle[legs.index(b)])
+
+
+def simulate(planner, v_cmd, t_end, p_com0=(0.0, 0.0), yaw0=0.0, offset_xy=(0.0, 0.0), gait_fn=None):
+    """offset_xy: from the second tick on, the measured CoM is the reference plus this
+    (a robot displaced from its reference). gait_fn(t): an external GaitState."""
     geometry = LegGeometry()
+    offset = np.array([offset_xy[0], offset_xy[1], 0.0])
     c, s = math.cos(yaw0), math.sin(yaw0)
     rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
     feet = np.array([rot @ geometry.nominal_foot_in_base(i, 0.0) for i in range(4)])
@@ -28,8 +51,9 @@ def simulate(planner, v_cmd, t_end, p_com0=(0.0, 0.0), yaw0=0.0):
     yaw = yaw0
     plans = []
     for k in range(int(round(t_end / DT)) + 1):
-        plan = planner.update(k * DT, p_com, v_com, yaw, feet, v_cmd)
-        p_com, v_com, yaw, feet = plan.p_com_d, plan.v_com_d, plan.yaw_d, plan.p_feet_d
+        gait = None if gait_fn is None else gait_fn(k * DT)
+        plan = planner.update(k * DT, p_com, v_com, yaw, feet, v_cmd, gait=gait)
+        p_com, v_com, yaw, feet = plan.p_com_d + offset, plan.v_com_d, plan.yaw_d, plan.p_feet_d
         plans.append(plan)
     return plans
 
@@ -56,9 +80,21 @@ def test_plan_shapes_and_height(walk_sync):
     assert all(p.p_com_d[2] == pytest.approx(BODY_HEIGHT) and p.v_com_d[2] == 0.0 for p in walk_sync)
 
 
-def test_com_reference_continuous(walk_sync):
-    p = com_xy(walk_sync)
-    v = np.array([pl.v_com_d[:2] for pl in walk_sync])
+RULES = ("paper", "nearest")
+BOUNDARY = ("zero", "command")
+
+
+@pytest.mark.parametrize("rule", RULES)
+@pytest.mark.parametrize("boundary", BOUNDARY)
+@pytest.mark.parametrize("pattern, v_cmd", [
+    (GaitPattern.walk(), (0.2, 0.1, 0.0)),
+    (GaitPattern.trot(), (0.4, 0.2, 0.0)),
+])
+def test_com_reference_continuous(pattern, v_cmd, rule, boundary):
+    plans = simulate(LocomotionPlanner(pattern, "synchronous", com_target_rule=rule, com_boundary_velocity=boundary),
+                     v_cmd, 3.0)
+    p = com_xy(plans)
+    v = np.array([pl.v_com_d[:2] for pl in plans])
     assert np.abs(np.diff(p, axis=0)).max() < 0.01  # no position jumps (< 1 cm per 2 ms tick)
     assert np.abs(np.diff(v, axis=0)).max() < 0.05  # no velocity jumps either
     # The reported velocity is the derivative of the reported position.
@@ -70,8 +106,11 @@ def test_com_reference_continuous(walk_sync):
     (GaitPattern.walk(), (0.2, 0.1, 0.0)),
     (GaitPattern.trot(), (0.4, 0.2, 0.0)),
 ])
-def test_synchronous_mean_velocity_matches_command(pattern, v_cmd):
-    plans = simulate(LocomotionPlanner(pattern, "synchronous"), v_cmd, 5.0)
+@pytest.mark.parametrize("rule", RULES)
+@pytest.mark.parametrize("boundary", BOUNDARY)
+def test_synchronous_mean_velocity_matches_command(pattern, v_cmd, rule, boundary):
+    planner = LocomotionPlanner(pattern, "synchronous", com_target_rule=rule, com_boundary_velocity=boundary)
+    plans = simulate(planner, v_cmd, 5.0)
     # Same gait phase at both ends: whole cycles from t = 1 s to t = 5 s.
     v_mean = (at(plans, 5.0).p_com_d[:2] - at(plans, 1.0).p_com_d[:2]) / 4.0
     v_xy = np.array(v_cmd[:2])
@@ -79,23 +118,30 @@ def test_synchronous_mean_velocity_matches_command(pattern, v_cmd):
 
 
 def test_lift_offs_follow_walk_order_and_rebuild_swing_and_triangle(walk_sync):
+    v_cmd = np.array([0.2, 0.0])
     order = []
     for k, plan in enumerate(walk_sync):
-        lifted = [i for i, name in enumerate(LEG_NAMES) if f"{name} lift-off" in plan.events]
-        for leg in lifted:
+        for leg in lift_offs(plan):
             order.append(LEG_NAMES[leg])
             assert "triangle recomputed" in plan.events
             assert not plan.contact[leg]
+            # Measured state this tick: the previous tick's references (the initial state at k = 0).
+            p_meas, v_meas = (walk_sync[k - 1].p_com_d[:2], walk_sync[k - 1].v_com_d[:2]) if k else (np.zeros(2),) * 2
             if k > 0:
                 before = walk_sync[k - 1]
                 # The swing starts at the current foot, at rest, and heads for a new foothold.
                 np.testing.assert_allclose(plan.p_feet_d[leg], before.p_feet_d[leg], atol=1e-12)
                 np.testing.assert_allclose(plan.v_feet_d[leg], 0.0, atol=1e-12)
                 assert plan.footholds[leg][0] > before.footholds[leg][0] + 0.1
-            # Synchronous walk: the swing leg's planned foothold is a triangle vertex.
+            # The foothold: Eq. 2 under the measured hip.
+            np.testing.assert_allclose(plan.footholds[leg][:2], raibert_xy(p_meas, leg, v_meas, v_cmd, plan.gait),
+                                       atol=1e-9)
+            assert plan.footholds[leg][2] == pytest.approx(FOOT_RADIUS)
+            # Synchronous walk: the swing leg's planned foothold on the commanded path
+            # (body at 0.2 t, no tracking-error term) is a triangle vertex.
             assert leg in plan.triangle_legs
             vertex = plan.triangle[list(plan.triangle_legs).index(leg)]
-            np.testing.assert_allclose(vertex, plan.footholds[leg][:2])
+            np.testing.assert_allclose(vertex, raibert_xy([0.2 * plan.t, 0.0], leg, v_cmd, v_cmd, plan.gait), atol=1e-9)
             assert plan.gait.next_swing_leg not in plan.triangle_legs
     assert order[:8] == ["LF", "RH", "RF", "LH"] * 2
 
@@ -116,16 +162,39 @@ def test_swing_reaches_foothold_with_step_height(walk_sync):
 def test_synchronous_target_inside_triangle_with_margin_d(walk_sync):
     planned = [k for k, p in enumerate(walk_sync) if "CoM trajectory planned" in p.events]
     assert len(planned) == 21  # every 0.25 s
+    n_pulled = 0
     for n, k in enumerate(planned):
         plan = walk_sync[k]
         target = plan.com_target
+        # P0: the midpoint of the triangle's diagonal (support_edge), not of its longest edge.
+        np.testing.assert_allclose(target.p0, diagonal_midpoint(plan), atol=1e-12)
         margin = signed_distance_to_polygon(target.p_xy, plan.triangle)
-        assert 0.5 * D < margin <= D + 1e-9
-        assert np.linalg.norm(target.p_xy - target.p0) == pytest.approx(D)
+        assert 0.5 * D - 1e-9 <= margin <= D + 1e-9
         assert ("target pulled in" in plan.events) == target.pulled_in
+        on_circle = np.linalg.norm(target.p_xy - target.p0) == pytest.approx(D)  # Eq. 4
+        if target.pulled_in:
+            n_pulled += 1
+            assert margin == pytest.approx(0.5 * D, abs=1e-9) or on_circle  # moved to d/2 inside, or Eq. 5 only
+        else:
+            assert on_circle
+            np.testing.assert_allclose(target.direction, [1.0, 0.0])  # Eq. 7
         if n + 1 < len(planned):
             # The CoM reaches the target when the support next changes.
             np.testing.assert_allclose(walk_sync[planned[n + 1]].p_com_d[:2], target.p_xy, atol=1e-12)
+    assert 0 < n_pulled < len(planned)  # both cases occur in this walk
+
+
+def test_nearest_rule_target_d_inside_nearest_to_commanded_path():
+    plans = simulate(LocomotionPlanner(GaitPattern.walk(), "synchronous", com_target_rule="nearest"),
+                     (0.2, 0.0, 0.0), 3.0)
+    planned = [p for p in plans if "CoM trajectory planned" in p.events]
+    assert len(planned) == 13
+    for plan in planned:
+        target = plan.com_target
+        # The nominal point: the commanded path at the next support change.
+        t_next = plan.t + float(np.min(plan.gait.time_left_s))
+        np.testing.assert_allclose(target.p0, [0.2 * t_next, 0.0], atol=1e-9)
+        assert signed_distance_to_polygon(target.p_xy, plan.triangle) >= D - 1e-9
 
 
 def test_trot_synchronous_target_in_travel_direction():
@@ -136,6 +205,10 @@ def test_trot_synchronous_target_in_travel_direction():
     for plan in planned[1:]:
         assert plan.com_target.pulled_in is False
         np.testing.assert_allclose(plan.com_target.direction, [1.0, 0.0])
+        # P0 is the midpoint of the two stance feet (the diagonal), the target d ahead of it.
+        stance_vertices = plan.triangle[np.isin(plan.triangle_legs, np.flatnonzero(plan.contact))]
+        np.testing.assert_allclose(plan.com_target.p0, stance_vertices.mean(axis=0), atol=1e-12)
+        np.testing.assert_allclose(plan.com_target.p_xy, plan.com_target.p0 + [D, 0.0], atol=1e-12)
         assert signed_distance_to_polygon(plan.com_target.p_xy, plan.triangle) > 0
         # Vertices: the two stance feet and the front swing leg's planned foothold.
         stance = set(np.flatnonzero(plan.contact).tolist())
@@ -144,23 +217,27 @@ def test_trot_synchronous_target_in_travel_direction():
         assert len(stance) == 2 and stance <= set(plan.triangle_legs.tolist())
 
 
-def test_asynchronous_com_still_while_a_leg_swings():
+@pytest.mark.parametrize("rule, inside", [("paper", 0.5 * D), ("nearest", D)])
+def test_asynchronous_com_still_while_a_leg_swings(rule, inside):
     pattern = GaitPattern.walk(duty=0.85)
-    plans = simulate(LocomotionPlanner(pattern, "asynchronous"), (0.2, 0.0, 0.0), 5.0)
+    plans = simulate(LocomotionPlanner(pattern, "asynchronous", com_target_rule=rule), (0.2, 0.0, 0.0), 5.0)
     moving = 0
     for plan in plans:
         speed = np.linalg.norm(plan.v_com_d[:2])
         if not plan.contact.all():
             assert speed < 1e-9, plan.t
+            assert np.all(plan.a_com_d == 0.0)
         elif speed > 1e-3:
             moving += 1
     assert moving > 0
     v_mean = (at(plans, 5.0).p_com_d[0] - at(plans, 1.0).p_com_d[0]) / 4.0
     assert v_mean == pytest.approx(0.2, rel=0.05)
-    # While a leg swings the CoM stands inside the three stance feet.
+    # While a leg swings the triangle is the three stance legs (their positions on the
+    # commanded path) and the CoM stands inside it by the rule's margin.
     for plan in plans[int(1.0 / DT):]:
         if not plan.contact.all():
-            assert signed_distance_to_polygon(plan.p_com_d, plan.p_feet_d[plan.contact]) > 0
+            assert plan.triangle_legs.tolist() == np.flatnonzero(plan.contact).tolist()
+            assert signed_distance_to_polygon(plan.p_com_d, plan.triangle) >= inside - 1e-9
 
 
 def test_asynchronous_needs_a_four_support_window():
@@ -171,6 +248,10 @@ def test_asynchronous_needs_a_four_support_window():
     LocomotionPlanner(GaitPattern.trot(duty=0.6), "asynchronous")
     with pytest.raises(ValueError, match="scheme"):
         LocomotionPlanner(GaitPattern.walk(), "sync")
+    with pytest.raises(ValueError, match="com_boundary_velocity"):
+        LocomotionPlanner(GaitPattern.walk(), com_boundary_velocity="rest")
+    with pytest.raises(ValueError, match="com_target_rule"):
+        LocomotionPlanner(GaitPattern.walk(), com_target_rule="eq4")
 
 
 def test_none_scheme_integrates_command_straight():
@@ -221,3 +302,66 @@ def test_time_must_not_go_backwards():
     planner.update(1.0, [0, 0, BODY_HEIGHT], np.zeros(3), 0.0, feet, (0, 0, 0))
     with pytest.raises(ValueError, match="backwards"):
         planner.update(0.9, [0, 0, BODY_HEIGHT], np.zeros(3), 0.0, feet, (0, 0, 0))
+
+
+@pytest.mark.parametrize("pattern, v_cmd", [
+    (GaitPattern.walk(), (0.2, 0.0, 0.0)),
+    (GaitPattern.trot(), (0.3, 0.0, 0.0)),
+])
+def test_displaced_robot_steps_under_its_hips_triangle_stays_on_commanded_path(pattern, v_cmd):
+    offset = np.array([0.0, 0.03])  # the robot stands 3 cm left of its reference from the second tick on
+    base = simulate(LocomotionPlanner(pattern, "synchronous"), v_cmd, 3.0)
+    moved = simulate(LocomotionPlanner(pattern, "synchronous"), v_cmd, 3.0, offset_xy=offset)
+    v_cmd_xy = np.array(v_cmd[:2])
+    n_checked = 0
+    for k, (b, m) in enumerate(zip(base, moved)):
+        # The CoM reference and the support triangle do not follow the robot.
+        np.testing.assert_allclose(m.p_com_d, b.p_com_d, atol=1e-12)
+        np.testing.assert_allclose(m.triangle, b.triangle, atol=1e-12)
+        np.testing.assert_allclose(np.abs(m.triangle[:, 1]), HIPS_XY[0, 1], atol=1e-9)  # y = +-0.111: on the path
+        for leg in lift_offs(m) if k > 0 else []:
+            # Raibert: the foothold is under the measured hip (reference + offset) ...
+            p_meas = moved[k - 1].p_com_d[:2] + offset
+            np.testing.assert_allclose(m.footholds[leg][:2],
+                                       raibert_xy(p_meas, leg, moved[k - 1].v_com_d[:2], v_cmd_xy, m.gait), atol=1e-9)
+            np.testing.assert_allclose(m.footholds[leg][:2], b.footholds[leg][:2] + offset, atol=1e-9)
+            # ... while its triangle vertex is the foothold of the commanded path.
+            if leg in m.triangle_legs:
+                vertex = m.triangle[m.triangle_legs.tolist().index(leg)]
+                np.testing.assert_allclose(vertex, raibert_xy(v_cmd_xy * m.t, leg, v_cmd_xy, v_cmd_xy, m.gait),
+                                           atol=1e-9)
+                n_checked += 1
+    assert n_checked >= 8
+    # After a cycle every stance foot stands displaced with the robot.
+    for b, m in zip(base[int(2.0 / DT):], moved[int(2.0 / DT):]):
+        np.testing.assert_allclose(m.p_feet_d[m.contact, :2], b.p_feet_d[b.contact, :2] + offset, atol=1e-9)
+
+
+def test_trot_at_rest_keeps_com_over_the_support_line():
+    plans = simulate(LocomotionPlanner(GaitPattern.trot(), "synchronous"), (0.0, 0.0, 0.0), 2.0)
+    planned = [p for p in plans if "CoM trajectory planned" in p.events]
+    assert len(planned) == 9
+    for plan in planned:
+        assert not plan.com_target.pulled_in
+        stance_vertices = plan.triangle[np.isin(plan.triangle_legs, np.flatnonzero(plan.contact))]
+        np.testing.assert_allclose(plan.com_target.p_xy, stance_vertices.mean(axis=0), atol=1e-12)
+    assert np.abs(com_xy(plans)).max() < 1e-9  # the stance diagonals cross under the body
+
+
+def test_external_gait_state_drives_the_planner():
+    walk = GaitPattern.walk()
+    # The planner's own schedule passed in gives the same plans as gait=None.
+    own = simulate(LocomotionPlanner(walk), (0.2, 0.0, 0.0), 2.0, gait_fn=GaitSchedule(walk).state)
+    none = simulate(LocomotionPlanner(walk), (0.2, 0.0, 0.0), 2.0)
+    for a, b in zip(own, none):
+        np.testing.assert_allclose(a.p_com_d, b.p_com_d)
+        np.testing.assert_allclose(a.p_feet_d, b.p_feet_d)
+    # A trot schedule sent to a planner built for the walk: the plan follows the trot.
+    trot = GaitSchedule(GaitPattern.trot())
+    plans = simulate(LocomotionPlanner(walk), (0.2, 0.0, 0.0), 2.0, gait_fn=trot.state)
+    for plan in plans:
+        assert plan.contact.tolist() == trot.state(plan.t).contact.tolist()
+    first = [lift_offs(p) for p in plans if lift_offs(p)][:2]
+    assert first == [[0, 2], [1, 3]]  # LF + RH, then RF + LH
+    v_mean = (at(plans, 2.0).p_com_d[0] - at(plans, 1.0).p_com_d[0]) / 1.0
+    assert v_mean == pytest.approx(0.2, rel=0.05)

@@ -4,7 +4,7 @@ import sys
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.exceptions import ParameterException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -37,14 +37,12 @@ def declare_parameters(node, node_kind: str) -> dict:
                                          additional_constraints=f"allowed: {spec.allowed()}",
                                          # a YAML integer for a double parameter is fine
                                          dynamic_typing=kind is float)
-        if kind in (float, list) and spec.low is not None and spec.high is not None and kind is float:
-            descriptor.floating_point_range = [FloatingPointRange(from_value=float(spec.low), to_value=float(spec.high))]
-        if kind is int and spec.low is not None and spec.high is not None:
-            descriptor.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=1)]
+        # The range goes in additional_constraints, not in rclpy's range fields: then
+        # spec.check() below, not rclpy, rejects a bad value, with one clear message.
         try:
             value = node.declare_parameter(spec.name, spec.default, descriptor).value
-        except ParameterException as e:  # rclpy's own range/type check
-            raise ParameterError(f"{node.get_name()}: parameter '{spec.name}' is invalid ({e}): "
+        except ParameterException as e:  # a value of the wrong type
+            raise ParameterError(f"{node.get_name()}: parameter '{spec.name}' has the wrong type ({e}): "
                                  f"allowed {spec.allowed()}") from None
         values[spec.name] = spec.check(list(value) if kind is list else value, node.get_name())
     return values

@@ -1,4 +1,6 @@
 """gait_scheduler node: publishes /gait/state at every control tick of /clock."""
+import math
+
 from geometry_msgs.msg import Twist
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -39,7 +41,8 @@ class GaitSchedulerNode(Node):
         return SetParametersResult(successful=True)
 
     def on_cmd(self, msg: Twist):
-        self.last_cmd_ns = self.get_clock().now().nanoseconds
+        if all(math.isfinite(v) for v in (msg.linear.x, msg.linear.y, msg.angular.z)):  # the planner warns
+            self.last_cmd_ns = self.get_clock().now().nanoseconds
 
     def on_clock(self, msg: Clock):
         now_ns = common.stamp_ns(msg.clock)

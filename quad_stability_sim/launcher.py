@@ -1,0 +1,403 @@
+"""quad-stability-launch: the simulator and the four controller nodes, without ROS launch.
+
+    quad-stability-launch [--params FILE] [--gait walk|trot|stand] [--mode lockstep|realtime]
+                          [--in-process] [--domain-id N] [--allow-remote] [--duration S]
+                          [--out DIR] [--cmd T:VX,VY,WZ[,GAIT] ...] [--log-dir DIR] [--gui]
+
+Multi-process (default): every node runs in a child process of its own
+(`python -c "from <module> import main; ..."` with this interpreter, so a venv
+works without activation), in its own process group, with stdout and stderr
+in <log-dir>/<node>.log; <log-dir>/pids.json maps node -> pid. This process
+runs a Monitor node (sim time) that sends the --cmd schedule and computes the
+summary. The run ends when --duration seconds of sim time have passed, on
+Ctrl-C / SIGTERM, or when a child dies (exit code 1). Children are stopped with
+SIGINT to their process group, then SIGKILL after 5 s.
+
+--in-process: the same nodes in this one process on one executor (InProcessStack).
+
+ROS traffic stays on this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST)
+unless --allow-remote; ROS_DOMAIN_ID is --domain-id (default 42).
+"""
+import argparse
+import atexit
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+import quad_stability_sim
+from quad_stability_sim.monitor import SETTLE_S, CommandStep, Monitor, format_summary
+
+DEFAULT_DOMAIN_ID = 42
+STOP_TIMEOUT_S = 5.0  # SIGINT, then SIGKILL after this long
+LOG_TAIL_LINES = 20
+
+# node name -> module with main(); started in this order (the simulator last:
+# in lockstep it waits for the first command anyway).
+NODE_MODULES = {
+    "gait_scheduler": "quad_stability.nodes.gait_scheduler",
+    "state_estimator": "quad_stability.nodes.state_estimator",
+    "com_planner": "quad_stability.nodes.com_planner",
+    "grf_controller": "quad_stability.nodes.grf_controller",
+    "pybullet_sim": "quad_stability_sim.sim_node",
+}
+
+_stop_signal = []  # the signal that asked us to stop, if any
+
+
+def _on_signal(signum, frame):
+    _stop_signal.append(signum)
+
+
+def log(text: str) -> None:
+    print(f"launcher: {text}", flush=True)
+
+
+# -- command line --
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return value
+
+
+def _command_step(text: str) -> CommandStep:
+    try:
+        step = CommandStep.parse(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    if not all(math.isfinite(v) for v in (step.t_start_s, step.vx, step.vy, step.wz)) or step.t_start_s < 0:
+        raise argparse.ArgumentTypeError(f"bad command step {text!r}: T >= 0 and finite velocities expected")
+    return step
+
+
+def _domain_id(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 0 <= value <= 232:
+        raise argparse.ArgumentTypeError(f"ROS domain id must be in [0, 232], got {value}")
+    return value
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog="quad-stability-launch", description=__doc__.split("\n\n")[0])
+    p.add_argument("--params", help="ROS params file (default: config/tuned.yaml of the package)")
+    p.add_argument("--gait", choices=("walk", "trot", "stand"), help="initial gait (default: the params file's)")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="simulator mode")
+    p.add_argument("--in-process", action="store_true", help="all nodes in this process (InProcessStack)")
+    p.add_argument("--domain-id", type=_domain_id, default=DEFAULT_DOMAIN_ID,
+                   help=f"ROS_DOMAIN_ID for every node (default {DEFAULT_DOMAIN_ID})")
+    p.add_argument("--allow-remote", action="store_true",
+                   help="do not restrict discovery to this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST)")
+    p.add_argument("--duration", type=_positive_float, help="sim seconds to run (default: until Ctrl-C)")
+    p.add_argument("--out", help="write OUT/summary.json at the end")
+    p.add_argument("--cmd", type=_command_step, action="append", default=[], metavar="T:VX,VY,WZ[,GAIT]",
+                   help="timed /cmd_vel step at sim time T (repeatable); without any, nothing is sent")
+    p.add_argument("--log-dir", help="node logs (default: OUT/logs with --out, else a new temp dir)")
+    p.add_argument("--gui", action="store_true", help="open the pybullet GUI")
+    return p.parse_args(argv)
+
+
+def configure_ros_env(domain_id: int, allow_remote: bool) -> None:
+    """Sets the ROS environment of this process and so of every child."""
+    os.environ["ROS_DOMAIN_ID"] = str(domain_id)
+    if not allow_remote:
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    log(f"ROS_DOMAIN_ID={domain_id}, ROS_AUTOMATIC_DISCOVERY_RANGE="
+        f"{os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '(unset: rmw default)')}")
+
+
+# -- child processes --
+
+class Children:
+    """The node processes: start, watch, stop. `kill_all` is also registered with atexit."""
+
+    def __init__(self, log_dir: str):
+        self.log_dir = log_dir
+        self.procs = {}  # name -> Popen
+        self.logs = {}  # name -> log path
+        self.stopping = False
+        atexit.register(self.kill_all)
+
+    def start(self, name: str, argv: list, env: dict) -> None:
+        path = os.path.join(self.log_dir, f"{name}.log")
+        with open(path, "wb") as out:
+            # own session = own process group: a terminal's Ctrl-C reaches only the
+            # launcher, which then stops the children itself
+            proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
+                                    env=env, cwd=self.log_dir, start_new_session=True)
+        self.procs[name] = proc
+        self.logs[name] = path
+        log(f"{name}: pid {proc.pid}, logs: {path}")
+
+    def write_pids(self) -> None:
+        with open(os.path.join(self.log_dir, "pids.json"), "w") as f:
+            json.dump({name: proc.pid for name, proc in self.procs.items()}, f, indent=2)
+
+    def dead(self):
+        """(name, exit code) of the first child that has exited, or None."""
+        for name, proc in self.procs.items():
+            if proc.poll() is not None:
+                return name, proc.returncode
+        return None
+
+    def tail(self, name: str, lines: int = LOG_TAIL_LINES) -> str:
+        try:
+            with open(self.logs[name], errors="replace") as f:
+                return "".join(f.readlines()[-lines:])
+        except OSError as e:
+            return f"(cannot read {self.logs[name]}: {e})\n"
+
+    def _signal(self, proc, sig) -> None:
+        try:
+            os.killpg(proc.pid, sig)  # pgid == pid (start_new_session)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+    def stop(self, timeout_s: float = STOP_TIMEOUT_S) -> None:
+        """SIGINT to every child's group, wait up to timeout_s, then SIGKILL; reaps all."""
+        self.stopping = True
+        running = [p for p in self.procs.values() if p.poll() is None]
+        for proc in running:
+            self._signal(proc, signal.SIGINT)
+        deadline = time.monotonic() + timeout_s
+        while any(p.poll() is None for p in running) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        for name, proc in self.procs.items():
+            if proc.poll() is None:
+                log(f"{name} did not stop within {timeout_s:.0f} s: SIGKILL")
+            self._signal(proc, signal.SIGKILL)  # also whatever else is left in its group
+            proc.wait()
+
+    def kill_all(self) -> None:
+        """Last resort (atexit): SIGKILL to every group still running."""
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                self._signal(proc, signal.SIGKILL)
+                proc.wait()
+
+
+def child_argv(name: str, params_file: str, args) -> list:
+    """This interpreter running the node's main() with its ROS arguments."""
+    code = f"import sys; from {NODE_MODULES[name]} import main; sys.exit(main())"
+    ros = ["--ros-args", "--params-file", params_file]
+    if name == "pybullet_sim":
+        ros += ["-p", "use_sim_time:=false", "-p", f"mode:={args.mode}"]
+        if args.gui:
+            ros += ["-p", "gui:=true"]
+    else:
+        ros += ["-p", "use_sim_time:=true"]
+    if name == "gait_scheduler" and args.gait:
+        ros += ["-p", f"gait:={args.gait}"]
+    return [sys.executable, "-c", code] + ros
+
+
+def child_env(log_dir: str) -> dict:
+    env = dict(os.environ)
+    # the children import the very package this launcher runs from (source tree or installed)
+    package_root = os.path.dirname(os.path.dirname(os.path.abspath(quad_stability_sim.__file__)))
+    env["PYTHONPATH"] = os.pathsep.join([package_root] + [p for p in [env.get("PYTHONPATH")] if p])
+    env["PYTHONUNBUFFERED"] = "1"  # the log is up to date when a child dies
+    env["RCUTILS_COLORIZED_OUTPUT"] = "0"
+    env.setdefault("ROS_LOG_DIR", os.path.join(log_dir, "ros"))
+    return env
+
+
+# -- summary --
+
+def complete_summary(monitor: Monitor, summary: dict, **extra) -> dict:
+    """Monitor.summary() with every README key present, NaN as null, plus `extra`.
+
+    Without a schedule (or a run shorter than the settle time) Monitor.summary()
+    has no velocity means: mean_velocity is then taken over the whole run and
+    commanded_velocity is the step active at the end (null without --cmd).
+    """
+    s = dict(summary)
+    s.setdefault("distance_m", 0.0)
+    if "mean_velocity" not in s:
+        a = np.array(monitor.samples) if monitor.samples else np.zeros((0, 9))
+        sel = a[:, 0] >= SETTLE_S
+        if not sel.any():
+            sel = np.ones(len(a), bool)
+        s["mean_velocity"] = {c: float(a[sel, i].mean()) if sel.any() else None
+                              for c, i in (("vx", 5), ("vy", 6), ("wz", 7))}
+    if "commanded_velocity" not in s:
+        step = monitor.step_at(monitor.sim_time_s)
+        s["commanded_velocity"] = None if step is None else {"vx": step.vx, "vy": step.vy, "wz": step.wz}
+    s.update(extra)
+    return _finite_or_none(s)
+
+
+def _finite_or_none(o):
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    if isinstance(o, dict):
+        return {k: _finite_or_none(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite_or_none(v) for v in o]
+    return o
+
+
+def _printable(s: dict) -> dict:
+    """format_summary wants numbers where the JSON has null."""
+    if isinstance(s, dict):
+        return {k: _printable(v) for k, v in s.items()}
+    return float("nan") if s is None else s
+
+
+def finish(summary: dict, out_dir) -> None:
+    if out_dir:
+        path = os.path.join(out_dir, "summary.json")
+        with open(path, "w") as f:
+            json.dump(summary, f, indent=2, allow_nan=False)
+        log(f"summary written to {path}")
+    try:
+        print(format_summary(_printable(summary)), flush=True)
+    except (KeyError, TypeError, ValueError) as e:
+        log(f"could not format the summary ({e!r}); see summary.json")
+
+
+class _RunClock:
+    """Moves the monitor's wall-clock start to the first simulated step, so that
+    wall_time_s and real_time_factor measure the run and not the start-up."""
+
+    def __init__(self, monitor: Monitor):
+        self.monitor = monitor
+        self.t0 = time.monotonic()
+        self.startup_wall_s = None
+
+    def update(self) -> None:
+        if self.startup_wall_s is None and self.monitor.sim_time_s > 0:
+            self.monitor.wall_start = time.monotonic()
+            self.startup_wall_s = self.monitor.wall_start - self.t0
+            log(f"sim time advancing (start-up took {self.startup_wall_s:.1f} s wall)")
+
+
+def _done(monitor: Monitor, duration):
+    return duration is not None and monitor.sim_time_s >= duration - 1e-9
+
+
+# -- the two modes --
+
+def run_multi_process(args, params_file: str) -> int:
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    if args.log_dir:
+        log_dir = os.path.abspath(args.log_dir)
+    elif args.out:
+        log_dir = os.path.join(os.path.abspath(args.out), "logs")
+    else:
+        log_dir = tempfile.mkdtemp(prefix="quad_stability_logs_")
+    os.makedirs(log_dir, exist_ok=True)
+
+    context = Context()
+    context.init()
+    children = Children(log_dir)
+    monitor = None
+    code = 0
+    reason = "duration reached"
+    try:
+        monitor = Monitor(args.cmd, context=context, parameter_overrides=[Parameter("use_sim_time", value=True)])
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(monitor)
+        clock = _RunClock(monitor)
+        env = child_env(log_dir)
+        for name in NODE_MODULES:
+            children.start(name, child_argv(name, params_file, args), env)
+        children.write_pids()
+        log(f"pids in {os.path.join(log_dir, 'pids.json')}; "
+            + (f"running {args.duration:g} s of sim time" if args.duration else "running until Ctrl-C"))
+        next_progress_s = 10.0
+        while True:
+            executor.spin_once(timeout_sec=0.05)
+            clock.update()
+            if _stop_signal:
+                reason = f"stopped by {signal.Signals(_stop_signal[0]).name}"
+                break
+            if _done(monitor, args.duration):
+                break
+            dead = children.dead()
+            if dead:
+                name, rc = dead
+                reason = f"{name} died"
+                code = 1
+                log(f"node {name} died unexpectedly (exit code {rc}); last lines of {children.logs[name]}:")
+                print(children.tail(name), end="", file=sys.stderr, flush=True)
+                break
+            if monitor.sim_time_s >= next_progress_s:
+                log(f"sim time {monitor.sim_time_s:.0f} s")
+                next_progress_s += 10.0
+        summary = monitor.summary()  # before the stop, so the wall time is the run's
+        log(f"{reason}: stopping the nodes")
+        children.stop()
+        finish(complete_summary(monitor, summary, stop_reason=reason, mode=args.mode, params_file=params_file,
+                                startup_wall_s=clock.startup_wall_s, log_dir=log_dir), args.out)
+        return code
+    finally:  # also on an exception: no child outlives the launcher
+        if not children.stopping:
+            children.stop()
+        if monitor is not None:
+            monitor.destroy_node()
+        if context.ok():
+            context.shutdown()
+
+
+def run_in_process(args, params_file: str) -> int:
+    from quad_stability_sim.stack import InProcessStack
+
+    overrides = {"pybullet_sim": {"gui": True}} if args.gui else None
+    with InProcessStack(params_file, overrides=overrides, gait=args.gait, mode=args.mode, schedule=args.cmd) as stack:
+        clock = _RunClock(stack.monitor)
+        log("all nodes in this process; " + (f"running {args.duration:g} s of sim time" if args.duration
+                                             else "running until Ctrl-C"))
+        reason = "duration reached"
+        while not _done(stack.monitor, args.duration):
+            stack.executor.spin_once(timeout_sec=0.05)
+            clock.update()
+            if _stop_signal:
+                reason = f"stopped by {signal.Signals(_stop_signal[0]).name}"
+                break
+        summary = complete_summary(stack.monitor, stack.monitor.summary(), stop_reason=reason, mode=args.mode,
+                                   params_file=params_file, startup_wall_s=clock.startup_wall_s)
+    log(reason)
+    finish(summary, args.out)
+    return 0
+
+
+def main(argv=None) -> int:
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    if args.params:
+        params_file = os.path.abspath(args.params)
+    else:
+        from quad_stability_sim.stack import default_params_file
+        params_file = os.path.abspath(default_params_file())
+    if not os.path.isfile(params_file):
+        print(f"quad-stability-launch: error: params file not found: {params_file}", file=sys.stderr)
+        return 2
+    if args.out:
+        os.makedirs(args.out, exist_ok=True)
+    log(f"params {params_file}, mode {args.mode}" + (f", gait {args.gait}" if args.gait else ""))
+    configure_ros_env(args.domain_id, args.allow_remote)
+    signal.signal(signal.SIGINT, _on_signal)
+    signal.signal(signal.SIGTERM, _on_signal)
+    if args.in_process:
+        return run_in_process(args, params_file)
+    return run_multi_process(args, params_file)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

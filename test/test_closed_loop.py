@@ -1,0 +1,120 @@
+"""The whole robot closed loop through the ROS nodes: the simulator and the four
+controller nodes in this process on one executor, lockstep, sim time.
+
+Every run uses config/tuned.yaml (the paper's parameters with the changes the
+simulation needs, each explained there).
+"""
+import math
+
+import numpy as np
+import pytest
+
+from quad_stability_sim.monitor import CommandStep
+from quad_stability_sim.stack import InProcessStack
+
+HEIGHT_M = 0.315
+HEIGHT_BOUNDS_M = (0.25, 0.37)  # "no fall": the base stays in this band ...
+MAX_TILT_RAD = 0.35  # ... and tilts less than this, the whole run
+
+
+def run(schedule, duration_s, **kwargs):
+    with InProcessStack(schedule=schedule, **kwargs) as stack:
+        summary = stack.run(duration_s)
+        samples = np.array(stack.monitor.samples)
+        diagnostics = dict(stack.monitor.diagnostics)
+    return summary, samples, diagnostics
+
+
+def assert_upright(summary, samples):
+    assert not summary["fell"], f"fell at {summary['fell_at_s']} s"
+    assert summary["sim_time_s"] >= 0.0
+    z, tilt = samples[:, 3], samples[:, 8]
+    assert HEIGHT_BOUNDS_M[0] < z.min() and z.max() < HEIGHT_BOUNDS_M[1], (z.min(), z.max())
+    assert tilt.max() < MAX_TILT_RAD, tilt.max()
+
+
+def test_stands_at_the_paper_height():
+    summary, samples, _ = run([], 5.0)
+    assert summary["sim_time_s"] == pytest.approx(5.0, abs=0.01)
+    assert_upright(summary, samples)
+    settled = samples[samples[:, 0] > 0.5]
+    assert np.all(np.abs(settled[:, 3] - HEIGHT_M) < 0.01), (settled[:, 3].min(), settled[:, 3].max())
+    assert summary["distance_m"] < 0.02
+
+
+@pytest.mark.parametrize("gait,vx", [("walk", 0.1), ("walk", 0.2), ("trot", 0.2), ("trot", 0.4)])
+def test_walks_and_trots_forward(gait, vx):
+    summary, samples, _ = run([CommandStep(0.0, vx, 0.0, 0.0, gait)], 10.0)
+    assert_upright(summary, samples)
+    measured = summary["mean_velocity"]
+    assert measured["vx"] == pytest.approx(vx, rel=0.2)
+    assert abs(measured["vy"]) < 0.03  # small lateral drift
+    assert abs(samples[-1, 2]) < 0.15  # m sideways after 10 s
+
+
+@pytest.mark.parametrize("gait,cmd", [
+    ("walk", (0.2, 0.1, 0.1)),   # Eq. 27, walk
+    ("trot", (0.4, 0.2, 0.2)),   # Eq. 27, trot
+    ("trot", (0.0, 0.1, 0.0)),   # lateral only
+    ("walk", (0.0, 0.05, 0.0)),  # lateral only, walk (0.1 m/s sideways falls: see the README)
+    ("trot", (0.0, 0.0, 0.4)),   # turn in place
+    ("walk", (0.0, 0.0, 0.2)),   # turn in place, walk
+])
+def test_omnidirectional_commands_are_tracked(gait, cmd):
+    summary, samples, _ = run([CommandStep(0.0, *cmd, gait)], 10.0)
+    assert_upright(summary, samples)
+    measured = summary["mean_velocity"]
+    for name, commanded in zip(("vx", "vy", "wz"), cmd):
+        if commanded == 0.0:
+            assert abs(measured[name]) < 0.05, (name, measured)
+        else:
+            assert measured[name] == pytest.approx(commanded, rel=0.25), (name, measured)
+
+
+def test_command_timeout_brings_it_to_a_stand():
+    # walk for 3 s, then nothing: after cmd_timeout_s (0.5 s) it ramps down and stands
+    schedule = [CommandStep(0.0, 0.2, 0.0, 0.0, "walk")]
+    with InProcessStack(schedule=schedule) as stack:
+        stack.run(3.0)
+        stack.monitor.schedule = []  # the commander falls silent
+        summary = stack.run(6.0)
+        samples = np.array(stack.monitor.samples)
+        gait_diag = stack.monitor.diagnostics["gait_scheduler"]
+    assert_upright(summary, samples)
+    assert gait_diag["gait"] == "stand" and gait_diag["cmd_vel_timeout"] == "True"
+    late = samples[samples[:, 0] > 5.0]
+    assert np.all(np.hypot(late[:, 5], late[:, 6]) < 0.05)  # standing still, balanced
+
+
+def test_nan_command_is_ignored():
+    schedule = [CommandStep(0.0, 0.2, 0.0, 0.0, "walk"), CommandStep(2.0, math.nan, 0.0, 0.0)]
+    summary, samples, _ = run(schedule, 4.0)
+    assert_upright(summary, samples)
+    # the last valid command goes on until cmd_timeout_s, then the robot stops: it never
+    # took the NaN; it moved forward in the NaN phase only while the timeout ran
+    assert samples[-1, 1] > 0.2
+
+
+def test_gait_switch_from_walk_to_trot_while_walking():
+    schedule = [CommandStep(0.0, 0.2, 0.0, 0.0, "walk"), CommandStep(4.0, 0.2, 0.0, 0.0, "trot")]
+    with InProcessStack(schedule=schedule) as stack:
+        summary = stack.run(9.0)
+        samples = np.array(stack.monitor.samples)
+        gait = stack.nodes["gait_scheduler"].scheduler.current
+    assert_upright(summary, samples)
+    assert gait == "trot"
+    assert summary["segments"][1]["mean_velocity"]["vx"] == pytest.approx(0.2, rel=0.25)
+
+
+def test_stale_state_puts_the_controller_in_safe_mode():
+    # without the estimator there is no /odom: the controller must say so and damp
+    nodes = ["pybullet_sim", "gait_scheduler", "com_planner", "grf_controller"]
+    with InProcessStack(schedule=[CommandStep(0.0, 0.2, 0.0, 0.0, "walk")], nodes=nodes) as stack:
+        stack.run(1.0, stop_on_fall=False)
+        controller = stack.nodes["grf_controller"]
+        assert controller.safe_mode and "/odom" in controller.safe_reason
+        assert controller.counts["safe_ticks"] > 0
+        sim = stack.nodes["pybullet_sim"]
+        tau = sim.backend.read_sensors().tau_applied
+        assert np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= sim.backend.torque_limits)
+        assert stack.monitor.sim_time_s >= 1.0  # the lockstep simulator was never left waiting
