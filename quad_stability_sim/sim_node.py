@@ -4,8 +4,8 @@ Lockstep (default): the node publishes the sensors of tick k and steps the
 physics only when the /joint_commands of tick k (same header stamp) arrived,
 so a run is the same whatever the CPU load. A command that does not come
 within lockstep_timeout_s of wall time is a missed deadline: the last command
-is held and the simulation goes on. Before the first command ever arrives the
-tick-0 sensors are re-sent instead (nodes may still be discovering each other).
+is held and the simulation goes on. Until a first command arrives the sensors
+are re-sent every 50 ms (nodes may still be discovering each other).
 
 Realtime: a wall timer steps the physics at the control rate and applies
 whatever command came last (zero-order hold); a tick whose command did not
@@ -99,7 +99,7 @@ class PybulletSimNode(Node):
         self.tick += 1
         self.publish_sensors()
 
-    def publish_sensors(self):
+    def publish_sensors(self, first_time=True):
         stamp = self.stamp()
         clock = Clock(clock=stamp)
         self.clock_pub.publish(clock)
@@ -120,6 +120,8 @@ class PybulletSimNode(Node):
         self.truth_pub.publish(odometry_msg(stamp, g.p_base_in_world, g.quat_base_xyzw, g.v_base_in_world,
                                             g.omega_base_in_base))
         self.last_publish_wall = time.monotonic()
+        if first_time:
+            self.tick_published_wall = self.last_publish_wall
         if self.tick % 250 == 0:
             self.publish_diagnostics()
 
@@ -148,12 +150,10 @@ class PybulletSimNode(Node):
             self.advance()
 
     def on_lockstep_timeout(self):
-        waited = time.monotonic() - self.last_publish_wall
-        if self.commands_received == 0:
-            if waited >= 0.05:
-                self.publish_sensors()  # nobody listening yet: offer tick 0 again
-            return
-        if waited < self.p["lockstep_timeout_s"]:
+        now = time.monotonic()
+        if now - self.tick_published_wall < self.p["lockstep_timeout_s"]:
+            if self.commands_received == 0 and now - self.last_publish_wall >= 0.05:
+                self.publish_sensors(first_time=False)  # nobody may be listening yet: offer it again
             return
         self.deadline_misses += 1
         self.get_logger().warn(f"no command for tick {self.tick}: deadline missed, last command held",

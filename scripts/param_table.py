@@ -1,5 +1,9 @@
 #!/usr/bin/env python3
-"""Prints the README's parameter tables (Markdown) from quad_stability/params.py."""
+"""The README's parameter tables (Markdown) from quad_stability/params.py.
+
+`param_table.py` prints them; `param_table.py --write` puts them into README.md
+between the `<!-- params -->` markers (test_readme checks they are current).
+"""
 import os
 import sys
 
@@ -25,5 +29,21 @@ def tables() -> str:
     return "\n".join(out)
 
 
+BEGIN, END = "<!-- params -->", "<!-- /params -->"
+README = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "README.md")
+
+
+def readme_with_tables(text: str) -> str:
+    head, rest = text.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    return f"{head}{BEGIN}\n{tables()}\n{END}{tail}"
+
+
 if __name__ == "__main__":
-    print(tables())
+    if "--write" in sys.argv:
+        with open(README) as f:
+            text = readme_with_tables(f.read())
+        with open(README, "w") as f:
+            f.write(text)
+    else:
+        print(tables())

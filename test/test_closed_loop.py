@@ -109,7 +109,11 @@ def test_gait_switch_from_walk_to_trot_while_walking():
 def test_stale_state_puts_the_controller_in_safe_mode():
     # without the estimator there is no /odom: the controller must say so and damp
     nodes = ["pybullet_sim", "gait_scheduler", "com_planner", "grf_controller"]
-    with InProcessStack(schedule=[CommandStep(0.0, 0.2, 0.0, 0.0, "walk")], nodes=nodes) as stack:
+    # nothing answers the first ticks (no state, no command): a short lockstep timeout
+    # lets the simulator go on until the controller's watchdog takes over
+    overrides = {"pybullet_sim": {"lockstep_timeout_s": 0.01}}
+    with InProcessStack(schedule=[CommandStep(0.0, 0.2, 0.0, 0.0, "walk")], nodes=nodes,
+                        overrides=overrides) as stack:
         stack.run(1.0, stop_on_fall=False)
         controller = stack.nodes["grf_controller"]
         assert controller.safe_mode and "/odom" in controller.safe_reason
@@ -117,4 +121,8 @@ def test_stale_state_puts_the_controller_in_safe_mode():
         sim = stack.nodes["pybullet_sim"]
         tau = sim.backend.read_sensors().tau_applied
         assert np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= sim.backend.torque_limits)
-        assert stack.monitor.sim_time_s >= 1.0  # the lockstep simulator was never left waiting
+        assert stack.monitor.sim_time_s >= 1.0
+        # once safe, the controller answers every tick: the simulator no longer waits
+        misses = sim.deadline_misses
+        stack.run(1.5, stop_on_fall=False)
+        assert sim.deadline_misses == misses
