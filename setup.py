@@ -13,6 +13,13 @@ PACKAGE = "quad_stability"
 
 # exe name -> "module:function"; the one list of executables.
 EXECUTABLES = {
+    "gait_scheduler": "quad_stability.nodes.gait_scheduler:main",
+    "state_estimator": "quad_stability.nodes.state_estimator:main",
+    "com_planner": "quad_stability.nodes.com_planner:main",
+    "grf_controller": "quad_stability.nodes.grf_controller:main",
+    "pybullet_sim": "quad_stability_sim.sim_node:main",
+    "quad-stability-launch": "quad_stability_sim.launcher:main",
+    "quad-stability-cmd-vel": "quad_stability_sim.cmd_vel:main",
     "quad-stability-demo": "quad_stability_sim.demo:main",
 }
 

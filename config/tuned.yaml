@@ -3,7 +3,7 @@
 # One line of reason per change; the README's "Tuning" section has the numbers.
 /**:
   ros__parameters:
-    trot_period_s: 0.3              # paper: not given (paper.yaml 0.5); 0.15 s two-foot stances tip less (diagonal-line support is an inverted pendulum, ~0.17 s time constant)
+    trot_period_s: 0.25             # paper: not given (paper.yaml 0.5); two-foot support is an inverted pendulum (~0.17 s time constant): 0.125 s stances tip less (roll RMS 0.11 rad at 0.3 s, 0.02 at 0.25 s, trot 0.2 m/s)
 
 gait_scheduler:
   ros__parameters:

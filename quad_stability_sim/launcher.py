@@ -29,14 +29,16 @@ import sys
 import tempfile
 import time
 
-import numpy as np
 
 import quad_stability_sim
-from quad_stability_sim.monitor import SETTLE_S, CommandStep, Monitor, format_summary
+from quad_stability_sim.monitor import CommandStep, Monitor, format_summary
 
 DEFAULT_DOMAIN_ID = 42
 STOP_TIMEOUT_S = 5.0  # SIGINT, then SIGKILL after this long
 LOG_TAIL_LINES = 20
+NODE_WAIT_S = 60.0  # bounded wait for the controller nodes before the simulator starts
+NODE_SETTLE_S = 0.5
+STALL_WARN_S = 30.0
 
 # node name -> module with main(); started in this order (the simulator last:
 # in lockstep it waits for the first command anyway).
@@ -100,7 +102,7 @@ def parse_args(argv):
     p.add_argument("--domain-id", type=_domain_id, default=DEFAULT_DOMAIN_ID,
                    help=f"ROS_DOMAIN_ID for every node (default {DEFAULT_DOMAIN_ID})")
     p.add_argument("--allow-remote", action="store_true",
-                   help="do not restrict discovery to this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST)")
+                   help="do not set ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (by default discovery stays on this host)")
     p.add_argument("--duration", type=_positive_float, help="sim seconds to run (default: until Ctrl-C)")
     p.add_argument("--out", help="write OUT/summary.json at the end")
     p.add_argument("--cmd", type=_command_step, action="append", default=[], metavar="T:VX,VY,WZ[,GAIT]",
@@ -156,7 +158,7 @@ class Children:
     def tail(self, name: str, lines: int = LOG_TAIL_LINES) -> str:
         try:
             with open(self.logs[name], errors="replace") as f:
-                return "".join(f.readlines()[-lines:])
+                return "".join(f.readlines()[-lines:]) or "(the log is empty)\n"
         except OSError as e:
             return f"(cannot read {self.logs[name]}: {e})\n"
 
@@ -217,56 +219,12 @@ def child_env(log_dir: str) -> dict:
 
 # -- summary --
 
-def complete_summary(monitor: Monitor, summary: dict, **extra) -> dict:
-    """Monitor.summary() with every README key present, NaN as null, plus `extra`.
-
-    Without a schedule (or a run shorter than the settle time) Monitor.summary()
-    has no velocity means: mean_velocity is then taken over the whole run and
-    commanded_velocity is the step active at the end (null without --cmd).
-    """
-    s = dict(summary)
-    s.setdefault("distance_m", 0.0)
-    if "mean_velocity" not in s:
-        a = np.array(monitor.samples) if monitor.samples else np.zeros((0, 9))
-        sel = a[:, 0] >= SETTLE_S
-        if not sel.any():
-            sel = np.ones(len(a), bool)
-        s["mean_velocity"] = {c: float(a[sel, i].mean()) if sel.any() else None
-                              for c, i in (("vx", 5), ("vy", 6), ("wz", 7))}
-    if "commanded_velocity" not in s:
-        step = monitor.step_at(monitor.sim_time_s)
-        s["commanded_velocity"] = None if step is None else {"vx": step.vx, "vy": step.vy, "wz": step.wz}
-    s.update(extra)
-    return _finite_or_none(s)
-
-
-def _finite_or_none(o):
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    if isinstance(o, dict):
-        return {k: _finite_or_none(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_finite_or_none(v) for v in o]
-    return o
-
-
-def _printable(s: dict) -> dict:
-    """format_summary wants numbers where the JSON has null."""
-    if isinstance(s, dict):
-        return {k: _printable(v) for k, v in s.items()}
-    return float("nan") if s is None else s
-
-
-def finish(summary: dict, out_dir) -> None:
+def finish(monitor: Monitor, summary: dict, out_dir) -> None:
     if out_dir:
         path = os.path.join(out_dir, "summary.json")
-        with open(path, "w") as f:
-            json.dump(summary, f, indent=2, allow_nan=False)
+        monitor.write_summary(path, summary)
         log(f"summary written to {path}")
-    try:
-        print(format_summary(_printable(summary)), flush=True)
-    except (KeyError, TypeError, ValueError) as e:
-        log(f"could not format the summary ({e!r}); see summary.json")
+    print(format_summary(summary), flush=True)
 
 
 class _RunClock:
@@ -283,6 +241,53 @@ class _RunClock:
             self.monitor.wall_start = time.monotonic()
             self.startup_wall_s = self.monitor.wall_start - self.t0
             log(f"sim time advancing (start-up took {self.startup_wall_s:.1f} s wall)")
+
+
+class _StallWatch:
+    """Warns once when sim time has not moved for STALL_WARN_S of wall time."""
+
+    def __init__(self, monitor: Monitor):
+        self.monitor = monitor
+        self.last = (monitor.sim_time_s, time.monotonic())
+        self.warned = False
+
+    def update(self) -> None:
+        now = time.monotonic()
+        if self.monitor.sim_time_s != self.last[0]:
+            self.last = (self.monitor.sim_time_s, now)
+        elif not self.warned and now - self.last[1] > STALL_WARN_S:
+            self.warned = True
+            log(f"warning: sim time stuck at {self.monitor.sim_time_s:.3f} s for {STALL_WARN_S:.0f} s of wall time "
+                "(a node not answering in lockstep?); see the node logs")
+
+
+def wait_for_nodes(monitor: Monitor, executor, children: Children, names, timeout_s: float = NODE_WAIT_S) -> None:
+    """Waits (bounded) until `names` are in the ROS graph with their subscriptions.
+
+    In lockstep the gait scheduler publishes the gait state of a tick once; a
+    node that subscribes after the simulator's first tick would wait for it
+    forever. So the simulator is started only when the other nodes are up.
+    """
+    def subscribed(name):
+        try:
+            return bool(monitor.get_subscriber_names_and_types_by_node(name, "/"))
+        except Exception:  # NodeNameNonExistentError: not (or no longer) in the graph
+            return False
+
+    def spin_for(seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=max(0.0, min(0.05, end - time.monotonic())))
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and not _stop_signal and not children.dead():
+        up = set(monitor.get_node_names())
+        if all(n in up and subscribed(n) for n in names):
+            spin_for(NODE_SETTLE_S)  # time for them to match each other, too
+            return
+        spin_for(0.1)
+    if not _stop_signal and not children.dead():
+        log(f"warning: not all of {', '.join(names)} visible after {timeout_s:.0f} s; starting the simulator anyway")
 
 
 def _done(monitor: Monitor, duration):
@@ -317,14 +322,20 @@ def run_multi_process(args, params_file: str) -> int:
         clock = _RunClock(monitor)
         env = child_env(log_dir)
         for name in NODE_MODULES:
+            if name == "pybullet_sim":
+                wait_for_nodes(monitor, executor, children, [n for n in NODE_MODULES if n != name])
+            if _stop_signal or children.dead():
+                break  # the main loop below reports it
             children.start(name, child_argv(name, params_file, args), env)
         children.write_pids()
         log(f"pids in {os.path.join(log_dir, 'pids.json')}; "
             + (f"running {args.duration:g} s of sim time" if args.duration else "running until Ctrl-C"))
         next_progress_s = 10.0
+        stall = _StallWatch(monitor)
         while True:
             executor.spin_once(timeout_sec=0.05)
             clock.update()
+            stall.update()
             if _stop_signal:
                 reason = f"stopped by {signal.Signals(_stop_signal[0]).name}"
                 break
@@ -344,8 +355,9 @@ def run_multi_process(args, params_file: str) -> int:
         summary = monitor.summary()  # before the stop, so the wall time is the run's
         log(f"{reason}: stopping the nodes")
         children.stop()
-        finish(complete_summary(monitor, summary, stop_reason=reason, mode=args.mode, params_file=params_file,
-                                startup_wall_s=clock.startup_wall_s, log_dir=log_dir), args.out)
+        summary.update(stop_reason=reason, mode=args.mode, params_file=params_file,
+                       startup_wall_s=clock.startup_wall_s, log_dir=log_dir)
+        finish(monitor, summary, args.out)
         return code
     finally:  # also on an exception: no child outlives the launcher
         if not children.stopping:
@@ -371,10 +383,11 @@ def run_in_process(args, params_file: str) -> int:
             if _stop_signal:
                 reason = f"stopped by {signal.Signals(_stop_signal[0]).name}"
                 break
-        summary = complete_summary(stack.monitor, stack.monitor.summary(), stop_reason=reason, mode=args.mode,
-                                   params_file=params_file, startup_wall_s=clock.startup_wall_s)
-    log(reason)
-    finish(summary, args.out)
+        summary = stack.monitor.summary()
+        summary.update(stop_reason=reason, mode=args.mode, params_file=params_file,
+                       startup_wall_s=clock.startup_wall_s)
+        log(reason)
+        finish(stack.monitor, summary, args.out)
     return 0
 
 

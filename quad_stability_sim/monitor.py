@@ -140,29 +140,51 @@ class Monitor(Node):
             for key in ("commanded_velocity", "mean_velocity"):
                 out[key] = {c: float(np.nansum([s[key][c] * w for s, w in zip(segments, weights)]) / weights.sum())
                             for c in ("vx", "vy", "wz")}
+        else:  # no schedule, or too short: the whole run after the settle time (or all of it)
+            sel = a[:, 0] >= SETTLE_S if len(a) else np.zeros(0, bool)
+            sel = sel if sel.any() else np.ones(len(a), bool)
+            out["mean_velocity"] = {c: float(a[sel, i].mean()) if sel.any() else None
+                                    for c, i in (("vx", 5), ("vy", 6), ("wz", 7))}
+            step = self.step_at(self.sim_time_s)
+            out["commanded_velocity"] = None if step is None else {"vx": step.vx, "vy": step.vy, "wz": step.wz}
+        out.setdefault("distance_m", 0.0)
         sim = self.diagnostics.get("pybullet_sim", {})
         out["deadline_misses"] = int(sim.get("deadline_misses", 0))
-        return out
+        return json_safe(out)
 
-    def write_summary(self, path: str) -> dict:
-        summary = self.summary()
+    def write_summary(self, path: str, summary: dict | None = None) -> dict:
+        summary = summary if summary is not None else self.summary()
         with open(path, "w") as f:
-            json.dump(summary, f, indent=2, allow_nan=False, default=_json_default)
+            json.dump(json_safe(summary), f, indent=2, allow_nan=False)
         return summary
 
 
-def _json_default(o):
-    return None
+def json_safe(o):
+    """NaN and infinities as None (JSON null), all the way down."""
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    if isinstance(o, dict):
+        return {k: json_safe(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [json_safe(v) for v in o]
+    return o
+
+
+def _num(v, fmt="+.3f"):
+    return "n/a" if v is None else format(v, fmt)
 
 
 def format_summary(s: dict) -> str:
     lines = [f"sim time {s['sim_time_s']:.1f} s in {s['wall_time_s']:.1f} s wall "
              f"(real-time factor {s['real_time_factor']:.2f}), deadline misses {s['deadline_misses']}",
              f"fell: {'YES at %.2f s' % s['fell_at_s'] if s['fell'] else 'no'}; "
-             f"distance {s.get('distance_m', 0.0):.2f} m"]
+             f"distance {s['distance_m']:.2f} m"]
     for seg in s["segments"]:
         c, m = seg["commanded_velocity"], seg["mean_velocity"]
         lines.append(f"  {seg['t_start_s']:5.1f}-{seg['t_end_s']:5.1f} s {seg['gait'] or '':5s} "
                      f"commanded vx {c['vx']:+.2f} vy {c['vy']:+.2f} wz {c['wz']:+.2f} | "
-                     f"measured vx {m['vx']:+.3f} vy {m['vy']:+.3f} wz {m['wz']:+.3f}")
+                     f"measured vx {_num(m['vx'])} vy {_num(m['vy'])} wz {_num(m['wz'])}")
+    if not s["segments"] and s["mean_velocity"]:
+        m = s["mean_velocity"]
+        lines.append(f"  measured vx {_num(m['vx'])} vy {_num(m['vy'])} wz {_num(m['wz'])}")
     return "\n".join(lines)

@@ -46,8 +46,11 @@ class GaitSchedulerNode(Node):
 
     def on_clock(self, msg: Clock):
         now_ns = common.stamp_ns(msg.clock)
-        if now_ns % self.tick_ns or now_ns == self.last_tick_ns:
+        if now_ns % self.tick_ns:
             return  # not a control tick
+        if now_ns == self.last_tick_ns:  # the simulator offers a tick again (start-up): so do we
+            self.pub.publish(self.last_msg)
+            return
         self.last_tick_ns = now_ns
         timed_out = self.last_cmd_ns is None or now_ns - self.last_cmd_ns > self.p["cmd_timeout_s"] * 1e9
         if timed_out != self.idle:
@@ -56,7 +59,8 @@ class GaitSchedulerNode(Node):
         self.scheduler.request("stand" if timed_out else self.p["gait"])
         state = self.scheduler.update(now_ns * 1e-9)
         phase, period, duty = self.scheduler.wire(state)
-        self.pub.publish(gait_msg(msg.clock, phase, period, duty))
+        self.last_msg = gait_msg(msg.clock, phase, period, duty)
+        self.pub.publish(self.last_msg)
         if (now_ns // self.tick_ns) % 50 == 0:  # 10 Hz at 500 Hz
             level = DiagnosticStatus.OK if not timed_out else DiagnosticStatus.WARN
             common.publish_diagnostics(self, self.diag_pub, [common.diagnostic_status(

@@ -1,0 +1,256 @@
+"""The executables: `ros2 run` wrappers, quad-stability-launch (separate processes,
+a child dying, Ctrl-C) and quad-stability-cmd-vel.
+
+Every ROS process here keeps discovery on this host and gets a domain id of its
+own (120-139, offset by the pid so that two test runs do not meet).
+"""
+import ast
+import importlib.metadata
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+PACKAGE = "quad_stability"
+REQUIRED_SUMMARY_KEYS = ("fell", "distance_m", "mean_velocity", "commanded_velocity", "sim_time_s",
+                         "wall_time_s", "real_time_factor")
+
+
+def domain_id(k: int) -> int:
+    """A domain of its own for test k (0-4)."""
+    return 120 + (os.getpid() % 4) * 5 + k
+
+
+def ros_env(domain: int) -> dict:
+    env = dict(os.environ)
+    env.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
+    env["PATH"] = os.path.dirname(sys.executable) + os.pathsep + env.get("PATH", "")
+    return env
+
+
+def wait_until(condition, timeout_s: float, interval_s: float = 0.1) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(interval_s)
+    return condition()
+
+
+def alive(pid: int) -> bool:
+    """True if `pid` runs (a zombie counts as dead)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def setup_py_executables() -> dict:
+    """EXECUTABLES of setup.py, read without running setup()."""
+    tree = ast.parse((REPO / "setup.py").read_text())
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == "EXECUTABLES" for t in node.targets):
+            return ast.literal_eval(node.value)
+    raise AssertionError("setup.py has no EXECUTABLES dict")
+
+
+# -- (a) ros2 run lookup --
+
+@pytest.fixture
+def package_prefix(monkeypatch):
+    monkeypatch.setenv("AMENT_PREFIX_PATH", sys.prefix)
+    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+    try:
+        return get_package_prefix(PACKAGE)
+    except PackageNotFoundError:
+        pytest.skip(f"{PACKAGE} is not installed in {sys.prefix} (scripts/bootstrap.sh or scripts/test.sh installs it)")
+
+
+def installed_executables() -> dict:
+    return {ep.name: ep.value for ep in importlib.metadata.entry_points(group="console_scripts")
+            if ep.value.startswith(PACKAGE)}
+
+
+def test_ros2_run_finds_every_executable(package_prefix):
+    installed = installed_executables()
+    assert installed == setup_py_executables(), "the installed package is stale: reinstall it (scripts/bootstrap.sh)"
+    for exe in installed:
+        path = os.path.join(package_prefix, "lib", PACKAGE, exe)
+        assert os.path.isfile(path), f"{path} missing"
+        assert os.access(path, os.X_OK), f"{path} not executable"
+
+
+def test_ros2_run_wrapper_runs_the_node_and_rejects_a_bad_parameter(package_prefix):
+    wrapper = os.path.join(package_prefix, "lib", PACKAGE, "gait_scheduler")
+    if not os.path.isfile(wrapper):
+        pytest.skip(f"{wrapper} not installed")
+    result = subprocess.run([wrapper, "--ros-args", "-p", "walk_duty:=2.0"], env=ros_env(domain_id(0)),
+                            capture_output=True, text=True, timeout=120)
+    output = result.stdout + result.stderr
+    assert result.returncode == 2, output
+    assert "walk_duty" in output and "0.5" in output and "0.95" in output, output
+
+
+# -- (b)-(d) the launcher --
+
+def launcher_argv(*args) -> list:
+    return [sys.executable, "-m", "quad_stability_sim.launcher", *args]
+
+
+def test_launcher_separate_processes_short_run(tmp_path):
+    out = tmp_path / "out"
+    start = time.monotonic()
+    result = subprocess.run(launcher_argv("--duration", "2", "--out", str(out), "--cmd", "0:0.1,0,0,walk",
+                                          "--domain-id", str(domain_id(1))),
+                            env=ros_env(domain_id(1)), cwd=REPO, capture_output=True, text=True, timeout=240)
+    wall = time.monotonic() - start
+    assert result.returncode == 0, result.stdout + result.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    for key in REQUIRED_SUMMARY_KEYS:
+        assert key in summary, f"summary.json lacks {key}"
+    assert summary["fell"] is False
+    assert summary["sim_time_s"] >= 2.0 - 1e-6
+    assert set(summary["mean_velocity"]) == {"vx", "vy", "wz"}
+    assert summary["commanded_velocity"] == {"vx": 0.1, "vy": 0.0, "wz": 0.0}
+    assert (out / "logs" / "pybullet_sim.log").exists()
+    print(f"2 s launcher run: {wall:.1f} s wall, real-time factor {summary['real_time_factor']:.2f}")
+
+
+class RunningLauncher:
+    """The launcher without --duration, its stdout in a file; always cleaned up."""
+
+    def __init__(self, tmp_path, domain):
+        self.log_dir = tmp_path / "logs"
+        self.out_path = tmp_path / "launcher.out"
+        self.out = open(self.out_path, "w")
+        self.proc = subprocess.Popen(launcher_argv("--log-dir", str(self.log_dir), "--cmd", "0:0.1,0,0",
+                                                   "--domain-id", str(domain)),
+                                     env=ros_env(domain), cwd=REPO, stdout=self.out, stderr=subprocess.STDOUT,
+                                     start_new_session=True)
+
+    def output(self) -> str:
+        return self.out_path.read_text()
+
+    def wait_running(self, timeout_s=180.0):
+        assert wait_until(lambda: "sim time advancing" in self.output() or self.proc.poll() is not None,
+                          timeout_s), "the simulation did not start:\n" + self.output()
+        assert self.proc.poll() is None, self.output()
+
+    def pids(self) -> dict:
+        return json.loads((self.log_dir / "pids.json").read_text())
+
+    def close(self):
+        pids = self.pids() if (self.log_dir / "pids.json").exists() else {}
+        for pid in [self.proc.pid] + list(pids.values()):
+            if alive(pid):
+                try:
+                    os.killpg(pid, signal.SIGKILL)
+                except (ProcessLookupError, PermissionError):
+                    pass
+        self.proc.wait(timeout=30)
+        self.out.close()
+
+
+@pytest.fixture
+def running_launcher(tmp_path, request):
+    launcher = RunningLauncher(tmp_path, domain_id(request.param))
+    yield launcher
+    launcher.close()
+
+
+@pytest.mark.parametrize("running_launcher", [2], indirect=True)
+def test_launcher_stops_everything_when_a_child_dies(running_launcher):
+    launcher = running_launcher
+    launcher.wait_running()
+    pids = launcher.pids()
+    assert set(pids) == {"pybullet_sim", "gait_scheduler", "state_estimator", "com_planner", "grf_controller"}
+    os.kill(pids["grf_controller"], signal.SIGKILL)
+    rc = launcher.proc.wait(timeout=20)
+    output = launcher.output()
+    assert rc != 0, output
+    assert "grf_controller died" in output, output
+    assert wait_until(lambda: not any(alive(pid) for pid in pids.values()), 5.0), \
+        {name: pid for name, pid in pids.items() if alive(pid)}
+
+
+@pytest.mark.parametrize("running_launcher", [3], indirect=True)
+def test_launcher_ctrl_c_stops_everything(running_launcher):
+    launcher = running_launcher
+    launcher.wait_running()
+    pids = launcher.pids()
+    launcher.proc.send_signal(signal.SIGINT)
+    rc = launcher.proc.wait(timeout=30)
+    output = launcher.output()
+    assert rc == 0, output
+    assert "stopped by SIGINT" in output, output
+    assert wait_until(lambda: not any(alive(pid) for pid in pids.values()), 5.0), \
+        {name: pid for name, pid in pids.items() if alive(pid)}
+
+
+# -- (e) quad-stability-cmd-vel --
+
+def cmd_vel_argv(*args) -> list:
+    return [sys.executable, "-m", "quad_stability_sim.cmd_vel", *args]
+
+
+def test_cmd_vel_publishes_once(monkeypatch):
+    from geometry_msgs.msg import Twist
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    from quad_stability.nodes.common import QOS_COMMAND
+
+    domain = domain_id(4)
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
+    context = Context()
+    context.init(domain_id=domain)
+    node = Node("cmd_vel_test", context=context)
+    received = []
+    node.create_subscription(Twist, "/cmd_vel", received.append, QOS_COMMAND)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    proc = subprocess.Popen(cmd_vel_argv("0.25", "-0.1", "0.3", "--duration", "0", "--wait", "30",
+                                         "--domain-id", str(domain)),
+                            env=ros_env(domain), cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not received and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        rc = proc.wait(timeout=30)
+        output = proc.stdout.read()
+        assert rc == 0, output
+        assert len(received) == 1, output
+        msg = received[0]
+        assert (msg.linear.x, msg.linear.y, msg.angular.z) == (0.25, -0.1, 0.3)
+        assert (msg.linear.z, msg.angular.x, msg.angular.y) == (0.0, 0.0, 0.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        executor.shutdown()
+        node.destroy_node()
+        context.shutdown()
+
+
+@pytest.mark.parametrize("args", [("nan", "0", "0"), ("0.1", "0", "inf"), ("--sequence", "0:0.1,0,0;1:nan,0,0")])
+def test_cmd_vel_rejects_non_finite_numbers(args):
+    result = subprocess.run(cmd_vel_argv(*args, "--domain-id", str(domain_id(4))), env=ros_env(domain_id(4)),
+                            cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2, result.stdout + result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "finite" in lines[0], result.stderr
