@@ -21,6 +21,7 @@ EXECUTABLES = {
     "quad-stability-launch": "quad_stability_sim.launcher:main",
     "quad-stability-cmd-vel": "quad_stability_sim.cmd_vel:main",
     "quad-stability-demo": "quad_stability_sim.demo:main",
+    "quad-stability-bag": "quad_stability_sim.bag.cli:main",
 }
 
 WRAPPER_DIR = os.path.join("build", "ros2_run_wrappers")

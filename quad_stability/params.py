@@ -145,6 +145,8 @@ SIMULATOR = (
       choices=("lockstep", "realtime")),
     P("physics_rate_hz", 1000.0, "Physics step rate (Hz).", 100.0, 10000.0),
     P("lockstep_timeout_s", 1.0, "Wall time to wait for a command in lockstep before counting a missed deadline (s).", 0.001, 60.0),
+    P("startup_timeout_s", 10.0, "Lockstep: wall time to wait for the very first command before deadlines count (s).",
+      0.0, 600.0),
     P("seed", 0, "Seed of the sensor noise.", 0, 2**31 - 1),
     P("encoder_noise_rad", 0.0, "Joint position noise std (rad).", 0.0, 1.0),
     P("encoder_velocity_noise_rad_s", 0.0, "Joint velocity noise std (rad/s).", 0.0, 10.0),

@@ -16,7 +16,7 @@ SIGINT to their process group, then SIGKILL after 5 s.
 --in-process: the same nodes in this one process on one executor (InProcessStack).
 
 ROS traffic stays on this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST)
-unless --allow-remote; ROS_DOMAIN_ID is --domain-id (default 42).
+unless --allow-remote; ROS_DOMAIN_ID is --domain-id (default: $ROS_DOMAIN_ID, else 42).
 """
 import argparse
 import atexit
@@ -99,8 +99,8 @@ def parse_args(argv):
     p.add_argument("--gait", choices=("walk", "trot", "stand"), help="initial gait (default: the params file's)")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="simulator mode")
     p.add_argument("--in-process", action="store_true", help="all nodes in this process (InProcessStack)")
-    p.add_argument("--domain-id", type=_domain_id, default=DEFAULT_DOMAIN_ID,
-                   help=f"ROS_DOMAIN_ID for every node (default {DEFAULT_DOMAIN_ID})")
+    p.add_argument("--domain-id", type=_domain_id, default=_domain_id(os.environ.get("ROS_DOMAIN_ID", DEFAULT_DOMAIN_ID)),
+                   help=f"ROS_DOMAIN_ID for every node (default: $ROS_DOMAIN_ID, else {DEFAULT_DOMAIN_ID})")
     p.add_argument("--allow-remote", action="store_true",
                    help="do not set ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (by default discovery stays on this host)")
     p.add_argument("--duration", type=_positive_float, help="sim seconds to run (default: until Ctrl-C)")
@@ -108,6 +108,7 @@ def parse_args(argv):
     p.add_argument("--cmd", type=_command_step, action="append", default=[], metavar="T:VX,VY,WZ[,GAIT]",
                    help="timed /cmd_vel step at sim time T (repeatable); without any, nothing is sent")
     p.add_argument("--log-dir", help="node logs (default: OUT/logs with --out, else a new temp dir)")
+    p.add_argument("--record", metavar="DIR", help="record every topic into the MCAP bag directory DIR (new or empty)")
     p.add_argument("--gui", action="store_true", help="open the pybullet GUI")
     return p.parse_args(argv)
 
@@ -204,6 +205,12 @@ def child_argv(name: str, params_file: str, args) -> list:
     if name == "gait_scheduler" and args.gait:
         ros += ["-p", f"gait:={args.gait}"]
     return [sys.executable, "-c", code] + ros
+
+
+def recorder_argv(bag_dir: str) -> list:
+    """The bag recorder (quad-stability-bag record) as one more child, on sim time."""
+    code = "import sys; from quad_stability_sim.bag.cli import main; sys.exit(main())"
+    return [sys.executable, "-c", code, "record", "-o", os.path.abspath(bag_dir), "--use-sim-time"]
 
 
 def child_env(log_dir: str) -> dict:
@@ -321,6 +328,9 @@ def run_multi_process(args, params_file: str) -> int:
         executor.add_node(monitor)
         clock = _RunClock(monitor)
         env = child_env(log_dir)
+        if args.record:  # first, so that it is listening when the simulation starts
+            children.start("bag_recorder", recorder_argv(args.record), env)
+            log(f"recording every topic into {os.path.abspath(args.record)}")
         for name in NODE_MODULES:
             if name == "pybullet_sim":
                 wait_for_nodes(monitor, executor, children, [n for n in NODE_MODULES if n != name])
@@ -372,7 +382,10 @@ def run_in_process(args, params_file: str) -> int:
     from quad_stability_sim.stack import InProcessStack
 
     overrides = {"pybullet_sim": {"gui": True}} if args.gui else None
-    with InProcessStack(params_file, overrides=overrides, gait=args.gait, mode=args.mode, schedule=args.cmd) as stack:
+    with InProcessStack(params_file, overrides=overrides, gait=args.gait, mode=args.mode, schedule=args.cmd,
+                        record_dir=args.record) as stack:
+        if args.record:
+            log(f"recording every topic into {os.path.abspath(args.record)}")
         clock = _RunClock(stack.monitor)
         log("all nodes in this process; " + (f"running {args.duration:g} s of sim time" if args.duration
                                              else "running until Ctrl-C"))

@@ -4,8 +4,9 @@ Lockstep (default): the node publishes the sensors of tick k and steps the
 physics only when the /joint_commands of tick k (same header stamp) arrived,
 so a run is the same whatever the CPU load. A command that does not come
 within lockstep_timeout_s of wall time is a missed deadline: the last command
-is held and the simulation goes on. Until a first command arrives the sensors
-are re-sent every 50 ms (nodes may still be discovering each other).
+is held and the simulation goes on. Until a first command arrives (for up to
+startup_timeout_s) the tick-0 sensors are re-sent every 50 ms instead: the
+nodes may still be discovering each other.
 
 Realtime: a wall timer steps the physics at the control rate and applies
 whatever command came last (zero-order hold); a tick whose command did not
@@ -66,7 +67,7 @@ class PybulletSimNode(Node):
         self.deadline_misses = 0
         self.rejected_commands = 0
         self.wall = RclpyClock(clock_type=ClockType.STEADY_TIME)
-        self.last_publish_wall = time.monotonic()
+        self.last_publish_wall = self.start_wall = time.monotonic()
 
         # reliable: matches rclpy's best-effort time source and the gait scheduler's reliable tick input
         self.clock_pub = self.create_publisher(Clock, "/clock", common.QOS_STREAM)
@@ -151,9 +152,11 @@ class PybulletSimNode(Node):
 
     def on_lockstep_timeout(self):
         now = time.monotonic()
-        if now - self.tick_published_wall < self.p["lockstep_timeout_s"]:
-            if self.commands_received == 0 and now - self.last_publish_wall >= 0.05:
+        if self.commands_received == 0 and now - self.start_wall < self.p["startup_timeout_s"]:
+            if now - self.last_publish_wall >= 0.05:
                 self.publish_sensors(first_time=False)  # nobody may be listening yet: offer it again
+            return
+        if now - self.tick_published_wall < self.p["lockstep_timeout_s"]:
             return
         self.deadline_misses += 1
         self.get_logger().warn(f"no command for tick {self.tick}: deadline missed, last command held",

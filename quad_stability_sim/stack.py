@@ -30,10 +30,12 @@ class InProcessStack:
 
     executor: "events" (rclpy's EventsExecutor, about twice as fast here) or "single"
     (SingleThreadedExecutor). Either way one executor runs every node in this thread.
+    record_dir: record every topic into this bag directory (a BagRecorderNode on the
+    same executor, closed with the stack).
     """
 
     def __init__(self, params_file=None, overrides=None, gait=None, mode="lockstep", schedule=(), nodes=None,
-                 executor="events"):
+                 executor="events", record_dir=None):
         self.context = Context()
         self.context.init()
         self.params_file = params_file or default_params_file()
@@ -52,12 +54,21 @@ class InProcessStack:
                     parameter_overrides=params)
             self.monitor = Monitor(schedule, context=self.context,
                                    parameter_overrides=[Parameter("use_sim_time", value=True)])
+            self.recorder = None
+            if record_dir:
+                from quad_stability_sim.bag.recorder import BagRecorderNode
+                self.recorder = BagRecorderNode(record_dir, context=self.context,
+                                                parameter_overrides=[Parameter("use_sim_time", value=True)])
         except Exception:
             self.close()
             raise
         self.executor = EventsExecutor(context=self.context) if executor == "events" else SingleThreadedExecutor(context=self.context)
-        for node in list(self.nodes.values()) + [self.monitor]:
+        for node in self._all_nodes():
             self.executor.add_node(node)
+
+    def _all_nodes(self):
+        extra = [getattr(self, "monitor", None), getattr(self, "recorder", None)]
+        return list(self.nodes.values()) + [n for n in extra if n is not None]
 
     def spin_until(self, condition, wall_timeout_s: float) -> bool:
         """Spins until condition() or the wall-clock deadline; True if the condition held."""
@@ -76,7 +87,9 @@ class InProcessStack:
         return self.monitor.summary()
 
     def close(self):
-        for node in list(self.nodes.values()) + ([self.monitor] if hasattr(self, "monitor") else []):
+        if getattr(self, "recorder", None) is not None:
+            self.recorder.close()  # a complete bag, summary and metadata.yaml
+        for node in self._all_nodes():
             node.destroy_node()
         if hasattr(self, "executor"):
             self.executor.shutdown()

@@ -111,7 +111,7 @@ def test_stale_state_puts_the_controller_in_safe_mode():
     nodes = ["pybullet_sim", "gait_scheduler", "com_planner", "grf_controller"]
     # nothing answers the first ticks (no state, no command): a short lockstep timeout
     # lets the simulator go on until the controller's watchdog takes over
-    overrides = {"pybullet_sim": {"lockstep_timeout_s": 0.01}}
+    overrides = {"pybullet_sim": {"lockstep_timeout_s": 0.01, "startup_timeout_s": 0.0}}
     with InProcessStack(schedule=[CommandStep(0.0, 0.2, 0.0, 0.0, "walk")], nodes=nodes,
                         overrides=overrides) as stack:
         stack.run(1.0, stop_on_fall=False)

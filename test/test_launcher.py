@@ -113,8 +113,9 @@ def launcher_argv(*args) -> list:
 def test_launcher_separate_processes_short_run(tmp_path):
     out = tmp_path / "out"
     start = time.monotonic()
+    bag = tmp_path / "bag"
     result = subprocess.run(launcher_argv("--duration", "2", "--out", str(out), "--cmd", "0:0.1,0,0,walk",
-                                          "--domain-id", str(domain_id(1))),
+                                          "--domain-id", str(domain_id(1)), "--record", str(bag)),
                             env=ros_env(domain_id(1)), cwd=REPO, capture_output=True, text=True, timeout=240)
     wall = time.monotonic() - start
     assert result.returncode == 0, result.stdout + result.stderr
@@ -126,6 +127,14 @@ def test_launcher_separate_processes_short_run(tmp_path):
     assert set(summary["mean_velocity"]) == {"vx", "vy", "wz"}
     assert summary["commanded_velocity"] == {"vx": 0.1, "vy": 0.0, "wz": 0.0}
     assert (out / "logs" / "pybullet_sim.log").exists()
+    # --record: a complete bag of the run, sim-time stamped
+    from quad_stability_sim.bag.reader import BagReader
+    reader = BagReader(str(bag))
+    assert reader.has_summary and not reader.truncated
+    counts = reader.topic_counts()
+    for topic in ("/joint_states", "/joint_commands", "/odom", "/ground_truth/odom", "/cmd_vel"):
+        assert counts.get(topic, 0) > 0, (topic, counts)
+    assert counts["/joint_commands"] > 500  # most of the 1000 ticks of 2 s (the recorder starts late)
     print(f"2 s launcher run: {wall:.1f} s wall, real-time factor {summary['real_time_factor']:.2f}")
 
 

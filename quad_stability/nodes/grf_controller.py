@@ -5,6 +5,13 @@ When any input is older than sensor_timeout_s of sim time, or the last inputs
 were malformed, it commands joint damping only (safe mode) and says so; a sim
 clock tick without fresh inputs still gets a (safe) command, so a lockstep
 simulator is never left waiting.
+
+Per-tick data for the metrics and the recorder (README, topic table), all stamped
+with the tick, published just before the /joint_commands of that tick:
+/grf_controller/forces (the QP's ground-on-foot forces), /grf_controller/torques
+(tau_ff, tau_fb, tau) and /grf_controller/qp (the solver's result). In safe mode
+the forces are zero, tau_ff = 0 and tau_fb = tau = the damping torque, and no
+/grf_controller/qp is sent (no QP was solved).
 """
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -16,12 +23,15 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from quad_stability.controller import BaseState, GrfController, Reference
 from quad_stability.gait_scheduler import gait_state_from_phases
+from quad_stability.legs import LEG_NAMES
 from quad_stability.nodes import common
 from quad_stability.nodes.conversions import (MalformedMessage, gait_arrays, joint_state_arrays, joint_state_msg,
                                               odometry_arrays, plan_arrays)
 from quad_stability.robot_model import RobotModel
 
 INPUTS = ("joints", "odom", "gait", "plan")
+# /grf_controller/forces: one "joint" per force component, leg-major (LF, RF, RH, LH; x, y, z).
+FORCE_NAMES = tuple(f"{leg}_f{axis}" for leg in LEG_NAMES for axis in "xyz")
 
 
 class GrfControllerNode(Node):
@@ -42,6 +52,9 @@ class GrfControllerNode(Node):
         self.last_qp = None
         self.pub = self.create_publisher(JointState, "/joint_commands", common.QOS_STREAM)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
+        self.forces_pub = self.create_publisher(JointState, "/grf_controller/forces", common.QOS_STREAM)
+        self.torques_pub = self.create_publisher(JointState, "/grf_controller/torques", common.QOS_STREAM)
+        self.qp_pub = self.create_publisher(DiagnosticArray, "/grf_controller/qp", common.QOS_STREAM)
         self.create_subscription(JointState, "/joint_states", lambda m: self.on_input("joints", m), common.QOS_STREAM)
         self.create_subscription(Odometry, "/odom", lambda m: self.on_input("odom", m), common.QOS_STREAM)
         self.create_subscription(JointState, "/gait/state", lambda m: self.on_input("gait", m), common.QOS_STREAM)
@@ -79,7 +92,9 @@ class GrfControllerNode(Node):
         self.counts["ticks"] += 1
         self.counts["qp_failures"] += not out.qp.ok
         self.counts["saturated_ticks"] += bool(out.saturated.any())
-        self.publish(m["joints"].header.stamp, ns, out.q_d, out.qd_d, out.tau)
+        stamp = m["joints"].header.stamp
+        self.publish_tick_data(stamp, out.f_world, out.tau_ff, out.tau_fb, out.tau, out.qp)
+        self.publish(stamp, ns, out.q_d, out.qd_d, out.tau)
 
     def on_clock(self, msg: Clock):
         """Watchdog: at a control tick whose inputs have not all arrived, a stale input
@@ -95,7 +110,23 @@ class GrfControllerNode(Node):
             self.get_logger().error(f"SAFE MODE (joint damping only): {reason}")
         self.safe_mode, self.safe_reason = True, reason
         self.counts["safe_ticks"] += 1
-        self.publish(msg.clock, now_ns, None, None, self.controller.safe_torque(self.last_qd))
+        tau = self.controller.safe_torque(self.last_qd)
+        self.publish_tick_data(msg.clock, np.zeros((len(LEG_NAMES), 3)), np.zeros(12), tau, tau, None)
+        self.publish(msg.clock, now_ns, None, None, tau)
+
+    def publish_tick_data(self, stamp, f_world, tau_ff, tau_fb, tau, qp):
+        """The tick's forces, torques and (when a QP ran) its result, for metrics and bags."""
+        self.forces_pub.publish(joint_state_msg(stamp, effort=np.asarray(f_world).reshape(-1), names=FORCE_NAMES))
+        self.torques_pub.publish(joint_state_msg(stamp, tau_ff, tau_fb, tau))
+        if qp is None:
+            return
+        level = DiagnosticStatus.OK if qp.ok else DiagnosticStatus.WARN
+        status = common.diagnostic_status("grf_controller/qp", "quad_stability", level, qp.status, {
+            "ok": int(qp.ok), "fallback": int(qp.fallback), "iterations": qp.iterations,
+            "solve_time_us": float(qp.solve_time_us), "eco": int(self.p["eco"])})
+        qp_msg = DiagnosticArray(status=[status])
+        qp_msg.header.stamp = stamp
+        self.qp_pub.publish(qp_msg)
 
     def publish(self, stamp, ns, q_d, qd_d, tau):
         self.last_command_ns = ns
