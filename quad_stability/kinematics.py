@@ -135,3 +135,15 @@ def feet_positions_in_world(p_base_in_world, R_world_from_base, q12, geom=DEFAUL
     """
     p_feet_in_base = feet_positions_in_base(q12, geom)
     return np.asarray(p_base_in_world, dtype=float) + p_feet_in_base @ np.asarray(R_world_from_base).T
+
+
+def feet_jacobians_in_world(R_world_from_base, q12, geom=DEFAULT_GEOMETRY):
+    """d p_i_in_world / d q_leg_i with the base held still (4, 3, 3): R J_i."""
+    return np.asarray(R_world_from_base) @ feet_jacobians_in_base(q12, geom)
+
+
+def inverse_kinematics_in_world(p_feet_in_world, p_base_in_world, R_world_from_base, geom=DEFAULT_GEOMETRY):
+    """Joint positions that put the feet at p_feet_in_world (4, 3) for the given base pose
+    (Eq. 8 inverted, then the analytic IK): (q12, reachable (4,) bool)."""
+    p_rel = np.asarray(p_feet_in_world, dtype=float) - np.asarray(p_base_in_world, dtype=float)
+    return inverse_kinematics(p_rel @ np.asarray(R_world_from_base), geom)

@@ -164,3 +164,25 @@ def test_com_and_composite_inertia(robot):
         np.testing.assert_allclose(inertia, inertia_sum, atol=1e-12)
         np.testing.assert_allclose(inertia, inertia.T, atol=1e-15)
         assert np.all(np.linalg.eigvalsh(inertia) > 0.0)
+
+
+def test_world_frame_jacobian_and_inverse_kinematics(robot):
+    import pinocchio as pin
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        p_base = rng.uniform(-1.0, 1.0, 3)
+        R = pin.rpy.rpyToMatrix(*rng.uniform(-0.4, 0.4, 3))
+        q12 = kin.nominal_joint_positions() + rng.uniform(-0.2, 0.2, 12)
+        p_world = kin.feet_positions_in_world(p_base, R, q12)
+        q_back, reachable = kin.inverse_kinematics_in_world(p_world, p_base, R)
+        assert reachable.all()
+        np.testing.assert_allclose(q_back, q12, atol=1e-9)
+        J_world = kin.feet_jacobians_in_world(R, q12)
+        for leg in range(4):  # central differences of the world-frame foot position
+            J_fd = np.zeros((3, 3))
+            for k in range(3):
+                dq = np.zeros(12)
+                dq[3 * leg + k] = 1e-6
+                J_fd[:, k] = (kin.feet_positions_in_world(p_base, R, q12 + dq)[leg]
+                              - kin.feet_positions_in_world(p_base, R, q12 - dq)[leg]) / 2e-6
+            np.testing.assert_allclose(J_world[leg], J_fd, atol=1e-6)

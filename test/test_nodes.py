@@ -206,3 +206,31 @@ def test_simulator_rejects_bad_commands_resets_and_takes_pushes(ctx):
     assert np.allclose(truth.v_base_in_world, 0.0) and abs(truth.p_base_in_world[1]) < 1e-9
     sim.destroy_node()
     driver.destroy_node()
+
+
+def test_controller_goes_to_safe_mode_when_sensor_data_is_older_than_50_ms(ctx):
+    node = GrfControllerNode(context=ctx, parameter_overrides=SIM_TIME)
+    driver = Driver(ctx)
+    driver.record("/joint_commands", JointState)
+    joints = driver.create_publisher(JointState, "/joint_states", common.QOS_STREAM)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    executor.add_node(driver)
+    assert spin_until(executor, lambda: joints.get_subscription_count() and driver.count_subscribers("/clock") >= 1)
+    qd = np.full(12, 40.0)  # rad/s: damping alone would want 40 N m, past every limit
+    joints.publish(joint_state_msg(stamp_of(0.0), np.zeros(12), qd, np.zeros(12)))
+    assert spin_until(executor, lambda: node.newest_ns["joints"] == 0)
+    commands = driver.received["/joint_commands"]
+    for k in range(1, 41):  # the clock goes on, no sensor data: 80 ms
+        driver.clock.publish(Clock(clock=stamp_of(k * 0.002)))
+        executor.spin_once(timeout_sec=0.05)
+    assert spin_until(executor, lambda: len(commands) > 0)
+    assert node.safe_mode and "/joints" in node.safe_reason
+    first = min(common.stamp_ns(c.header.stamp) for c in commands)
+    assert first >= 50_000_000  # not before sensor_timeout_s has passed
+    for c in commands:
+        tau = np.array(c.effort)
+        assert np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= node.effort_limit + 1e-12)
+        assert np.all(tau < 0.0)  # it damps (against the +40 rad/s)
+    node.destroy_node()
+    driver.destroy_node()
