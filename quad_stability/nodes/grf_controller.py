@@ -64,7 +64,14 @@ class GrfControllerNode(Node):
 
     def on_input(self, name, msg):
         ns = self.sync.put(name, msg)
-        self.newest_ns[name] = ns
+        fresh = True
+        if name == "joints":  # safe mode damps with the newest measured velocities
+            try:
+                self.last_qd = joint_state_arrays(msg)[1]
+            except MalformedMessage:
+                fresh = False  # malformed sensor data does not count as fresh; compute() says why
+        if fresh:
+            self.newest_ns[name] = ns
         if self.sync.ready(ns):
             self.compute(ns)
 
@@ -82,7 +89,6 @@ class GrfControllerNode(Node):
             self.counts["rejected_inputs"] += 1
             self.get_logger().warn(f"input rejected: {e}", throttle_duration_sec=1.0)
             return
-        self.last_qd = qd
         if self.safe_mode:
             self.get_logger().info("inputs fresh again: leaving safe mode")
             self.safe_mode = False
