@@ -35,9 +35,11 @@ class CommandFilter:
     def timed_out(self, t: float) -> bool:
         return self.t_last_command is None or t - self.t_last_command > self.timeout_s
 
-    def update(self, t: float) -> np.ndarray:
-        """The command to use at t: (vx, vy, wz), ramped towards the target (zero after a timeout)."""
-        target = np.zeros(3) if self.timed_out(t) else self.target
+    def update(self, t: float, standing: bool = False) -> np.ndarray:
+        """The command to use at t: (vx, vy, wz), ramped towards the target; towards zero
+        after a timeout or while the robot stands (a gait switch), so that the next gait
+        starts from rest and speeds up at the ramp's rate."""
+        target = np.zeros(3) if standing or self.timed_out(t) else self.target
         dt = 0.0 if self.t_prev is None else max(t - self.t_prev, 0.0)
         self.t_prev = t
         step = self.accel * dt

@@ -180,7 +180,11 @@ class LocomotionPlanner:
         """
         events = []
         p_feet = np.asarray(p_feet_in_world, dtype=float)
-        vx, vy, wz = (float(c) for c in v_cmd)
+        if gait is None:
+            gait = self.schedule.state(t)
+        # Standing (no stepping gait), the commanded path waits: the robot cannot follow
+        # a command without steps, and the next gait starts from where it stands.
+        vx, vy, wz = (0.0, 0.0, 0.0) if gait.next_swing_leg < 0 else (float(c) for c in v_cmd)
         first = self._t_prev is None
         if first:
             self._start(t, p_com_in_world, yaw, p_feet)
@@ -196,8 +200,6 @@ class LocomotionPlanner:
             self._p_com_measured_xy = np.asarray(p_com_in_world, dtype=float)[:2].copy()
             self._yaw_measured = float(yaw)
         v_cmd_xy_world = _rot2(self._yaw_d) @ np.array([vx, vy])
-        if gait is None:
-            gait = self.schedule.state(t)
 
         support_changed = first
         for leg in range(N_LEGS):

@@ -50,7 +50,7 @@ class ClosedLoop:
         self.scheduler.request("stand" if self.command.timed_out(t) else self.gait)
         gait = self.scheduler.update(t)
         est = self.estimator.update(t, s.q, s.qd, s.imu_quat_xyzw, s.imu_gyro_in_base, gait.contact)
-        v_cmd = self.command.update(t)
+        v_cmd = self.command.update(t, standing=gait.next_swing_leg < 0)
         plan = self.planner.update(t, est.p_com_in_world, est.v_com_in_world, est.rpy[2], est.p_feet_in_world,
                                    v_cmd, gait=gait)
         R = quat_to_rotation(est.quat_xyzw)

@@ -72,7 +72,7 @@ class ComPlannerNode(Node):
             self.rejected += 1
             self.get_logger().warn("input rejected: /odom is not finite", throttle_duration_sec=1.0)
             return
-        v_cmd = self.command.update(t)
+        v_cmd = self.command.update(t, standing=gait.next_swing_leg < 0)
         p_feet = feet_positions_in_world(p_com, R, q)  # Eq. 8
         plan = self.planner.update(t, p_com, v_com, rotation_to_rpy(R)[2], p_feet, v_cmd, gait=gait)
         stamp = m["odom"].header.stamp
