@@ -102,6 +102,7 @@ def test_gait_switch_from_walk_to_trot_while_walking():
         samples = np.array(stack.monitor.samples)
         gait = stack.nodes["gait_scheduler"].scheduler.current
     assert_upright(summary, samples)
+    assert samples[:, 8].max() < 0.2  # rad: it stops, stands and starts again (0.51 before it did)
     assert gait == "trot"
     assert summary["segments"][1]["mean_velocity"]["vx"] == pytest.approx(0.2, rel=0.25)
 
