@@ -2,11 +2,9 @@
 
 Per control tick it runs exactly what the nodes run (the same core objects in
 the same order: gait scheduler, estimator, planner, controller), so it is the
-quick way to tune and to check the physics, and the oracle the ROS stack is
-compared with. The ROS path is quad_stability_sim.launcher.
+quick way to tune and to check the physics (about 2x faster than real time).
+The ROS path is quad_stability_sim.launcher / stack.
 """
-import numpy as np
-
 from quad_stability.command import CommandFilter
 from quad_stability.controller import BaseState, GrfController, Reference
 from quad_stability.estimator import LegOdometry
@@ -31,7 +29,7 @@ def node_params(params_file=None, overrides=None) -> dict:
 class ClosedLoop:
     def __init__(self, params_file=None, overrides=None, sim_config: SimConfig | None = None):
         self.p = node_params(params_file, overrides)
-        self.sim = PybulletBackend(sim_config or SimConfig())
+        self.sim = PybulletBackend(sim_config or SimConfig.from_params(self.p["pybullet_sim"]))
         pg, pp, pe = self.p["gait_scheduler"], self.p["com_planner"], self.p["state_estimator"]
         self.patterns = patterns_from_params(pg)
         self.scheduler = GaitScheduler(self.patterns, pg["gait"])

@@ -74,6 +74,18 @@ class SimConfig:
     seed: int = 0
     gui: bool = False
 
+    @classmethod
+    def from_params(cls, p: dict) -> "SimConfig":
+        """The configuration of pybullet_sim's parameters (params.SIMULATOR)."""
+        return cls(
+            physics_dt=1.0 / p["physics_rate_hz"], ground_lateral_friction=p["ground_friction"],
+            motor_delay_s=p["motor_delay_s"], motor_viscous_friction=p["motor_viscous_friction"],
+            encoder_position_noise_std=p["encoder_noise_rad"],
+            encoder_velocity_noise_std=p["encoder_velocity_noise_rad_s"],
+            gyro_noise_std=p["gyro_noise_rad_s"], gyro_bias_in_base=(p["gyro_bias_rad_s"],) * 3,
+            accel_noise_std=p["accel_noise_m_s2"], accel_bias_in_base=(p["accel_bias_m_s2"],) * 3,
+            orientation_noise_std=p["orientation_noise_rad"], seed=p["seed"], gui=p["gui"])
+
 
 @dataclass
 class SensorReading:

@@ -31,16 +31,6 @@ from quad_stability.nodes.conversions import (MalformedMessage, joint_state_arra
                                               to_quaternion, to_vector3, vec)
 from quad_stability_sim.pybullet_backend import PybulletBackend, SimConfig
 
-def sim_config(p: dict) -> SimConfig:
-    return SimConfig(
-        physics_dt=1.0 / p["physics_rate_hz"], ground_lateral_friction=p["ground_friction"],
-        motor_delay_s=p["motor_delay_s"], motor_viscous_friction=p["motor_viscous_friction"],
-        encoder_position_noise_std=p["encoder_noise_rad"], encoder_velocity_noise_std=p["encoder_velocity_noise_rad_s"],
-        gyro_noise_std=p["gyro_noise_rad_s"], gyro_bias_in_base=(p["gyro_bias_rad_s"],) * 3,
-        accel_noise_std=p["accel_noise_m_s2"], accel_bias_in_base=(p["accel_bias_m_s2"],) * 3,
-        orientation_noise_std=p["orientation_noise_rad"], seed=p["seed"], gui=p["gui"])
-
-
 def _covariance(std):
     # sensor_msgs/Imu: row-major 3x3; all zeros would mean "unknown", so a noise-free
     # simulated sensor reports a tiny variance instead.
@@ -59,7 +49,7 @@ class PybulletSimNode(Node):
             raise common.ParameterError("pybullet_sim: physics_rate_hz must be a whole multiple of control_rate_hz")
         self.steps_per_tick = int(round(ratio))
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])
-        self.backend = PybulletBackend(sim_config(self.p))
+        self.backend = PybulletBackend(SimConfig.from_params(self.p))
         self.tick = 0
         self.tau_command = np.zeros(12)
         self.command_tick = -1  # tick of the last command received

@@ -127,3 +127,25 @@ def test_stale_state_puts_the_controller_in_safe_mode():
         misses = sim.deadline_misses
         stack.run(1.5, stop_on_fall=False)
         assert sim.deadline_misses == misses
+
+
+def test_the_ros_free_closed_loop_trots_like_the_nodes():
+    """quad_stability_sim.closed_loop runs the same core objects without ROS (the tuning tool)."""
+    from quad_stability.paths import share_path
+    from quad_stability.rotations import quat_to_rotation
+    from quad_stability_sim.closed_loop import ClosedLoop
+
+    loop = ClosedLoop(share_path("config", "tuned.yaml"), overrides={"gait_scheduler": {"gait": "trot"}})
+    loop.gait = "trot"
+    try:
+        v_base = []
+        while loop.t < 4.0:
+            loop.command.set(loop.t, 0.4, 0.0, 0.0)
+            loop.tick()
+            assert not loop.sim.fell()
+            truth = loop.sim.ground_truth()
+            if loop.t > 1.0:
+                v_base.append(quat_to_rotation(truth.quat_base_xyzw).T @ truth.v_base_in_world)
+    finally:
+        loop.close()
+    assert np.mean(v_base, axis=0)[0] == pytest.approx(0.4, rel=0.2)

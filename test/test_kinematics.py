@@ -83,7 +83,7 @@ def test_inverse_of_forward_kinematics(robot):
     rng = np.random.default_rng(4)
     n_checked, max_error = 0, 0.0
     for q12 in random_q12(robot, rng, n=5 * N_SAMPLES):
-        q1, q2, q3 = q12[0::3], q12[1::3], q12[2::3]
+        q2, q3 = q12[1::3], q12[2::3]
         down = G.l4 * np.cos(q2) + G.l5 * np.cos(q2 + q3)  # Eq. 9's c1 factor
         if np.any(down < 0.02):
             continue

@@ -12,7 +12,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
 from quad_stability.legs import FOOT_NAMES, JOINT_NAMES, LEG_NAMES, N_LEGS
-from quad_stability.rotations import quat_to_rotation, rotation_to_quat, rpy_to_quat
+from quad_stability.rotations import quat_to_rotation, rpy_to_quat
 
 WORLD_FRAME = "odom"
 BASE_FRAME = "base_link"
