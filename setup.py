@@ -22,6 +22,8 @@ EXECUTABLES = {
     "quad-stability-cmd-vel": "quad_stability_sim.cmd_vel:main",
     "quad-stability-demo": "quad_stability_sim.demo:main",
     "quad-stability-bag": "quad_stability_sim.bag.cli:main",
+    "quad-stability-report": "quad_stability_sim.report:main",
+    "quad-stability-experiment": "quad_stability_sim.experiment:main",
 }
 
 WRAPPER_DIR = os.path.join("build", "ros2_run_wrappers")

@@ -1,0 +1,124 @@
+"""quad-stability-experiment end to end on a tiny scenario: the ECO comparison for the walk,
+one seed, 2 s of sim time, both runs in parallel (each in its own ROS domain)."""
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from quad_stability_sim import experiment
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+DOMAIN_BASE = 193  # slots 193 and 194: apart from the other tests' domains
+ROW_KEYS = {"experiment", "gait", "metric", "baseline_mean", "baseline_std", "treatment_mean", "treatment_std",
+            "change_percent", "paper_change_percent", "seeds"}
+
+
+@pytest.fixture(scope="module")
+def eco_walk(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eco")
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(DOMAIN_BASE),
+               PYTHONPATH=ROOT, MPLBACKEND="Agg")
+    proc = subprocess.run(
+        [sys.executable, "-m", "quad_stability_sim.experiment", "eco", "--gaits", "walk", "--seeds", "1",
+         "--duration", "2", "--jobs", "2", "--out", str(out), "--domain-base", str(DOMAIN_BASE)],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=240)
+    return out, proc
+
+
+def test_the_cli_runs_and_shows_its_progress(eco_walk):
+    out, proc = eco_walk
+    assert proc.returncode == 0, proc.stderr + "".join(
+        open(os.path.join(out, c, "seed0", "log.txt")).read()[-3000:] for c in ("walk-eco-off", "walk-eco-on")
+        if os.path.exists(os.path.join(out, c, "seed0", "log.txt")))
+    assert "[1/2] eco walk-eco-off seed 0 ... done" in proc.stderr
+    assert "[2/2] eco walk-eco-on seed 0 ... done" in proc.stderr
+    assert "| walk | mean_fz_N |" in proc.stdout  # the comparison table
+
+
+def test_every_run_writes_its_bag_run_json_metrics_plots_and_pictures(eco_walk):
+    out, _ = eco_walk
+    for cond, eco in (("walk-eco-off", False), ("walk-eco-on", True)):
+        d = out / cond / "seed0"
+        assert (d / "bag" / "metadata.yaml").is_file()
+        assert any(n.endswith(".mcap") for n in os.listdir(d / "bag"))
+        run = json.loads((d / "run.json").read_text())
+        assert run["status"] == "done" and run["overrides"]["grf_controller"]["eco"] is eco
+        assert run["overrides"]["pybullet_sim"]["seed"] == 0
+        m = json.loads((d / "metrics.json").read_text())
+        assert (m["gait"], m["scheme"], m["eco"]) == ("walk", "synchronous", eco)
+        assert m["fell"] is False and m["duration_s"] == pytest.approx(2.0, abs=0.01)
+        assert m["commanded_velocity"]["vx"] == pytest.approx(0.2)
+        assert m["qp"]["solves"] > 400 and m["deadline_misses"] == 0
+        assert m["mean_fz_N"] > 10 and m["average_power_W"] > 0 and m["real_time_factor"] > 0
+        for name in ("fig04_com_velocity.png", "fig08_rf_grf_torques.png", "fig09_rf_joint_tracking.png",
+                     "fig11_com_orientation.png", "fig12_orientation_errors.png", "fig13_stability_margin.png",
+                     "fig14_power.png", "snapshots.png", "snapshot_top.png", "robot.gif", "series.npz"):
+            assert (d / name).stat().st_size > 0, f"{cond}: {name}"
+
+
+def test_the_comparison_files_hold_one_row_per_gait_and_metric(eco_walk):
+    out, _ = eco_walk
+    rows = json.loads((out / "comparison.json").read_text())
+    assert [r["metric"] for r in rows] == list(experiment.COMPARED)
+    for r in rows:
+        assert ROW_KEYS <= set(r)
+        assert (r["experiment"], r["gait"], r["seeds"]) == ("eco", "walk", 1)
+        assert r["baseline_std"] == 0.0  # one seed
+    by_metric = {r["metric"]: r for r in rows}
+    assert by_metric["mean_fz_N"]["paper_change_percent"] == -13.42
+    assert by_metric["average_power_W"]["paper_change_percent"] == -11.25
+    fz = by_metric["mean_fz_N"]
+    assert fz["change_percent"] == pytest.approx(
+        100 * (fz["treatment_mean"] - fz["baseline_mean"]) / fz["baseline_mean"])
+    md = (out / "comparison.md").read_text()
+    assert "-13.42 %" in md and "| walk | average_power_W |" in md
+    assert (out / "fig14_eco_comparison.png").stat().st_size > 0
+    assert (out / "summary.md").is_file() and (out / "summary.json").is_file()
+
+
+def test_the_report_of_a_recorded_bag_is_the_same_later(eco_walk, tmp_path):
+    out, _ = eco_walk
+    from quad_stability_sim import report
+    run_dir = out / "walk-eco-on" / "seed0"
+    again = report.report_dir(str(run_dir), out_dir=str(tmp_path), plots=False, render=False)
+    first = json.loads((run_dir / "metrics.json").read_text())
+    assert json.loads(json.dumps(again)) == first
+
+
+def test_the_controllers_per_tick_streams_are_consistent_with_its_command(eco_walk):
+    """/grf_controller/{forces,torques,qp} as recorded: the total torque is the one sent on
+    /joint_commands, swing feet get no force, the stance feet carry about the weight."""
+    import numpy as np
+    from quad_stability_sim import report
+    out, _ = eco_walk
+    data = report.collect(report.read_bag(str(out / "walk-eco-on" / "seed0" / "bag")))
+    assert data.n >= 990  # 2 s at 500 Hz: every tick recorded
+    assert np.array_equal(data.tau, data.tau_cmd)
+    clipped = np.abs(data.tau - (data.tau_ff + data.tau_fb)) > 1e-9
+    assert clipped.mean() < 0.05  # only where the torque limit cut the sum
+    swing = ~data.contact
+    assert np.all(data.f[swing] == 0.0)
+    assert np.all(data.f[data.contact][:, 2] >= 1.0 - 1e-6)  # fz_min_N
+    late = data.t > 1.0
+    total_fz = np.where(data.contact, data.f[:, :, 2], 0.0).sum(axis=1)[late]
+    assert total_fz.mean() == pytest.approx(10.5 * 9.81, rel=0.1)
+    assert np.all(data.qp_ok[late] == 1.0) and np.all(data.qp_iterations[late] >= 0)
+
+
+def test_the_conditions_match_the_paper():
+    cp = {c.name: c for c in experiment.conditions("com-planning")}
+    assert cp["walk-none"].scheme == "none" and cp["walk-none"].role == "baseline"
+    assert cp["trot-synchronous"].role == "treatment" and cp["trot-synchronous"].vx == 0.2
+    asyn = cp["walk-asynchronous-duty0.85"]
+    o = asyn.overrides(3)
+    assert o["gait_scheduler"]["walk_duty"] == o["com_planner"]["walk_duty"] == 0.85
+    assert o["com_planner"]["scheme"] == "asynchronous" and o["pybullet_sim"]["seed"] == 3
+    assert [(c.gait, c.vx) for c in experiment.conditions("speeds")] == [
+        ("walk", 0.1), ("walk", 0.2), ("trot", 0.2), ("trot", 0.4)]
+    assert [(c.vx, c.vy, c.wz) for c in experiment.conditions("omni")] == [(0.2, 0.1, 0.1), (0.4, 0.2, 0.2)]
+    eco = experiment.conditions("eco")
+    assert [(c.gait, c.eco, c.role) for c in eco] == [
+        ("walk", False, "baseline"), ("walk", True, "treatment"), ("trot", False, "baseline"),
+        ("trot", True, "treatment")]

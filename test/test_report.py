@@ -1,0 +1,232 @@
+"""quad-stability-report on a tiny synthetic recording whose metrics are known by hand:
+five control ticks, first as a list of messages in memory, then written to an MCAP bag."""
+import json
+import math
+import os
+
+import numpy as np
+import pytest
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry
+
+from quad_stability.kinematics import nominal_joint_positions
+from quad_stability.legs import JOINT_NAMES, LEG_NAMES
+from quad_stability.nodes import common
+from quad_stability.nodes.conversions import joint_state_msg, plan_msg, triangle_markers
+from quad_stability_sim import report
+
+DT = 0.002
+N = 5
+TRIANGLE_IN = np.array([[-0.1, -0.1], [0.2, -0.1], [-0.1, 0.2]])  # CoM (0, 0) is 0.1/sqrt(2) inside
+TRIANGLE_OUT = TRIANGLE_IN + [0.2, 0.0]  # CoM is 0.1 outside (left of the edge x = 0.1)
+TAU_KFE, QD_KFE = 2.0, 3.0  # the only joint torque and velocity: LF_KFE
+KFE = JOINT_NAMES.index("LF_KFE")
+# metrics.MINI_CHEETAH_MOTOR by hand: knee gear 9.33, K_t 0.068 N m/A, R 0.173 ohm
+JOULE_W = (TAU_KFE / (9.33 * 0.068)) ** 2 * 0.173
+YAW_D = 0.1
+# The estimator's odom frame is off the world by this (leg-odometry drift): /odom and the
+# planner's triangle are published shifted by it; the report carries the triangle back.
+ODOM_OFFSET = np.array([0.05, -0.03])
+
+
+def stamp(k):
+    ns = round(k * DT * 1e9)
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def messages(fall=False, odom=True):
+    """(topic, type, log_time_ns, raw, msg) of 5 ticks. Ticks 0-2: standing, the CoM inside the
+    planner's triangle; ticks 3-4: trot with LF and RH on the ground (the CoM on their diagonal),
+    the triangle moved so that the CoM is 0.1 m outside."""
+    out = []
+
+    def add(topic, msg, k):
+        out.append((topic, type(msg).__name__, round(k * DT * 1e9), None, msg))
+
+    q = nominal_joint_positions()
+    for k in range(N):
+        st = stamp(k)
+        truth = Odometry()
+        truth.header.stamp = st
+        truth.pose.pose.position.z = 0.1 if (fall and k == 4) else 0.3
+        truth.pose.pose.orientation.w = 1.0
+        truth.twist.twist.linear.x = 0.25
+        add("/ground_truth/odom", truth, k)
+        if odom:
+            est = Odometry()
+            est.header.stamp = st
+            est.pose.pose.position.x, est.pose.pose.position.y = ODOM_OFFSET
+            est.pose.pose.position.z = truth.pose.pose.position.z
+            est.pose.pose.orientation.w = 1.0
+            add("/odom", est, k)
+        qd = np.zeros(12)
+        qd[KFE] = -QD_KFE if k == 1 else QD_KFE  # tick 1 brakes: no mechanical power counted
+        add("/joint_states", joint_state_msg(st, q, qd, np.zeros(12)), k)
+        if k < 3:
+            gait = joint_state_msg(st, [0.0] * 4, [0.0] * 4, [1.0] * 4, names=LEG_NAMES)  # stand
+        else:
+            gait = joint_state_msg(st, [0.75, 0.25, 0.75, 0.25], [0.3] * 4, [0.5] * 4, names=LEG_NAMES)
+        add("/gait/state", gait, k)
+        shift = ODOM_OFFSET if odom else 0.0
+        add("/plan/support_triangle", triangle_markers(
+            st, (TRIANGLE_IN if k < 3 else TRIANGLE_OUT) + shift, np.zeros(2) + shift), k)
+        zeros = np.zeros((4, 3))
+        add("/plan/reference", plan_msg(st, (0, 0, 0.315), (0.2, 0, 0), (0, 0, 0), YAW_D, 0.0, zeros, zeros, zeros), k)
+        add("/joint_commands", joint_state_msg(st, q, np.zeros(12), np.zeros(12)), k)
+        f = np.zeros((4, 3))
+        if k < 3:
+            f[:, 2] = 25.0
+        else:
+            f[[0, 2], 2] = 50.0
+        add("/grf_controller/forces", joint_state_msg(st, effort=f.reshape(-1), names=report.FORCE_NAMES), k)
+        tau = np.zeros(12)
+        tau[KFE] = TAU_KFE
+        add("/grf_controller/torques", joint_state_msg(st, tau, np.zeros(12), tau), k)
+        qp = DiagnosticArray(status=[common.diagnostic_status(
+            "grf_controller/qp", "quad_stability", 0, "PROXQP_SOLVED",
+            {"ok": int(k != 4), "fallback": int(k == 4), "iterations": 3, "solve_time_us": 10.0 * (k + 1),
+             "eco": 0})])
+        qp.header.stamp = st
+        add("/grf_controller/qp", qp, k)
+    diag = DiagnosticArray(status=[
+        common.diagnostic_status("pybullet_sim", "q", 0, "ok", {"deadline_misses": 3}),
+        common.diagnostic_status("gait_scheduler", "q", 0, "ok", {"gait": "trot"}),
+        common.diagnostic_status("com_planner", "q", 0, "ok", {"scheme": "none", "cmd_vx": 0.2, "cmd_vy": 0.0,
+                                                               "cmd_wz": 0.0})])
+    diag.header.stamp = stamp(0)
+    add("/diagnostics", diag, 0)
+    add("/cmd_vel", Twist(), 0)
+    return out
+
+
+def expected():
+    inside = 0.1 / math.sqrt(2.0)
+    power = QD_KFE * TAU_KFE + JOULE_W
+    energy = DT * (power + JOULE_W + power + power)  # zero-order hold: the last tick adds nothing
+    return {
+        "stability_margin": {"mean_m": (3 * inside - 2 * 0.1) / 5, "positive_fraction": 0.6, "samples": 5},
+        # standing: the stance rectangle's half width l1 + l3 = 0.111 m; trot: on the diagonal, 0
+        "support_polygon_margin": {"mean_m": 3 * 0.111 / 5, "positive_fraction": 0.6, "samples": 5},
+        "mean_fz_N": (3 * 4 * 25.0 + 2 * 2 * 50.0) / (3 * 4 + 2 * 2),
+        "energy_J": energy,
+        "average_power_W": energy / (4 * DT),
+    }
+
+
+def check(m):
+    e = expected()
+    for key in ("stability_margin", "support_polygon_margin"):
+        assert m[key]["mean_m"] == pytest.approx(e[key]["mean_m"], abs=1e-9), key
+        assert m[key]["positive_fraction"] == pytest.approx(e[key]["positive_fraction"]), key
+        assert m[key]["samples"] == e[key]["samples"]
+    for key in ("mean_fz_N", "energy_J", "average_power_W"):
+        assert m[key] == pytest.approx(e[key], rel=1e-9), key
+    assert m["duration_s"] == pytest.approx(4 * DT)
+    assert m["fell"] is False and m["fell_at_s"] is None
+    assert m["mean_velocity"]["vx"] == pytest.approx(0.25)
+    assert m["commanded_velocity"] == pytest.approx({"vx": 0.2, "vy": 0.0, "wz": 0.0})
+    assert m["velocity_rmse"]["vx"] == pytest.approx(0.05)
+    assert m["orientation_rmse_rad"] == pytest.approx({"roll": 0.0, "pitch": 0.0, "yaw": YAW_D})
+    assert m["qp"]["solves"] == 5 and m["qp"]["failures"] == 1 and m["qp"]["fallbacks"] == 1
+    assert m["qp"]["solve_us_p50"] == pytest.approx(30.0)
+    assert m["deadline_misses"] == 3
+    # CoT = P / (m g v) with the mean horizontal speed 0.25 m/s
+    assert m["cost_of_transport"] == pytest.approx(e["average_power_W"] / (10.5 * 9.81 * 0.25))
+
+
+def test_metrics_from_a_message_list_match_the_hand_computation():
+    data = report.collect(messages())
+    assert data.n == N
+    assert data.contact.tolist() == [[True] * 4] * 3 + [[True, False, True, False]] * 2
+    m = report.compute_metrics(data, settle_s=0.0)
+    check(m)
+    # without run.json the condition comes from /diagnostics and /grf_controller/qp
+    assert (m["gait"], m["scheme"], m["eco"]) == ("trot", "none", False)
+
+
+def test_the_triangle_is_carried_from_the_estimators_frame_into_the_world():
+    with_odom = report.compute_metrics(report.collect(messages()), settle_s=0.0)
+    without = report.compute_metrics(report.collect(messages(odom=False)), settle_s=0.0)
+    assert with_odom["stability_margin"] == pytest.approx(without["stability_margin"])
+    assert with_odom["estimation_drift_m"]["end"] == pytest.approx(math.hypot(*ODOM_OFFSET))
+    # uncorrected: the CoM (0, 0) against the shifted triangles is 0.05 m inside, then 0.15 m outside
+    assert with_odom["stability_margin_odom"]["mean_m"] == pytest.approx((3 * 0.05 - 2 * 0.15) / 5)
+    assert without["triangle_frame"] == "odom" and without["estimation_drift_m"] is None
+
+
+def test_run_json_gives_the_condition_and_the_command():
+    info = {"gait": "walk", "scheme": "synchronous", "eco": True, "seed": 4,
+            "command": {"vx": 0.25, "vy": 0.0, "wz": 0.0}, "real_time_factor": 0.5}
+    m = report.compute_metrics(report.collect(messages()), info, settle_s=0.0)
+    assert (m["gait"], m["scheme"], m["eco"], m["seed"]) == ("walk", "synchronous", True, 4)
+    assert m["velocity_rmse"]["vx"] == pytest.approx(0.0)
+    assert m["real_time_factor"] == 0.5
+
+
+def test_a_fall_ends_the_averages_at_the_fall():
+    m = report.compute_metrics(report.collect(messages(fall=True)), settle_s=0.0)
+    assert m["fell"] is True and m["fell_at_s"] == pytest.approx(4 * DT)
+
+
+def test_the_settling_time_is_left_out():
+    m = report.compute_metrics(report.collect(messages()), settle_s=3 * DT)
+    assert m["window"]["ticks"] == 2
+    assert m["stability_margin"]["mean_m"] == pytest.approx(-0.1)
+
+
+def test_a_recording_without_the_controller_streams_is_refused():
+    msgs = [m for m in messages() if m[0] != "/grf_controller/torques"]
+    with pytest.raises(ValueError, match="/grf_controller/torques"):
+        report.collect(msgs)
+
+
+def write_bag(bag_dir):
+    from rclpy.serialization import serialize_message
+    from quad_stability_sim.bag.recorder import BagWriter
+    types = {"Odometry": "nav_msgs/msg/Odometry", "JointState": "sensor_msgs/msg/JointState",
+             "MarkerArray": "visualization_msgs/msg/MarkerArray",
+             "MultiDOFJointTrajectory": "trajectory_msgs/msg/MultiDOFJointTrajectory",
+             "DiagnosticArray": "diagnostic_msgs/msg/DiagnosticArray", "Twist": "geometry_msgs/msg/Twist"}
+    with BagWriter(bag_dir) as writer:
+        for topic, type_name, log_ns, _, msg in messages():
+            writer.add_topic(topic, types[type_name])
+            writer.write(topic, log_ns, serialize_message(msg))
+
+
+def test_the_report_cli_on_a_recorded_bag_gives_the_hand_computed_values(tmp_path, capsys):
+    pytest.importorskip("quad_stability_sim.bag.recorder")
+    bag = tmp_path / "bag"
+    write_bag(str(bag))
+    out = tmp_path / "report"
+    assert report.main([str(bag), "--out", str(out), "--settle", "0", "--no-render"]) == 0
+    assert "stability margin mean" in capsys.readouterr().out
+    with open(out / "metrics.json") as f:
+        check(json.load(f))
+    for name in ("fig04_com_velocity.png", "fig08_rf_grf_torques.png", "fig09_rf_joint_tracking.png",
+                 "fig11_com_orientation.png", "fig12_orientation_errors.png", "fig13_stability_margin.png",
+                 "fig14_power.png", "series.npz"):
+        assert (out / name).stat().st_size > 0, name
+    with np.load(out / "series.npz") as s:
+        assert s["stability_margin"][3] == pytest.approx(-0.1)
+
+
+def test_the_report_cli_says_what_is_wrong_in_one_line(tmp_path, capsys):
+    assert report.main([str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and err.count("\n") == 1
+
+
+def test_pictures_of_the_robot_are_rendered_headless(tmp_path):
+    paths = report.render_run(report.collect(messages()), str(tmp_path), "test", n_snapshots=2, width=160, height=120)
+    names = sorted(os.path.basename(p) for p in paths)
+    assert "robot.gif" in names and "snapshots.png" in names and "snapshot_top.png" in names
+    from PIL import Image
+    with Image.open(tmp_path / "snapshots.png") as img:
+        assert img.size == (320, 120)
+        pixels = np.asarray(img.convert("RGB"))
+    assert pixels.std() > 5  # not a blank frame
+    # the support triangle (green) is drawn on the ground
+    green = (pixels[:, :, 1] > 150) & (pixels[:, :, 0] < 60) & (pixels[:, :, 2] < 60)
+    assert green.sum() > 5
