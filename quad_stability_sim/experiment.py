@@ -110,36 +110,6 @@ EXPERIMENTS = ("omni", "speeds", "com-planning", "eco")
 
 # ---------------------------------------------------------------- one run (child process)
 
-class MemoryRecorder:
-    """Stand-in for BagRecorderNode when no bag module is there: keeps (topic, type,
-    log_time_ns, None, msg) in a list, the shape of the bag reader's output."""
-
-    def __init__(self, node_factory, topics_and_types):
-        from quad_stability.nodes import common
-        self.node = node_factory("memory_recorder")
-        self.messages = []
-        for topic, msg_type in topics_and_types:
-            self.node.create_subscription(msg_type, topic, lambda m, t=topic, ty=msg_type: self.messages.append(
-                (t, ty.__name__, self.node.get_clock().now().nanoseconds, None, m)), common.QOS_STREAM)
-
-    def close(self):
-        pass
-
-
-def _memory_topics():
-    from diagnostic_msgs.msg import DiagnosticArray
-    from geometry_msgs.msg import Twist
-    from nav_msgs.msg import Odometry
-    from sensor_msgs.msg import JointState
-    from trajectory_msgs.msg import MultiDOFJointTrajectory
-    from visualization_msgs.msg import MarkerArray
-    return [("/ground_truth/odom", Odometry), ("/joint_states", JointState), ("/gait/state", JointState),
-            ("/plan/support_triangle", MarkerArray), ("/plan/reference", MultiDOFJointTrajectory),
-            ("/joint_commands", JointState), ("/grf_controller/forces", JointState),
-            ("/grf_controller/torques", JointState), ("/grf_controller/qp", DiagnosticArray),
-            ("/diagnostics", DiagnosticArray), ("/cmd_vel", Twist), ("/odom", Odometry)]
-
-
 def report_one(run_dir: str) -> int:
     """The report of a recorded run again (its bag and run.json), as quad-stability-report does."""
     from quad_stability_sim import report
@@ -150,12 +120,12 @@ def report_one(run_dir: str) -> int:
     return 0
 
 
-def run_one(run_dir: str, recorder: str = "bag") -> int:
+def run_one(run_dir: str) -> int:
     """Runs the condition in run_dir/run.json, records it and writes its report."""
-    from rclpy.node import Node
     from rclpy.parameter import Parameter
 
     from quad_stability_sim import report
+    from quad_stability_sim.bag.recorder import BagRecorderNode
     from quad_stability_sim.monitor import CommandStep
     from quad_stability_sim.stack import InProcessStack
 
@@ -167,23 +137,14 @@ def run_one(run_dir: str, recorder: str = "bag") -> int:
     wall0 = time.monotonic()
     schedule = [CommandStep(0.0, cond.vx, cond.vy, cond.wz)]
     sim_params = [Parameter("use_sim_time", value=True)]
-    messages = None
     with InProcessStack(info["params_file"], overrides=overrides, gait=cond.gait, schedule=schedule) as stack:
-        if recorder == "bag":
-            from quad_stability_sim.bag.recorder import BagRecorderNode
-            rec = BagRecorderNode(os.path.join(run_dir, "bag"), exclude=NOT_RECORDED, context=stack.context,
-                                  parameter_overrides=sim_params)
-            stack.executor.add_node(rec)
-        else:
-            rec = MemoryRecorder(lambda name: Node(name, context=stack.context, parameter_overrides=sim_params),
-                                 _memory_topics())
-            stack.executor.add_node(rec.node)
+        rec = BagRecorderNode(os.path.join(run_dir, "bag"), exclude=NOT_RECORDED, context=stack.context,
+                              parameter_overrides=sim_params)
+        stack.executor.add_node(rec)
         wall_start = time.monotonic()
         summary = stack.run(duration)
         wall_run = time.monotonic() - wall_start
         rec.close()
-        if recorder != "bag":
-            messages = rec.messages
         mass = stack.nodes["grf_controller"].p["mass_kg"]
         params_used = {name: dict(node.p) for name, node in stack.nodes.items()}
     info.update({
@@ -191,28 +152,15 @@ def run_one(run_dir: str, recorder: str = "bag") -> int:
         "sim_time_s": summary["sim_time_s"], "wall_time_s": wall_run,
         "real_time_factor": summary["sim_time_s"] / wall_run if wall_run > 0 else None,
         "deadline_misses": summary["deadline_misses"], "mass_kg": mass, "params": params_used,
-        "monitor_summary": summary,
-        "recorder": recorder})
+        "monitor_summary": summary})
     report.write_json(os.path.join(run_dir, "run.json"), info)
-    render = bool(info.get("render"))
-    if messages is None:
-        metrics = report.report_dir(run_dir, render=render)
-    else:
-        metrics = report.report(messages, run_dir, info, render=render)
+    metrics = report.report_dir(run_dir, render=bool(info.get("render")))
     print(report.format_metrics(metrics))
     print(f"run + report: {time.monotonic() - wall0:.1f} s wall")
     return 0
 
 
 # ---------------------------------------------------------------- the experiment (parent)
-
-def _bag_available() -> bool:
-    try:
-        from quad_stability_sim.bag import reader, recorder  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
 
 def _source_root():
     return os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -247,7 +195,7 @@ def _progress(text):
     print(text, file=sys.stderr, flush=True)
 
 
-def execute(runs, jobs: int, domain_base: int, experiment: str, recorder: str, report_only=False):
+def execute(runs, jobs: int, domain_base: int, experiment: str, report_only=False):
     """Runs each Run in a child process, at most `jobs` at a time; returns the failed ones."""
     pending = list(runs)
     active = []
@@ -260,8 +208,8 @@ def execute(runs, jobs: int, domain_base: int, experiment: str, recorder: str, r
                 run = pending.pop(0)
                 run.slot = free_slots.pop(0)
                 run.log = open(os.path.join(run.dir, "report_log.txt" if report_only else "log.txt"), "w")
-                argv = [sys.executable, "-m", "quad_stability_sim.experiment", "--run-one", run.dir,
-                        "--recorder", recorder] + (["--report-only"] if report_only else [])
+                argv = [sys.executable, "-m", "quad_stability_sim.experiment", "--run-one", run.dir] + (
+                    ["--report-only"] if report_only else [])
                 run.proc = subprocess.Popen(argv, stdout=run.log, stderr=subprocess.STDOUT,
                                             env=_child_env(domain_base + run.slot), cwd=_source_root())
                 run.started = time.monotonic()
@@ -368,7 +316,7 @@ def _mean_of(metrics, name, dotted):
 def _why(row, metrics, params):
     """A sentence on why ours differs from the paper's, from the measured runs (None where ours
     agrees within half the paper's change, or the paper gives no number)."""
-    exp, gait, metric = row["experiment"], row["gait"], row["metric"]
+    gait, metric = row["gait"], row["metric"]
     base, treat = row["baseline"], row["treatment"]
     ours, paper = row["change_percent"], row["paper_change_percent"]
     paper_abs = row["paper_change"]
@@ -565,13 +513,13 @@ def experiment_plots(out_dir, experiment, conds, metrics):
             ax.grid(alpha=0.3)
         ax = axes[-1]
         x = np.arange(len(gaits))
+        ax2 = ax.twinx()
         for k, (role, color) in enumerate((("baseline", "C3"), ("treatment", "C0"))):
             cs = [pair(g)[k] for g in gaits]
             pf = [_stats([_get(m, "stability_margin.positive_fraction") for m in metrics[c.name]]) for c in cs]
             mm = [_stats([_get(m, "stability_margin.mean_m") for m in metrics[c.name]]) for c in cs]
             ax.bar(x + (k - 0.5) * 0.35, [100 * (p[0] or 0) for p in pf], 0.35, yerr=[100 * (p[1] or 0) for p in pf],
                    color=color, alpha=0.8, label=f"positive share, {cs[0].scheme}")
-            ax2 = ax.twinx() if k == 0 else ax2
             ax2.plot(x + (k - 0.5) * 0.35, [1000 * (v[0] or 0) for v in mm], "o", color="k" if k else "0.5",
                      label=f"mean margin, {cs[0].scheme}")
         ax.set_xticks(x, gaits)
@@ -740,7 +688,6 @@ def parse_args(argv):
                    help=f"ROS_DOMAIN_ID of job slot 0; slot j uses base + j (default {DEFAULT_DOMAIN_BASE})")
     p.add_argument("--report-only", action="store_true",
                    help="no new runs: the reports and comparisons again from the bags already in --out")
-    p.add_argument("--recorder", choices=("bag", "memory"), default=None, help=argparse.SUPPRESS)
     p.add_argument("--run-one", metavar="RUN_DIR", help=argparse.SUPPRESS)  # the child process
     args = p.parse_args(argv)
     if args.run_one is None and args.experiment is None:
@@ -755,9 +702,8 @@ def parse_args(argv):
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parse_args(argv)
-    recorder = args.recorder or ("bag" if _bag_available() else "memory")
     if args.run_one:
-        return report_one(args.run_one) if args.report_only else run_one(args.run_one, recorder)
+        return report_one(args.run_one) if args.report_only else run_one(args.run_one)
     from quad_stability_sim.stack import default_params_file
     out_dir = os.path.abspath(args.out or os.path.join(DEFAULT_OUT, args.experiment))
     gaits = set(args.gaits.split(","))
@@ -789,12 +735,12 @@ def main(argv=None) -> int:
     jobs = min(args.jobs, len(runs))
     command_line = "quad-stability-experiment " + " ".join(argv)
     _progress(f"{args.experiment}: {len(conds)} conditions x {args.seeds} seeds = {len(runs)} runs of "
-              f"{args.duration:g} s, {jobs} at a time, into {out_dir} (recorder: {recorder})")
+              f"{args.duration:g} s, {jobs} at a time, into {out_dir}")
     t0 = time.monotonic()
     if not runs:
         print(f"error: no recorded run in {out_dir}", file=sys.stderr)
         return 2
-    failed = execute(runs, jobs, args.domain_base, args.experiment, recorder, args.report_only)
+    failed = execute(runs, jobs, args.domain_base, args.experiment, args.report_only)
     finish(out_dir, args.experiment, conds, args.seeds, command_line)
     _progress(f"{args.experiment}: {len(runs) - len(failed)}/{len(runs)} runs done in "
               f"{time.monotonic() - t0:.0f} s; see {os.path.join(out_dir, 'summary.md')}")

@@ -196,7 +196,6 @@ def write_bag(bag_dir):
 
 
 def test_the_report_cli_on_a_recorded_bag_gives_the_hand_computed_values(tmp_path, capsys):
-    pytest.importorskip("quad_stability_sim.bag.recorder")
     bag = tmp_path / "bag"
     write_bag(str(bag))
     out = tmp_path / "report"
