@@ -75,24 +75,29 @@ def P(name, default, description, low=None, high=None, choices=(), length=None):
 
 CONTROL_RATE = P("control_rate_hz", 500.0, "Control loop rate: one command per sensor tick (Hz).", 50.0, 2000.0)
 
-GAIT_SCHEDULER = (
-    CONTROL_RATE,
-    P("gait", "walk", "Gait pattern; changing it at run time passes through a stand.", choices=("walk", "trot", "stand")),
+# The gait timing, shared (the '/**' section of a params file) by the gait scheduler, which
+# runs it, and the CoM planner, which checks the asynchronous scheme against it.
+GAIT_TIMING = (
     P("walk_period_s", 1.0, "Walk cycle time T (s), Sec. 3.1.", 0.2, 5.0),
     P("walk_duty", 0.75, "Walk duty factor: stance share of the cycle.", 0.5, 0.95),
     P("trot_period_s", 0.5, "Trot cycle time (s).", 0.2, 5.0),
     P("trot_duty", 0.5, "Trot duty factor.", 0.3, 0.9),
-    P("cmd_timeout_s", 0.5, "Without a /cmd_vel for this long the robot comes to a stand (s).", 0.05, 60.0),
+)
+CMD_TIMEOUT = P("cmd_timeout_s", 0.5, "Without a /cmd_vel for this long the robot ramps down and stands (s).",
+                0.05, 60.0)
+
+GAIT_SCHEDULER = (
+    CONTROL_RATE,
+    P("gait", "walk", "Gait pattern; changing it at run time passes through a stand.", choices=("walk", "trot", "stand")),
+    *GAIT_TIMING,
+    CMD_TIMEOUT,
 )
 
 COM_PLANNER = (
     CONTROL_RATE,
     P("scheme", "synchronous", "CoM-swing cooperation: the paper's synchronous, asynchronous (Fig. 4a) or none (baseline).",
       choices=("synchronous", "asynchronous", "none")),
-    P("walk_period_s", 1.0, "Walk cycle time T (s); must match the gait scheduler.", 0.2, 5.0),
-    P("walk_duty", 0.75, "Walk duty factor; must match the gait scheduler.", 0.5, 0.95),
-    P("trot_period_s", 0.5, "Trot cycle time (s); must match the gait scheduler.", 0.2, 5.0),
-    P("trot_duty", 0.5, "Trot duty factor; must match the gait scheduler.", 0.3, 0.9),
+    *GAIT_TIMING,
     P("stability_margin_m", 0.05, "Stability margin d of Eq. 4 (m), Table 2.", 0.0, 0.2),
     P("com_boundary_velocity", "zero", "CoM quintic end velocities: zero (Sec. 3.3.2) or the command.",
       choices=("zero", "command")),
@@ -106,7 +111,7 @@ COM_PLANNER = (
     P("max_wz", 0.8, "|angular.z| limit of /cmd_vel (rad/s).", 0.0, 4.0),
     P("max_linear_accel", 1.0, "Ramp limit on the commanded linear velocity (m/s^2).", 0.01, 20.0),
     P("max_yaw_accel", 2.0, "Ramp limit on the commanded yaw rate (rad/s^2).", 0.01, 50.0),
-    P("cmd_timeout_s", 0.5, "Without a /cmd_vel for this long the command ramps to zero (s).", 0.05, 60.0),
+    CMD_TIMEOUT,
 )
 
 STATE_ESTIMATOR = (

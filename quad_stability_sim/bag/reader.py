@@ -145,29 +145,17 @@ def _short(path: str) -> str:
     return os.path.relpath(path) if not os.path.relpath(path).startswith("../..") else path
 
 
+_RECORD_TYPES = {Opcode.HEADER: Header, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel, Opcode.CHUNK: Chunk,
+                 Opcode.METADATA: Metadata, Opcode.STATISTICS: Statistics, Opcode.CHUNK_INDEX: ChunkIndex,
+                 Opcode.DATA_END: DataEnd, Opcode.FOOTER: Footer}
+
+
 def _parse(opcode: int, body: bytes):
     stream = ReadDataStream(io.BytesIO(body))
-    if opcode == Opcode.HEADER:
-        return Header.read(stream)
-    if opcode == Opcode.SCHEMA:
-        return Schema.read(stream)
-    if opcode == Opcode.CHANNEL:
-        return Channel.read(stream)
     if opcode == Opcode.MESSAGE:
         return Message.read(stream, len(body))
-    if opcode == Opcode.CHUNK:
-        return Chunk.read(stream)
-    if opcode == Opcode.METADATA:
-        return Metadata.read(stream)
-    if opcode == Opcode.STATISTICS:
-        return Statistics.read(stream)
-    if opcode == Opcode.CHUNK_INDEX:
-        return ChunkIndex.read(stream)
-    if opcode == Opcode.DATA_END:
-        return DataEnd.read(stream)
-    if opcode == Opcode.FOOTER:
-        return Footer.read(stream)
-    return None  # message indexes, attachments, ...: not needed here
+    record_type = _RECORD_TYPES.get(opcode)
+    return None if record_type is None else record_type.read(stream)  # None: indexes, attachments: not needed
 
 
 class BagReader:
