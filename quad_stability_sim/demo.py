@@ -1,15 +1,16 @@
 """The main job: the whole stack, one process per node, headless, in lockstep, with
 the paper's omnidirectional commands (Eq. 27): walk [0.2, 0.1, 0.1] for 10 s, then
 trot [0.4, 0.2, 0.2] for 10 s (vx m/s, vy m/s, wz rad/s). Records every topic into
-an MCAP bag, prints the summary and leaves it, the bag and every node's log in
-out/demo/ (or --out DIR; an earlier run there is replaced).
+an MCAP bag and writes the report of that bag (metrics.json, plots, snapshots, a
+GIF); prints the summary and leaves it, the bag, the report and every node's log
+in out/demo/ (or --out DIR; an earlier run there is replaced).
 """
 import argparse
 import os
 import shutil
 import sys
 
-from quad_stability_sim import launcher
+from quad_stability_sim import launcher, report
 
 SEGMENT_S = 10.0
 
@@ -38,8 +39,13 @@ def main(argv=None):
           f"({args.segment:g} s each, lockstep, headless)", flush=True)
     code = launcher.main(launch_args)
     print(f"summary: {os.path.join(args.out, 'summary.json')}")
-    if not args.no_record:
-        print(f"bag: {bag_dir} (quad-stability-bag info {bag_dir})")
+    if args.no_record or code != 0:
+        return code
+    print(f"bag: {bag_dir} (quad-stability-bag info {bag_dir})")
+    report_dir = os.path.join(args.out, "report")
+    print("writing the report of the bag ...", flush=True)
+    code = report.main([bag_dir, "--out", report_dir])
+    print(f"report: {report_dir} (metrics.json, fig*.png, snapshots.png, robot.gif)")
     return code
 
 
