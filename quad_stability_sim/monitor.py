@@ -49,11 +49,6 @@ class CommandStep:
             raise ValueError(f"bad command step {text!r}: expected T:VX,VY,WZ[,walk|trot|stand]") from None
 
 
-def paper_omni_schedule(segment_s: float) -> list:
-    """Eq. 27: walk [0.2, 0.1, 0.1], then trot [0.4, 0.2, 0.2] (vx m/s, vy m/s, wz rad/s)."""
-    return [CommandStep(0.0, 0.2, 0.1, 0.1, "walk"), CommandStep(segment_s, 0.4, 0.2, 0.2, "trot")]
-
-
 class Monitor(Node):
     def __init__(self, schedule=(), cmd_rate_hz=50.0, **kwargs):
         super().__init__("run_monitor", **kwargs)

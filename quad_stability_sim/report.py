@@ -54,6 +54,8 @@ import numpy as np
 from quad_stability.gait_scheduler import gait_state_from_phases
 from quad_stability.kinematics import feet_positions_in_world
 from quad_stability.legs import JOINT_NAMES, JOINT_SUFFIXES, LEG_NAMES, N_LEGS
+from quad_stability.nodes.common import stamp_ns
+from quad_stability.nodes.conversions import FORCE_NAMES, quat_xyzw, vec, yaw_of
 from quad_stability.metrics import MINI_CHEETAH_MOTOR, MetricsAccumulator, stability_margin, \
     support_polygon_margin, total_power_W
 from quad_stability.rotations import quat_to_rotation, rotation_to_rpy, wrap_angle
@@ -62,7 +64,6 @@ FALL_HEIGHT_M = 0.20  # the monitor's (quad_stability_sim.monitor) fall criterio
 FALL_TILT_RAD = 0.6
 DEFAULT_SETTLE_S = 1.0
 DEFAULT_MASS_KG = 10.5  # grf_controller mass_kg, Table 1
-FORCE_NAMES = tuple(f"{leg}_f{axis}" for leg in LEG_NAMES for axis in "xyz")  # /grf_controller/forces
 RF = LEG_NAMES.index("RF")
 
 T_TRUTH, T_JOINTS, T_GAIT = "/ground_truth/odom", "/joint_states", "/gait/state"
@@ -84,10 +85,6 @@ def read_bag(bag_dir, topics=READ_TOPICS):
     return BagReader(bag_dir).messages(topics=list(topics))
 
 
-def _stamp_ns(stamp):
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
 def _named(msg_names, values, names):
     """values (as listed for msg_names) reordered to `names`; NaN where absent or short."""
     index = {n: i for i, n in enumerate(msg_names)}
@@ -98,10 +95,6 @@ def _named(msg_names, values, names):
         if i is not None and i < len(values):
             out[k] = values[i]
     return out
-
-
-def _vec(v):
-    return np.array([v.x, v.y, v.z], dtype=float)
 
 
 def _parse_float(text):
@@ -146,40 +139,39 @@ def collect(messages) -> RunData:
         data.topics.add(topic)
         if topic in (T_TRUTH, T_ODOM):
             pose, tw = msg.pose.pose, msg.twist.twist
-            quat = np.array([pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w])
-            per[topic][_stamp_ns(msg.header.stamp)] = (_vec(pose.position), quat, _vec(tw.linear), _vec(tw.angular))
+            quat = quat_xyzw(pose.orientation)
+            per[topic][stamp_ns(msg.header.stamp)] = (vec(pose.position), quat, vec(tw.linear), vec(tw.angular))
         elif topic in (T_JOINTS, T_COMMANDS, T_TORQUES):
-            per[topic][_stamp_ns(msg.header.stamp)] = tuple(
+            per[topic][stamp_ns(msg.header.stamp)] = tuple(
                 _named(msg.name, getattr(msg, f), JOINT_NAMES) for f in ("position", "velocity", "effort"))
         elif topic == T_GAIT:
-            per[topic][_stamp_ns(msg.header.stamp)] = tuple(
+            per[topic][stamp_ns(msg.header.stamp)] = tuple(
                 _named(msg.name, getattr(msg, f), LEG_NAMES) for f in ("position", "velocity", "effort"))
         elif topic == T_FORCES:
-            per[topic][_stamp_ns(msg.header.stamp)] = _named(msg.name, msg.effort, FORCE_NAMES).reshape(N_LEGS, 3)
+            per[topic][stamp_ns(msg.header.stamp)] = _named(msg.name, msg.effort, FORCE_NAMES).reshape(N_LEGS, 3)
         elif topic == T_TRIANGLE:
             tri = next((m for m in msg.markers if m.id == 0), None)
             target = next((m for m in msg.markers if m.id == 1), None)
             if tri is None or len(tri.points) < 3:
                 continue
-            per[topic][_stamp_ns(tri.header.stamp)] = (
+            per[topic][stamp_ns(tri.header.stamp)] = (
                 np.array([[p.x, p.y, p.z] for p in tri.points[:3]]),
-                _vec(target.pose.position) if target else np.full(3, np.nan))
+                vec(target.pose.position) if target else np.full(3, np.nan))
         elif topic == T_PLAN:
             if not msg.points or not msg.points[0].transforms:
                 continue
             point = msg.points[0]
-            r = point.transforms[0].rotation
-            yaw = math.atan2(2.0 * (r.w * r.z + r.x * r.y), 1.0 - 2.0 * (r.y * r.y + r.z * r.z))
+            yaw = yaw_of(point.transforms[0].rotation)
             vel = point.velocities[0] if point.velocities else None
-            per[topic][_stamp_ns(msg.header.stamp)] = (
-                _vec(point.transforms[0].translation), _vec(vel.linear) if vel else np.full(3, np.nan), yaw,
+            per[topic][stamp_ns(msg.header.stamp)] = (
+                vec(point.transforms[0].translation), vec(vel.linear) if vel else np.full(3, np.nan), yaw,
                 vel.angular.z if vel else math.nan)
         elif topic == T_QP:
             for status in msg.status:
                 values = {kv.key: _parse_float(kv.value) for kv in status.values}
-                per[topic][_stamp_ns(msg.header.stamp)] = values
+                per[topic][stamp_ns(msg.header.stamp)] = values
         elif topic == T_DIAG:
-            t = _stamp_ns(msg.header.stamp) * 1e-9
+            t = stamp_ns(msg.header.stamp) * 1e-9
             for status in msg.status:
                 data.diagnostics[status.name].append((t, {kv.key: kv.value for kv in status.values}))
         elif topic == T_CMD:

@@ -14,7 +14,7 @@ from nav_msgs.msg import Odometry
 from quad_stability.kinematics import nominal_joint_positions
 from quad_stability.legs import JOINT_NAMES, LEG_NAMES
 from quad_stability.nodes import common
-from quad_stability.nodes.conversions import joint_state_msg, plan_msg, triangle_markers
+from quad_stability.nodes.conversions import FORCE_NAMES, joint_state_msg, plan_msg, triangle_markers
 from quad_stability_sim import report
 
 DT = 0.002
@@ -80,7 +80,7 @@ def messages(fall=False, odom=True):
             f[:, 2] = 25.0
         else:
             f[[0, 2], 2] = 50.0
-        add("/grf_controller/forces", joint_state_msg(st, effort=f.reshape(-1), names=report.FORCE_NAMES), k)
+        add("/grf_controller/forces", joint_state_msg(st, effort=f.reshape(-1), names=FORCE_NAMES), k)
         tau = np.zeros(12)
         tau[KFE] = TAU_KFE
         add("/grf_controller/torques", joint_state_msg(st, tau, np.zeros(12), tau), k)

@@ -2,8 +2,6 @@
 
 The README's topic table documents the same meanings.
 """
-import math
-
 import numpy as np
 from geometry_msgs.msg import Point, Quaternion, Transform, Twist, Vector3
 from nav_msgs.msg import Odometry
@@ -12,11 +10,13 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
 from quad_stability.legs import FOOT_NAMES, JOINT_NAMES, LEG_NAMES, N_LEGS
-from quad_stability.rotations import quat_to_rotation, rpy_to_quat
+from quad_stability.rotations import quat_to_rotation, rotation_to_rpy, rpy_to_quat
 
 WORLD_FRAME = "odom"
 BASE_FRAME = "base_link"
 PLAN_NAMES = (BASE_FRAME,) + FOOT_NAMES
+# /grf_controller/forces: one "joint" per force component, leg-major (LF, RF, RH, LH; x, y, z).
+FORCE_NAMES = tuple(f"{leg}_f{axis}" for leg in LEG_NAMES for axis in "xyz")
 
 
 class MalformedMessage(ValueError):
@@ -64,6 +64,11 @@ def vec(v) -> np.ndarray:
 
 def quat_xyzw(q) -> np.ndarray:
     return np.array([q.x, q.y, q.z, q.w])
+
+
+def yaw_of(q) -> float:
+    """Heading (rad) of a geometry_msgs/Quaternion, ZYX convention."""
+    return float(rotation_to_rpy(quat_to_rotation(quat_xyzw(q)))[2])
 
 
 def to_vector3(a) -> Vector3:
@@ -153,8 +158,7 @@ def plan_arrays(msg: MultiDOFJointTrajectory):
     if len(point.transforms) != len(PLAN_NAMES) or len(point.velocities) != len(PLAN_NAMES):
         raise MalformedMessage("plan point has the wrong number of transforms or velocities")
     p_com = vec(point.transforms[0].translation)
-    q = point.transforms[0].rotation
-    yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+    yaw = yaw_of(point.transforms[0].rotation)
     v_com = vec(point.velocities[0].linear)
     yaw_rate = point.velocities[0].angular.z
     p_feet = np.array([vec(t.translation) for t in point.transforms[1:]])
@@ -181,10 +185,3 @@ def triangle_markers(stamp, triangle_xy, target_xy, ground_z=0.0) -> MarkerArray
     target.scale.x = target.scale.y = target.scale.z = 0.02
     target.color.r, target.color.a = 1.0, 1.0
     return MarkerArray(markers=[tri, target])
-
-
-def triangle_arrays(msg: MarkerArray):
-    """(triangle (3,2), target (2,)) from /plan/support_triangle."""
-    tri = next(m for m in msg.markers if m.id == 0)
-    target = next(m for m in msg.markers if m.id == 1)
-    return np.array([[p.x, p.y] for p in tri.points[:3]]), np.array([target.pose.position.x, target.pose.position.y])

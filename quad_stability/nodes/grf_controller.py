@@ -25,13 +25,11 @@ from quad_stability.controller import BaseState, GrfController, Reference
 from quad_stability.gait_scheduler import gait_state_from_phases
 from quad_stability.legs import LEG_NAMES
 from quad_stability.nodes import common
-from quad_stability.nodes.conversions import (MalformedMessage, gait_arrays, joint_state_arrays, joint_state_msg,
+from quad_stability.nodes.conversions import (FORCE_NAMES, MalformedMessage, gait_arrays, joint_state_arrays, joint_state_msg,
                                               odometry_arrays, plan_arrays)
 from quad_stability.robot_model import RobotModel
 
 INPUTS = ("joints", "odom", "gait", "plan")
-# /grf_controller/forces: one "joint" per force component, leg-major (LF, RF, RH, LH; x, y, z).
-FORCE_NAMES = tuple(f"{leg}_f{axis}" for leg in LEG_NAMES for axis in "xyz")
 
 
 class GrfControllerNode(Node):
