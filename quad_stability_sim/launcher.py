@@ -10,8 +10,11 @@ works without activation), in its own process group, with stdout and stderr
 in <log-dir>/<node>.log; <log-dir>/pids.json maps node -> pid. This process
 runs a Monitor node (sim time) that sends the --cmd schedule and computes the
 summary. The run ends when --duration seconds of sim time have passed, on
-Ctrl-C / SIGTERM, or when a child dies (exit code 1). Children are stopped with
-SIGINT to their process group, then SIGKILL after 5 s.
+Ctrl-C / SIGTERM, or when a child dies: then the launcher names it, leaves the
+others running for --grace seconds of wall time (they go to their safe
+behaviour: the controller to damping, the simulator's motors to damping; a
+recording keeps it) and exits with code 1. Children are stopped with SIGINT to
+their process group, then SIGKILL after 5 s.
 
 --in-process: the same nodes in this one process on one executor (InProcessStack).
 
@@ -39,6 +42,7 @@ LOG_TAIL_LINES = 20
 NODE_WAIT_S = 60.0  # bounded wait for the controller nodes before the simulator starts
 NODE_SETTLE_S = 0.5
 STALL_WARN_S = 30.0
+DEATH_GRACE_S = 3.0
 
 # node name -> module with main(); started in this order (the simulator last:
 # in lockstep it waits for the first command anyway).
@@ -110,6 +114,8 @@ def parse_args(argv):
     p.add_argument("--log-dir", help="node logs (default: OUT/logs with --out, else a new temp dir)")
     p.add_argument("--record", metavar="DIR", help="record every topic into the MCAP bag directory DIR (new or empty)")
     p.add_argument("--gui", action="store_true", help="open the pybullet GUI")
+    p.add_argument("--grace", type=float, default=DEATH_GRACE_S, metavar="S",
+                   help=f"when a node dies, keep the others running this long (wall s, default {DEATH_GRACE_S:g})")
     return p.parse_args(argv)
 
 
@@ -322,6 +328,7 @@ def run_multi_process(args, params_file: str) -> int:
     monitor = None
     code = 0
     reason = "duration reached"
+    dead_node = None
     try:
         monitor = Monitor(args.cmd, context=context, parameter_overrides=[Parameter("use_sim_time", value=True)])
         executor = SingleThreadedExecutor(context=context)
@@ -358,6 +365,11 @@ def run_multi_process(args, params_file: str) -> int:
                 code = 1
                 log(f"node {name} died unexpectedly (exit code {rc}); last lines of {children.logs[name]}:")
                 print(children.tail(name), end="", file=sys.stderr, flush=True)
+                log(f"the other nodes go on for {args.grace:g} s (safe behaviour), then stop")
+                end = time.monotonic() + max(0.0, args.grace)
+                while time.monotonic() < end and not _stop_signal:
+                    executor.spin_once(timeout_sec=0.05)
+                dead_node = name
                 break
             if monitor.sim_time_s >= next_progress_s:
                 log(f"sim time {monitor.sim_time_s:.0f} s")
@@ -365,7 +377,7 @@ def run_multi_process(args, params_file: str) -> int:
         summary = monitor.summary()  # before the stop, so the wall time is the run's
         log(f"{reason}: stopping the nodes")
         children.stop()
-        summary.update(stop_reason=reason, mode=args.mode, params_file=params_file,
+        summary.update(stop_reason=reason, dead_node=dead_node, mode=args.mode, params_file=params_file,
                        startup_wall_s=clock.startup_wall_s, log_dir=log_dir)
         finish(monitor, summary, args.out)
         return code

@@ -4,9 +4,17 @@ Lockstep (default): the node publishes the sensors of tick k and steps the
 physics only when the /joint_commands of tick k (same header stamp) arrived,
 so a run is the same whatever the CPU load. A command that does not come
 within lockstep_timeout_s of wall time is a missed deadline: the last command
-is held and the simulation goes on. Until a first command arrives (for up to
-startup_timeout_s) the tick-0 sensors are re-sent every 50 ms instead: the
-nodes may still be discovering each other.
+is held and the simulation goes on, and while commands stay missing it goes
+on in real time (the world does not wait for a dead controller) until one
+comes again. Until a first command arrives (for up to startup_timeout_s) the
+tick-0 sensors are re-sent every 50 ms instead: the nodes may still be
+discovering each other.
+
+Either mode: without a fresh command for command_timeout_s of sim time the
+motors go to joint damping (motor_damping_kd), as a motor driver whose command
+stream stopped would. The /joint_states "bus" can drop a share of the samples
+and delay them by whole control ticks (fault injection, seeded; none by default
+and never at tick 0, the start-up tick).
 
 Realtime: a wall timer steps the physics at the control rate and applies
 whatever command came last (zero-order hold); a tick whose command did not
@@ -16,7 +24,6 @@ import sys
 import time
 
 import numpy as np
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
@@ -56,6 +63,13 @@ class PybulletSimNode(Node):
         self.commands_received = 0
         self.deadline_misses = 0
         self.rejected_commands = 0
+        self.command_timeout_ticks = self.p["command_timeout_s"] * self.p["control_rate_hz"]
+        self.damping = False
+        self.free_running = None  # the wall timer that steps while commands are missing (lockstep)
+        self.bus_rng = np.random.default_rng(self.p["seed"] + 1)  # not the sensor-noise stream
+        self.bus_delay_ticks = int(np.ceil(self.p["joint_states_delay_s"] * self.p["control_rate_hz"] - 1e-9))
+        self.bus = []  # (tick to publish at, JointState) of delayed samples
+        self.dropped_joint_states = 0
         self.wall = RclpyClock(clock_type=ClockType.STEADY_TIME)
         self.last_publish_wall = self.start_wall = time.monotonic()
 
@@ -76,15 +90,25 @@ class PybulletSimNode(Node):
 
     # -- time --
     def stamp(self):
-        ns = self.tick * self.tick_ns
-        return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+        return common.time_msg(self.tick * self.tick_ns)
 
     def sim_time_s(self) -> float:
         return self.tick * self.tick_ns * 1e-9
 
     # -- stepping --
     def advance(self):
-        self.backend.set_torque_command(self.tau_command)
+        stale = self.tick - self.command_tick > self.command_timeout_ticks
+        if stale != self.damping:
+            self.damping = stale
+            if stale:
+                self.get_logger().error(f"no command for {self.p['command_timeout_s']:g} s of sim time: "
+                                        f"MOTORS DAMPING (kd {self.p['motor_damping_kd']:g} N m s/rad)")
+            else:
+                self.get_logger().info("commands again: motors follow them")
+        if stale:
+            self.backend.set_torque_command(-self.p["motor_damping_kd"] * self.backend.ground_truth().qd)
+        else:
+            self.backend.set_torque_command(self.tau_command)
         for _ in range(self.steps_per_tick):
             self.backend.step()
         self.tick += 1
@@ -95,7 +119,7 @@ class PybulletSimNode(Node):
         clock = Clock(clock=stamp)
         self.clock_pub.publish(clock)
         s = self.backend.read_sensors()
-        self.joint_pub.publish(joint_state_msg(stamp, s.q, s.qd, s.tau_applied))
+        self.publish_joint_states(joint_state_msg(stamp, s.q, s.qd, s.tau_applied), first_time)
         imu = Imu()
         imu.header.stamp = stamp
         imu.header.frame_id = "imu_link"  # coincides with base_link
@@ -116,6 +140,20 @@ class PybulletSimNode(Node):
         if self.tick % 250 == 0:
             self.publish_diagnostics()
 
+    def publish_joint_states(self, msg, first_time):
+        """The /joint_states bus: without faults, this tick's sample now."""
+        if first_time and self.tick > 0:
+            if self.bus_rng.random() < self.p["joint_states_drop_fraction"]:
+                self.dropped_joint_states += 1
+                msg = None
+            if msg is not None and self.bus_delay_ticks:
+                self.bus.append((self.tick + self.bus_delay_ticks, msg))
+                msg = None
+            while self.bus and self.bus[0][0] <= self.tick:
+                self.joint_pub.publish(self.bus.pop(0)[1])
+        if msg is not None:
+            self.joint_pub.publish(msg)
+
     def publish_diagnostics(self):
         fell = self.backend.fell()
         level = DiagnosticStatus.ERROR if fell else (DiagnosticStatus.WARN if self.deadline_misses else DiagnosticStatus.OK)
@@ -123,6 +161,7 @@ class PybulletSimNode(Node):
             "pybullet_sim", "quad_stability", level, "fell" if fell else "ok",
             {"mode": self.p["mode"], "sim_time_s": self.sim_time_s(), "deadline_misses": self.deadline_misses,
              "commands_received": self.commands_received, "rejected_commands": self.rejected_commands,
+             "motors_damping": self.damping, "dropped_joint_states": self.dropped_joint_states,
              "fell": fell})])
 
     # -- callbacks --
@@ -134,10 +173,16 @@ class PybulletSimNode(Node):
             self.get_logger().warn(f"/joint_commands rejected: {e}", throttle_duration_sec=1.0)
             return
         tick = common.stamp_ns(msg.header.stamp) // self.tick_ns
+        if self.p["mode"] == "lockstep" and tick < self.command_tick:
+            return  # older than one already applied: late
         self.tau_command = tau
         self.command_tick = tick
         self.commands_received += 1
         if self.p["mode"] == "lockstep" and tick == self.tick:
+            if self.free_running is not None:
+                self.destroy_timer(self.free_running)
+                self.free_running = None
+                self.get_logger().info(f"command for tick {tick} in time again: lockstep")
             self.advance()
 
     def on_lockstep_timeout(self):
@@ -148,10 +193,20 @@ class PybulletSimNode(Node):
             return
         if now - self.tick_published_wall < self.p["lockstep_timeout_s"]:
             return
+        if self.free_running is not None:
+            return
         self.deadline_misses += 1
-        self.get_logger().warn(f"no command for tick {self.tick}: deadline missed, last command held",
-                               throttle_duration_sec=1.0)
+        self.get_logger().warn(f"no command for tick {self.tick}: deadline missed, last command held; "
+                               "stepping in real time until commands come again", throttle_duration_sec=1.0)
         self.advance()
+        self.free_running = self.create_timer(1.0 / self.p["control_rate_hz"], self.on_free_running_tick,
+                                              clock=self.wall)
+
+    def on_free_running_tick(self):
+        """Lockstep without commands: one tick per control period of wall time."""
+        if self.command_tick != self.tick:
+            self.deadline_misses += 1
+            self.advance()
 
     def on_realtime_tick(self):
         if self.tick > 0 and self.command_tick != self.tick - 1 and self.commands_received:

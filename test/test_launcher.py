@@ -187,10 +187,14 @@ def test_launcher_stops_everything_when_a_child_dies(running_launcher):
     pids = launcher.pids()
     assert set(pids) == {"pybullet_sim", "gait_scheduler", "state_estimator", "com_planner", "grf_controller"}
     os.kill(pids["grf_controller"], signal.SIGKILL)
-    rc = launcher.proc.wait(timeout=20)
+    rc = launcher.proc.wait(timeout=40)
     output = launcher.output()
     assert rc != 0, output
     assert "grf_controller died" in output, output
+    # in the grace time the others went to their safe behaviour: the simulator, without
+    # commands, stepped on in real time and its motors went to damping
+    sim_log = (launcher.log_dir / "pybullet_sim.log").read_text()
+    assert "deadline missed" in sim_log and "MOTORS DAMPING" in sim_log, sim_log[-2000:]
     assert wait_until(lambda: not any(alive(pid) for pid in pids.values()), 5.0), \
         {name: pid for name, pid in pids.items() if alive(pid)}
 

@@ -37,7 +37,8 @@ class ComPlannerNode(Node):
         self.p = common.declare_parameters(self, "com_planner")
         self.planner = make_planner(self.p)
         self.command = CommandFilter.from_params(self.p)
-        self.sync = common.StampSync(["odom", "gait", "joints"])
+        self.sync = common.StampSync(["odom", "gait"], held=["joints"],
+                                     max_age_ns=round(self.p["joint_states_max_age_s"] * 1e9))
         self.rejected = 0
         self.ticks = 0
         self.pulled_in = 0
@@ -55,10 +56,10 @@ class ComPlannerNode(Node):
             self.get_logger().warn(f"/cmd_vel {note}", throttle_duration_sec=1.0)
 
     def on_input(self, name, msg):
-        ns = self.sync.put(name, msg)
-        if not self.sync.ready(ns):
+        tick = self.sync.put(name, msg)
+        if tick is None:
             return
-        m = self.sync.latest
+        ns, m = tick
         t = ns * 1e-9
         try:
             p_com, _, R, v_com, _ = odometry_arrays(m["odom"])

@@ -3,6 +3,8 @@ import math
 import sys
 
 import rclpy
+from builtin_interfaces.msg import Time
+from rclpy.experimental import EventsExecutor
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.exceptions import ParameterException
@@ -52,27 +54,68 @@ def stamp_ns(stamp) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
+def time_msg(ns: int) -> Time:
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
 def stamp_s(stamp) -> float:
     return stamp.sec + stamp.nanosec * 1e-9
 
 
 class StampSync:
-    """Collects the newest message of each named input; `ready(ns)` when all carry stamp `ns`.
+    """Matches a tick's inputs by header stamp.
 
     Lockstep ticks are chains (sim -> estimator -> planner -> controller -> sim):
     a node computes tick k only from inputs of tick k, so a run does not depend
-    on the order in which one executor happens to deliver messages.
+    on the order in which an executor happens to deliver messages. `put` files
+    a message and returns (k, {name: msg}) when that completes tick k, else None.
+
+    synced inputs must carry stamp k; the last `depth` stamps of each are kept
+    (one node may run a tick ahead of another). held inputs are sampled: the
+    newest one stamped at most k and not older than max_age_ns, so that a lost
+    or late /joint_states does not stall the chain (the simulator publishes it
+    before the /imu/data of the same tick, so without faults it is tick k's).
     """
 
-    def __init__(self, names):
-        self.latest = {name: None for name in names}
+    def __init__(self, synced, held=(), max_age_ns=0, depth=8):
+        self.synced = {name: {} for name in synced}  # name -> {stamp ns: msg}
+        self.held = {name: [] for name in held}  # name -> the last `depth` messages, in arrival order
+        self.max_age_ns = max_age_ns
+        self.depth = depth
+        self.last_tick_ns = None
 
-    def put(self, name, msg) -> int:
-        self.latest[name] = msg
-        return stamp_ns(msg.header.stamp)
+    def put(self, name, msg):
+        ns = stamp_ns(msg.header.stamp)
+        if name in self.held:
+            box = self.held[name]
+            box.append(msg)
+            del box[:-self.depth]
+            # a sample that comes after the rest of a tick completes the newest such tick
+            pending = [k for k in self._synced_stamps() if self.last_tick_ns is None or k > self.last_tick_ns]
+            return self._complete(max(pending)) if pending else None
+        box = self.synced[name]
+        box[ns] = msg
+        for old in sorted(box)[:-self.depth]:
+            del box[old]
+        return self._complete(ns)
 
-    def ready(self, ns: int) -> bool:
-        return all(m is not None and stamp_ns(m.header.stamp) == ns for m in self.latest.values())
+    def _synced_stamps(self):
+        stamps = None
+        for box in self.synced.values():
+            stamps = set(box) if stamps is None else stamps & set(box)
+        return stamps or set()
+
+    def _complete(self, ns):
+        if any(ns not in box for box in self.synced.values()):
+            return None
+        inputs = {name: box[ns] for name, box in self.synced.items()}
+        for name, box in self.held.items():
+            usable = [m for m in box if 0 <= ns - stamp_ns(m.header.stamp) <= self.max_age_ns]
+            if not usable:
+                return None
+            inputs[name] = max(usable, key=lambda m: stamp_ns(m.header.stamp))
+        self.last_tick_ns = ns
+        return ns, inputs
 
 
 def diagnostic_status(name: str, hardware_id: str, level: int, message: str, values: dict) -> DiagnosticStatus:
@@ -99,7 +142,12 @@ def run(node_class, args=None) -> int:
     node = None
     try:
         node = node_class()
-        rclpy.spin(node)
+        # EventsExecutor: its wait-set-free dispatch is what makes a 500 Hz chain of
+        # processes possible here (SingleThreadedExecutor rebuilds the wait set each spin)
+        executor = EventsExecutor()
+        executor.add_node(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
     except ParameterError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -12,10 +12,17 @@ with the tick, published just before the /joint_commands of that tick:
 (tau_ff, tau_fb, tau) and /grf_controller/qp (the solver's result). In safe mode
 the forces are zero, tau_ff = 0 and tau_fb = tau = the damping torque, and no
 /grf_controller/qp is sent (no QP was solved).
+
+Watchdog (wall time): when no input at all comes for stall_timeout_s, sim time
+itself has stopped (a stalled simulator or driver), so the sim-time check above
+cannot fire; the node then says so, reports ERROR and sends one damping command.
 """
+import time
+
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
+from rclpy.clock import Clock as RclpyClock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -40,13 +47,17 @@ class GrfControllerNode(Node):
         self.controller = GrfController(self.p, self.effort_limit)
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])
         self.timeout_ns = round(self.p["sensor_timeout_s"] * 1e9)
-        self.sync = common.StampSync(INPUTS)
+        # joints: the newest sample; older than sensor_timeout_s is stale (safe mode below)
+        self.sync = common.StampSync(["odom", "gait", "plan"], held=["joints"], max_age_ns=self.timeout_ns)
         self.newest_ns = {name: None for name in INPUTS}
         self.last_qd = np.zeros(12)
         self.last_command_ns = None
         self.safe_mode = False
         self.safe_reason = ""
-        self.counts = {"ticks": 0, "qp_failures": 0, "safe_ticks": 0, "rejected_inputs": 0, "saturated_ticks": 0}
+        self.counts = {"ticks": 0, "qp_failures": 0, "safe_ticks": 0, "rejected_inputs": 0, "saturated_ticks": 0,
+                       "watchdog_trips": 0}
+        self.last_input_wall = None
+        self.stalled = False
         self.last_qp = None
         self.pub = self.create_publisher(JointState, "/joint_commands", common.QOS_STREAM)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
@@ -59,9 +70,14 @@ class GrfControllerNode(Node):
         self.create_subscription(MultiDOFJointTrajectory, "/plan/reference", lambda m: self.on_input("plan", m),
                                  common.QOS_STREAM)
         self.create_subscription(Clock, "/clock", self.on_clock, common.QOS_STREAM)
+        self.create_timer(0.1, self.on_watchdog, clock=RclpyClock(clock_type=ClockType.STEADY_TIME))
 
     def on_input(self, name, msg):
-        ns = self.sync.put(name, msg)
+        self.last_input_wall = time.monotonic()
+        if self.stalled:
+            self.stalled = False
+            self.get_logger().info("inputs again: watchdog cleared")
+        ns = common.stamp_ns(msg.header.stamp)
         fresh = True
         if name == "joints":  # safe mode damps with the newest measured velocities
             try:
@@ -69,12 +85,12 @@ class GrfControllerNode(Node):
             except MalformedMessage:
                 fresh = False  # malformed sensor data does not count as fresh; compute() says why
         if fresh:
-            self.newest_ns[name] = ns
-        if self.sync.ready(ns):
-            self.compute(ns)
+            self.newest_ns[name] = max(ns, self.newest_ns[name] or ns)
+        tick = self.sync.put(name, msg)
+        if tick is not None:
+            self.compute(*tick)
 
-    def compute(self, ns):
-        m = self.sync.latest
+    def compute(self, ns, m):
         t = ns * 1e-9
         try:
             q, qd = joint_state_arrays(m["joints"])
@@ -96,9 +112,9 @@ class GrfControllerNode(Node):
         self.counts["ticks"] += 1
         self.counts["qp_failures"] += not out.qp.ok
         self.counts["saturated_ticks"] += bool(out.saturated.any())
-        stamp = m["joints"].header.stamp
+        stamp = m["odom"].header.stamp
+        self.publish(stamp, ns, out.q_d, out.qd_d, out.tau)  # first: the simulator waits for it
         self.publish_tick_data(stamp, out.f_world, out.tau_ff, out.tau_fb, out.tau, out.qp)
-        self.publish(stamp, ns, out.q_d, out.qd_d, out.tau)
 
     def on_clock(self, msg: Clock):
         """Watchdog: at a control tick whose inputs have not all arrived, a stale input
@@ -115,8 +131,23 @@ class GrfControllerNode(Node):
         self.safe_mode, self.safe_reason = True, reason
         self.counts["safe_ticks"] += 1
         tau = self.controller.safe_torque(self.last_qd)
-        self.publish_tick_data(msg.clock, np.zeros((len(LEG_NAMES), 3)), np.zeros(12), tau, tau, None)
         self.publish(msg.clock, now_ns, None, None, tau)
+        self.publish_tick_data(msg.clock, np.zeros((len(LEG_NAMES), 3)), np.zeros(12), tau, tau, None)
+
+    def on_watchdog(self):
+        if self.stalled or self.last_input_wall is None:
+            return
+        silent_s = time.monotonic() - self.last_input_wall
+        if silent_s < self.p["stall_timeout_s"]:
+            return
+        self.stalled = True
+        self.counts["watchdog_trips"] += 1
+        self.get_logger().error(f"WATCHDOG: no input for {silent_s:.2f} s of wall time (simulator stalled?): "
+                                "joint damping sent")
+        tau = self.controller.safe_torque(self.last_qd)
+        # stamped with the last tick commanded: a lockstep simulator ignores it, a driver applies it
+        self.pub.publish(joint_state_msg(common.time_msg(self.last_command_ns or 0), None, None, tau))
+        self.publish_diagnostics()
 
     def publish_tick_data(self, stamp, f_world, tau_ff, tau_fb, tau, qp):
         """The tick's forces, torques and (when a QP ran) its result, for metrics and bags."""
@@ -140,14 +171,15 @@ class GrfControllerNode(Node):
 
     def publish_diagnostics(self):
         qp = self.last_qp
-        level = DiagnosticStatus.ERROR if self.safe_mode else (
+        level = DiagnosticStatus.ERROR if self.safe_mode or self.stalled else (
             DiagnosticStatus.WARN if qp is not None and not qp.ok else DiagnosticStatus.OK)
         values = dict(self.counts)
-        values.update({"safe_mode": self.safe_mode,
+        values.update({"safe_mode": self.safe_mode, "stalled": self.stalled,
                        "qp_status": qp.status if qp else "none", "qp_iterations": qp.iterations if qp else 0,
                        "qp_solve_us": qp.solve_time_us if qp else 0.0, "qp_fallback": qp.fallback if qp else False})
         common.publish_diagnostics(self, self.diag_pub, [common.diagnostic_status(
-            "grf_controller", "quad_stability", level, self.safe_reason if self.safe_mode else "ok", values)])
+            "grf_controller", "quad_stability", level,
+            "stalled: no input" if self.stalled else self.safe_reason if self.safe_mode else "ok", values)])
 
 
 def main(args=None):

@@ -15,7 +15,8 @@ class StateEstimatorNode(Node):
         super().__init__("state_estimator", **kwargs)
         self.p = common.declare_parameters(self, "state_estimator")
         self.odometry = LegOdometry.from_params(self.p)
-        self.sync = common.StampSync(["joints", "imu", "gait"])
+        self.sync = common.StampSync(["imu", "gait"], held=["joints"],
+                                     max_age_ns=round(self.p["joint_states_max_age_s"] * 1e9))
         self.rejected = 0
         self.published = 0
         self.pub = self.create_publisher(Odometry, "/odom", common.QOS_STREAM)
@@ -25,10 +26,10 @@ class StateEstimatorNode(Node):
         self.create_subscription(JointState, "/gait/state", lambda m: self.on_input("gait", m), common.QOS_STREAM)
 
     def on_input(self, name, msg):
-        ns = self.sync.put(name, msg)
-        if not self.sync.ready(ns):
+        tick = self.sync.put(name, msg)
+        if tick is None:
             return
-        m = self.sync.latest
+        ns, m = tick
         try:
             q, qd = joint_state_arrays(m["joints"])
             quat, gyro, _ = imu_arrays(m["imu"])
@@ -38,7 +39,7 @@ class StateEstimatorNode(Node):
             self.get_logger().warn(f"input rejected: {e}", throttle_duration_sec=1.0)
             return
         state = self.odometry.update(ns * 1e-9, q, qd, quat, gyro, gait.contact)
-        self.pub.publish(odometry_msg(m["joints"].header.stamp, state.p_com_in_world, state.quat_xyzw,
+        self.pub.publish(odometry_msg(m["imu"].header.stamp, state.p_com_in_world, state.quat_xyzw,
                                       state.v_com_in_world, state.omega_in_base))
         self.published += 1
         if self.published % 50 == 1:
