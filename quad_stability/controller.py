@@ -106,10 +106,18 @@ class GrfController:
                 p_targets[i] = R.T @ (ref.p_feet_in_world[i] - base.p_com_in_world)
                 v_targets[i] = R.T @ (ref.v_feet_in_world[i] - base.v_com_in_world)
         q_d, reachable = kinematics.inverse_kinematics(p_targets)
+        # A target the IK cannot resolve (a NaN, or a finite but absurd estimate or reference
+        # whose squares overflow) gives NaN joints, and lstsq raises on their NaN Jacobian:
+        # such a leg holds its measured joints (its PD then only damps) instead of the tick failing.
+        for i in range(N_LEGS):
+            if not np.all(np.isfinite(q_d[leg_slice(i)])):
+                q_d[leg_slice(i)] = q[leg_slice(i)]
+                reachable[i] = False
         J_d = kinematics.feet_jacobians_in_base(q_d)
         qd_d = np.zeros(12)
         for i in range(N_LEGS):
-            qd_d[leg_slice(i)] = np.linalg.lstsq(J_d[i], v_targets[i], rcond=1e-6)[0]
+            if np.all(np.isfinite(J_d[i])) and np.all(np.isfinite(v_targets[i])):
+                qd_d[leg_slice(i)] = np.linalg.lstsq(J_d[i], v_targets[i], rcond=1e-6)[0]
         return q_d, qd_d, reachable
 
     def safe_torque(self, qd: np.ndarray) -> np.ndarray:
