@@ -85,6 +85,10 @@ GAIT_TIMING = (
 )
 CMD_TIMEOUT = P("cmd_timeout_s", 0.5, "Without a /cmd_vel for this long the robot ramps down and stands (s).",
                 0.05, 60.0)
+# The estimator and the planner sample the newest /joint_states (a lost or late one does
+# not stall the tick); an older one than this is not used.
+JOINT_STATES_MAX_AGE = P("joint_states_max_age_s", 0.05, "Newest /joint_states older than this (sim time) is "
+                         "not used: the tick waits (s).", 0.001, 10.0)
 
 GAIT_SCHEDULER = (
     CONTROL_RATE,
@@ -112,10 +116,12 @@ COM_PLANNER = (
     P("max_linear_accel", 1.0, "Ramp limit on the commanded linear velocity (m/s^2).", 0.01, 20.0),
     P("max_yaw_accel", 2.0, "Ramp limit on the commanded yaw rate (rad/s^2).", 0.01, 50.0),
     CMD_TIMEOUT,
+    JOINT_STATES_MAX_AGE,
 )
 
 STATE_ESTIMATOR = (
     CONTROL_RATE,
+    JOINT_STATES_MAX_AGE,
     P("lowpass_cutoff_hz", 30.0, "Cut-off of the first-order low-pass on the leg-odometry velocity (Hz).", 0.5, 250.0),
     P("initial_height_m", 0.315, "Base height at start-up (m).", 0.05, 1.0),
 )
@@ -142,6 +148,8 @@ GRF_CONTROLLER = (
     P("fz_max_N", 150.0, "Upper bound on a stance foot's normal force (N), Eq. 21.", 1.0, 2000.0),
     P("sensor_timeout_s", 0.05, "Sensor data older than this (sim time) puts the controller in safe mode (s).", 0.001, 10.0),
     P("safe_mode_kd", 1.0, "Joint damping in safe mode (N m s/rad).", 0.0, 50.0),
+    P("stall_timeout_s", 0.5, "No input at all for this long (wall time): the simulator or the drivers stalled; "
+      "the watchdog trips (s).", 0.01, 60.0),
 )
 
 SIMULATOR = (
@@ -152,6 +160,12 @@ SIMULATOR = (
     P("lockstep_timeout_s", 1.0, "Wall time to wait for a command in lockstep before counting a missed deadline (s).", 0.001, 60.0),
     P("startup_timeout_s", 10.0, "Lockstep: wall time to wait for the very first command before deadlines count (s).",
       0.0, 600.0),
+    P("command_timeout_s", 0.05, "No fresh /joint_commands for this long (sim time): the motors go to damping (s).",
+      0.001, 10.0),
+    P("motor_damping_kd", 1.0, "Joint damping of the motors without commands (N m s/rad).", 0.0, 50.0),
+    P("joint_states_drop_fraction", 0.0, "Fault injection: share of /joint_states samples dropped (seeded).", 0.0, 0.9),
+    P("joint_states_delay_s", 0.0, "Fault injection: /joint_states samples are sent this much later (sim time, "
+      "rounded up to control ticks) (s).", 0.0, 0.1),
     P("seed", 0, "Seed of the sensor noise.", 0, 2**31 - 1),
     P("encoder_noise_rad", 0.0, "Joint position noise std (rad).", 0.0, 1.0),
     P("encoder_velocity_noise_rad_s", 0.0, "Joint velocity noise std (rad/s).", 0.0, 10.0),
@@ -163,6 +177,10 @@ SIMULATOR = (
     P("motor_delay_s", 0.0, "First-order lag of the motor torque (s); 0 = ideal.", 0.0, 0.1),
     P("motor_viscous_friction", 0.0, "Joint viscous friction (N m s/rad).", 0.0, 5.0),
     P("ground_friction", 1.0, "Lateral friction of the ground plane.", 0.05, 5.0),
+    P("ground", "plane", "Ground: plane (flat, z = 0), heightfield (random bumps, 5 cm grid) or slope (uphill along +x).",
+      choices=("plane", "heightfield", "slope")),
+    P("ground_height_amplitude_m", 0.01, "Heightfield: heights uniform in +-this (m), drawn from seed.", 0.0, 0.1),
+    P("ground_slope_deg", 5.0, "Slope: inclination about world y, uphill along +x (deg); negative: downhill.", -30.0, 30.0),
     P("gui", False, "Open the pybullet GUI."),
     P("push_point_in_base_m", [0.0, 0.0, 0.0], "Where a /sim/push acts, base frame (m).", -1.0, 1.0, length=3),
     P("push_duration_s", 0.1, "How long a /sim/push lasts (s).", 0.001, 10.0),

@@ -38,8 +38,13 @@ p_feet_in_world gives the swing start points. Each quintic starts at the
 previous reference, so the reference is continuous. With a zero command the
 robot steps in place.
 
-Foot positions are foot-sphere centres (legs.FOOT_RADIUS): footholds are at
-ground_z + FOOT_RADIUS. Frames: world x-y-z (z up), base frame for the
+Foot positions are foot-sphere centres (legs.FOOT_RADIUS). A foothold's height
+is read off the plane (swing.ground_plane_through_feet) through the measured
+points where the four feet last stood, so that on a slope a foot lands on the
+ground ahead instead of aiming at a level floor (on flat ground the plane is
+ground_z + FOOT_RADIUS). A foot's point is refreshed while it stands; one that
+touches down this tick counts from the next, once it has stood (the schedule,
+not a sensor, says it is down). Frames: world x-y-z (z up), base frame for the
 command. Units m, s, rad.
 """
 from dataclasses import dataclass, field
@@ -51,7 +56,7 @@ from quad_stability.com_plan import (ComTarget, QuinticTrajectory, com_target, n
                                      support_triangle)
 from quad_stability.gait import GaitPattern, GaitSchedule, GaitState, has_four_leg_support
 from quad_stability.legs import FOOT_RADIUS, LEG_NAMES, N_LEGS, LegGeometry
-from quad_stability.swing import CubicSwing, raibert_foothold
+from quad_stability.swing import CubicSwing, ground_plane_through_feet, height_on_plane, raibert_foothold
 
 SCHEMES = ("synchronous", "asynchronous", "none")
 _MIN_DURATION_S = 1e-6  # shorter CoM segments are not planned (the reference holds)
@@ -159,6 +164,8 @@ class LocomotionPlanner:
         self._p_com_measured_xy = p_com[:2].copy()
         self._yaw_measured = float(yaw)
         self._swings = [None] * N_LEGS
+        self._ground_points = self._p_stance.copy()  # (4, 3) where each foot last stood, measured
+        self._ground_plane = np.array([self.ground_z + FOOT_RADIUS, 0.0, 0.0])  # of foot centres
         self._triangle = None
         self._triangle_legs = None
         self._target = None
@@ -202,6 +209,9 @@ class LocomotionPlanner:
         v_cmd_xy_world = _rot2(self._yaw_d) @ np.array([vx, vy])
 
         support_changed = first
+        self._ground_points[self._contact] = p_feet[self._contact]  # feet that stood through the last tick
+        if np.any(self._contact & ~gait.contact):  # a lift-off: the plane its foothold goes on
+            self._ground_plane = ground_plane_through_feet(self._ground_points)
         for leg in range(N_LEGS):
             was_stance, is_stance = self._contact[leg], gait.contact[leg]
             if was_stance and not is_stance:
@@ -234,7 +244,8 @@ class LocomotionPlanner:
             foothold = raibert_foothold(  # Eq. 2
                 np.append(p_hip_xy, 0.0), v_com_in_world if measured else v_cmd, v_cmd, wz,
                 np.append(r_hip_xy, 0.0), gait.stance_duration_s, gait.time_left_s[leg],
-                k=self.raibert_k, ground_z=self.ground_z + FOOT_RADIUS)  # foot centres ride FOOT_RADIUS up
+                k=self.raibert_k)
+            foothold[2] = height_on_plane(self._ground_plane, foothold[:2])  # the ground ahead, not z = 0
             if measured:
                 self._footholds[leg] = foothold
             else:

@@ -37,6 +37,25 @@ def raibert_foothold(p_hip_in_world, v_com_in_world, v_cmd_in_world, yaw_rate_cm
     return np.array([p_xy[0], p_xy[1], ground_z])
 
 
+def ground_plane_through_feet(p_feet_on_ground_in_world):
+    """The plane z = c0 + c1 x + c2 y (least squares) through the feet standing on the
+    ground, (n, 3) foot-sphere centres in the world: returns (c0, c1, c2). The plane is
+    the centres', so a foothold on it is a centre too. With fewer than three feet it is
+    level at their mean height (two feet give no sideways slope).
+    """
+    p = np.asarray(p_feet_on_ground_in_world, dtype=float).reshape(-1, 3)
+    if len(p) < 3:
+        return np.array([float(np.mean(p[:, 2])), 0.0, 0.0])
+    A = np.column_stack([np.ones(len(p)), p[:, 0], p[:, 1]])
+    coefficients, *_ = np.linalg.lstsq(A, p[:, 2], rcond=None)
+    return coefficients
+
+
+def height_on_plane(coefficients, xy):
+    """z of the plane (c0, c1, c2) at the world x-y."""
+    return float(coefficients[0] + coefficients[1] * xy[0] + coefficients[2] * xy[1])
+
+
 def _smoothstep(s):
     """Cubic blend 3s^2 - 2s^3 and its first two derivatives with respect to s."""
     return 3 * s**2 - 2 * s**3, 6 * s - 6 * s**2, 6 - 12 * s

@@ -1,4 +1,4 @@
-"""The ROS-free pybullet simulator backend: one robot on flat ground, torque in, sensors out.
+"""The ROS-free pybullet simulator backend: one robot on the ground, torque in, sensors out.
 
 A thin ROS node wraps this later; nothing here imports rclpy or reads the wall clock.
 
@@ -23,6 +23,12 @@ the finite difference of the base CoM velocity over the last physics step,
 a_world = (v_k - v_{k-1}) / physics_dt, and it reports the specific force
 R_world_from_base^T (a_world - g_world), which is +9.81 m/s^2 on base z at rest.
 
+The ground (SimConfig.ground): "plane", flat at z = 0; "heightfield", random bumps,
+heights uniform in +-ground_height_amplitude_m on a grid of ground_cell_size_m
+(drawn from the seed, on a stream of its own so the sensor noise is unchanged);
+"slope", a plane through the origin tilted about world y by ground_slope_deg, so
+that walking +x goes uphill (z = x tan(angle)). Gravity stays along world -z.
+
 Determinism: the same config and the same sequence of calls (commands, steps,
 sensor reads: noise is drawn at each read_sensors) give bit-identical results.
 """
@@ -34,9 +40,12 @@ import numpy as np
 import pybullet
 from pybullet_utils import bullet_client
 
-from quad_stability.kinematics import nominal_joint_positions
-from quad_stability.legs import FOOT_NAMES, JOINT_NAMES, N_JOINTS, N_LEGS
+from quad_stability.kinematics import feet_positions_in_base, inverse_kinematics, nominal_joint_positions
+from quad_stability.legs import FOOT_NAMES, FOOT_RADIUS, JOINT_NAMES, N_JOINTS, N_LEGS
 from quad_stability.paths import default_urdf_path
+
+GROUNDS = ("plane", "heightfield", "slope")
+_TERRAIN_STREAM = 1  # the heightfield's random stream: SeedSequence((1, seed)), apart from the noise's
 
 # fell(): thresholds on the base
 FALL_BASE_HEIGHT_M = 0.12
@@ -48,14 +57,23 @@ class SimConfig:
     physics_dt: float = 0.001  # s
     gravity: float = 9.81  # m/s^2, along world -z
     ground_lateral_friction: float = 1.0
-    ground: str = "plane"  # hook for terrain: only "plane" so far (heightfield/slope later)
+    ground: str = "plane"  # one of GROUNDS (module docstring)
+    ground_height_amplitude_m: float = 0.01  # heightfield: heights uniform in +-this
+    # heightfield grid spacing: about a foot's width (the sphere is 4 cm across), so each step
+    # lands on other heights and a foot may sit on a facet's incline
+    ground_cell_size_m: float = 0.05
+    ground_size_m: float = 10.0  # heightfield side, centred on the start point (5 m each way)
+    ground_slope_deg: float = 5.0  # slope: uphill along +x
     urdf_path: Optional[str] = None  # None: quad_stability.paths.default_urdf_path()
-    initial_base_height: float = 0.315  # m, base_link origin above the ground at the stand
+    # m, base_link origin above the ground at the stand (on uneven ground: above the mean
+    # ground height under the four feet)
+    initial_base_height: float = 0.315
     # m: the base starts this much higher, plus whatever lifts the lowest foot sphere clear of
     # the ground (the collision AABB carries a small margin)
     drop_clearance: float = 0.002
     # rad (12,); None: kinematics.nominal_joint_positions() (the 0.315 m stand, whatever the
-    # initial base height: a base started in the air keeps the stand's joint angles)
+    # initial base height: a base started in the air keeps the stand's joint angles); on a
+    # heightfield or slope each foot is then moved up or down by IK onto its own ground
     initial_joint_positions: Optional[Sequence[float]] = None
     # motor model
     motor_delay_s: float = 0.0  # s, time constant of a first-order lag on the torque; 0: off
@@ -79,6 +97,8 @@ class SimConfig:
         """The configuration of pybullet_sim's parameters (params.SIMULATOR)."""
         return cls(
             physics_dt=1.0 / p["physics_rate_hz"], ground_lateral_friction=p["ground_friction"],
+            ground=p["ground"], ground_height_amplitude_m=p["ground_height_amplitude_m"],
+            ground_slope_deg=p["ground_slope_deg"],
             motor_delay_s=p["motor_delay_s"], motor_viscous_friction=p["motor_viscous_friction"],
             encoder_position_noise_std=p["encoder_noise_rad"],
             encoder_velocity_noise_std=p["encoder_velocity_noise_rad_s"],
@@ -158,13 +178,41 @@ class PybulletBackend:
         self._reset_bookkeeping()
 
     def _load_ground(self):
-        """The ground body. Terrain hook: heightfields or slopes go here (config.ground)."""
-        if self.config.ground != "plane":
-            raise NotImplementedError(f"ground {self.config.ground!r}: only 'plane' so far")
-        shape = self.client.createCollisionShape(pybullet.GEOM_PLANE)
-        ground_id = self.client.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape)
-        self.client.changeDynamics(ground_id, -1, lateralFriction=self.config.ground_lateral_friction)
+        """The ground body, of config.ground (module docstring)."""
+        cfg = self.config
+        ground_origin_z_m = 0.0
+        if cfg.ground == "plane":
+            shape = self.client.createCollisionShape(pybullet.GEOM_PLANE)
+        elif cfg.ground == "slope":
+            slope_rad = math.radians(cfg.ground_slope_deg)
+            # normal tilted back from +z towards -x: the surface z = x tan(slope) rises along +x
+            normal_in_world = [-math.sin(slope_rad), 0.0, math.cos(slope_rad)]
+            shape = self.client.createCollisionShape(pybullet.GEOM_PLANE, planeNormal=normal_in_world)
+        elif cfg.ground == "heightfield":
+            shape, ground_origin_z_m = self._heightfield_shape()
+        else:
+            raise ValueError(f"ground {cfg.ground!r}: expected one of {GROUNDS}")
+        ground_id = self.client.createMultiBody(
+            baseMass=0.0, baseCollisionShapeIndex=shape, basePosition=[0.0, 0.0, ground_origin_z_m])
+        self.client.changeDynamics(ground_id, -1, lateralFriction=cfg.ground_lateral_friction)
         return ground_id
+
+    def _heightfield_shape(self):
+        """A square random heightfield centred on the world origin: (shape, body z offset in m).
+
+        Vertex (i, j) is at x = (i - (n-1)/2) cell, y = (j - (n-1)/2) cell (pybullet's rows
+        run along x, and its data index is i + j n). Bullet centres the shape on the middle
+        of its height range, so the body is raised by that middle to keep heights in world z.
+        """
+        cfg = self.config
+        n = 2 * int(round(cfg.ground_size_m / cfg.ground_cell_size_m / 2.0)) + 1  # odd: a vertex at the origin
+        rng = np.random.default_rng((_TERRAIN_STREAM, cfg.seed))
+        heights_m = rng.uniform(-cfg.ground_height_amplitude_m, cfg.ground_height_amplitude_m, size=(n, n))
+        shape = self.client.createCollisionShape(
+            pybullet.GEOM_HEIGHTFIELD, meshScale=[cfg.ground_cell_size_m, cfg.ground_cell_size_m, 1.0],
+            heightfieldData=heights_m.flatten(order="F").tolist(),  # i + j n: i (along x) fastest
+            numHeightfieldRows=n, numHeightfieldColumns=n)
+        return shape, 0.5 * (heights_m.min() + heights_m.max())
 
     def _load_robot(self):
         urdf_path = self.config.urdf_path or default_urdf_path()
@@ -215,13 +263,79 @@ class PybulletBackend:
             q0 = np.asarray(cfg.initial_joint_positions, dtype=float)
         if q0.shape != (N_JOINTS,):
             raise ValueError(f"initial_joint_positions: expected {N_JOINTS} values")
-        for joint_id, q in zip(self.joint_ids, q0):
-            self.client.resetJointState(self.robot_id, joint_id, float(q), 0.0)
-        # Raise the base so that no foot sphere starts inside the ground.
-        self._place_base(cfg.initial_base_height)
-        lowest_foot_z_m = min(self.client.getAABB(self.robot_id, link)[0][2] for link in self.foot_link_ids)
-        self.initial_base_z_m = cfg.initial_base_height + max(0.0, -lowest_foot_z_m) + cfg.drop_clearance
+        self._set_joints(q0)
+        if cfg.ground == "plane":
+            # Raise the base so that no foot sphere starts inside the ground.
+            self._place_base(cfg.initial_base_height)
+            lowest_foot_z_m = min(self.client.getAABB(self.robot_id, link)[0][2] for link in self.foot_link_ids)
+            self.initial_base_z_m = cfg.initial_base_height + max(0.0, -lowest_foot_z_m) + cfg.drop_clearance
+        else:
+            base_z_m = self._stand_on_uneven_ground(q0, fit_feet=cfg.initial_joint_positions is None)
+            # as on the plane: lift whatever foot is still inside the ground clear, plus the clearance
+            deepest_m = min(self._foot_ground_distances_m())
+            self.initial_base_z_m = base_z_m + max(0.0, -deepest_m) + cfg.drop_clearance
         self._place_base(self.initial_base_z_m)
+
+    def _set_joints(self, q12):
+        for joint_id, q in zip(self.joint_ids, q12):
+            self.client.resetJointState(self.robot_id, joint_id, float(q), 0.0)
+
+    def ground_under(self, points_xy_in_world):
+        """Ground height (n,), m, and surface normal (n, 3) at each world x-y (n, 2): a ray
+        straight down that sees the ground only (pybullet puts static bodies in Bullet's
+        StaticFilter group, 2, and the robot's links in group 1)."""
+        points_xy = np.atleast_2d(np.asarray(points_xy_in_world, dtype=float))
+        ray_from = [[x, y, 100.0] for x, y in points_xy]
+        ray_to = [[x, y, -100.0] for x, y in points_xy]
+        hits = self.client.rayTestBatch(ray_from, ray_to, collisionFilterMask=2)
+        if any(hit[0] != self.ground_id for hit in hits):
+            raise RuntimeError("no ground under a queried point (off the heightfield?)")
+        return np.array([hit[3][2] for hit in hits]), np.array([hit[4] for hit in hits])
+
+    def _foot_ground_distances_m(self, max_m=0.05):
+        """Signed distance of each foot sphere to the ground (4,), m, negative inside it;
+        inf for a foot farther than max_m (a small search region keeps the heightfield quick)."""
+        distances_m = np.full(N_LEGS, np.inf)
+        for leg, link in enumerate(self.foot_link_ids):
+            points = self.client.getClosestPoints(
+                bodyA=self.robot_id, bodyB=self.ground_id, distance=max_m, linkIndexA=link)
+            if points:
+                distances_m[leg] = min(point[8] for point in points)  # contactDistance
+        return distances_m
+
+    def _stand_on_uneven_ground(self, q0, fit_feet):
+        """Level base initial_base_height above the mean ground under the feet; with fit_feet,
+        each foot moved vertically (IK) onto its own ground. Returns the base z (m).
+
+        A foot centre touches a facet of normal n at FOOT_RADIUS / n_z above the ground
+        under it; one pass of the closest-point distances takes out what that misses (a
+        sphere that meets a neighbouring, higher facet first).
+        """
+        cfg = self.config
+        self._place_base(cfg.initial_base_height)
+        link_states = self.client.getLinkStates(self.robot_id, self.foot_link_ids, computeForwardKinematics=1)
+        feet_xy_in_world = np.array([s[4][:2] for s in link_states])  # worldLinkFramePosition
+        ground_z_m, normal_in_world = self.ground_under(feet_xy_in_world)
+        touching_centre_z_m = ground_z_m + FOOT_RADIUS / normal_in_world[:, 2]  # per foot
+        # on a plane touching_centre_z_m is FOOT_RADIUS: the base goes initial_base_height up
+        base_z_m = float(np.mean(touching_centre_z_m)) - FOOT_RADIUS + cfg.initial_base_height
+        self._place_base(base_z_m)
+        if not fit_feet:
+            return base_z_m
+        p_feet_in_base = feet_positions_in_base(q0)
+        p_feet_in_base[:, 2] += touching_centre_z_m - np.mean(touching_centre_z_m)
+        for _ in range(3):
+            q12, _ = inverse_kinematics(p_feet_in_base)
+            self._set_joints(q12)
+            gaps_m = self._foot_ground_distances_m()
+            if not np.all(np.isfinite(gaps_m)):
+                break  # a base started high: the legs keep the stand
+            # the uniform part is the base's height, the legs take out only the rest
+            foot_errors_m = gaps_m - np.mean(gaps_m)
+            if np.max(np.abs(foot_errors_m)) < 1e-6:
+                break
+            p_feet_in_base[:, 2] -= foot_errors_m
+        return base_z_m
 
     def _place_base(self, z_m):
         p_com = np.array([0.0, 0.0, z_m]) + self._base_com_in_base  # level base
