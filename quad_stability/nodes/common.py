@@ -99,6 +99,10 @@ class StampSync:
             del box[old]
         return self._complete(ns)
 
+    def synced_at(self, name, ns):
+        """The kept message of synced input `name` stamped ns, or None."""
+        return self.synced[name].get(ns)
+
     def _synced_stamps(self):
         stamps = None
         for box in self.synced.values():

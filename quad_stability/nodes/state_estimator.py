@@ -19,6 +19,8 @@ class StateEstimatorNode(Node):
                                      max_age_ns=round(self.p["joint_states_max_age_s"] * 1e9))
         self.rejected = 0
         self.published = 0
+        self.state = None
+        self.last_joints_ns = None
         self.pub = self.create_publisher(Odometry, "/odom", common.QOS_STREAM)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
         self.create_subscription(JointState, "/joint_states", lambda m: self.on_input("joints", m), common.QOS_STREAM)
@@ -30,17 +32,28 @@ class StateEstimatorNode(Node):
         if tick is None:
             return
         ns, m = tick
+        # A late /joint_states sample (delayed or the last one before a loss) is paired
+        # with the IMU and gait of its own tick, so the leg odometry sees one instant;
+        # the position is then carried forward to this tick with the estimated velocity.
+        joints_ns = common.stamp_ns(m["joints"].header.stamp)
+        imu_then = self.sync.synced_at("imu", joints_ns) or m["imu"]
+        gait_then = self.sync.synced_at("gait", joints_ns) or m["gait"]
         try:
             q, qd = joint_state_arrays(m["joints"])
-            quat, gyro, _ = imu_arrays(m["imu"])
-            gait = gait_state_from_phases(ns * 1e-9, *gait_arrays(m["gait"]))
+            quat, gyro, _ = imu_arrays(imu_then)
+            quat_now, gyro_now, _ = imu_arrays(m["imu"])
+            gait = gait_state_from_phases(joints_ns * 1e-9, *gait_arrays(gait_then))
         except MalformedMessage as e:
             self.rejected += 1
             self.get_logger().warn(f"input rejected: {e}", throttle_duration_sec=1.0)
             return
-        state = self.odometry.update(ns * 1e-9, q, qd, quat, gyro, gait.contact)
-        self.pub.publish(odometry_msg(m["imu"].header.stamp, state.p_com_in_world, state.quat_xyzw,
-                                      state.v_com_in_world, state.omega_in_base))
+        if joints_ns != self.last_joints_ns:  # a new sample (the same one again after a loss)
+            self.state = self.odometry.update(joints_ns * 1e-9, q, qd, quat, gyro, gait.contact)
+            self.last_joints_ns = joints_ns
+        state = self.state
+        p_now = state.p_com_in_world + state.v_com_in_world * (ns - joints_ns) * 1e-9
+        self.pub.publish(odometry_msg(m["imu"].header.stamp, p_now, quat_now if joints_ns != ns else state.quat_xyzw,
+                                      state.v_com_in_world, gyro_now if joints_ns != ns else state.omega_in_base))
         self.published += 1
         if self.published % 50 == 1:
             level = DiagnosticStatus.OK if state.healthy else DiagnosticStatus.WARN

@@ -1,0 +1,129 @@
+"""The fault campaign: what the running robot survives, in lockstep, deterministic.
+
+Each test injects one fault into the in-process stack (config/tuned.yaml) and
+checks the behaviour the README's fault table promises. Pushes are in
+test_push.py, uneven ground in test_terrain.py, random core inputs in
+test_properties.py.
+"""
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from sensor_msgs.msg import JointState
+
+from quad_stability_sim import experiment
+from quad_stability_sim.monitor import CommandStep
+from quad_stability_sim.stack import InProcessStack
+
+TROT = [CommandStep(0.0, 0.2, 0.0, 0.0, "trot")]
+WALK = [CommandStep(0.0, 0.1, 0.0, 0.0, "walk")]
+# a lost controller: the first missed tick waits this long (wall), then the simulator runs on
+FAST_MISS = {"lockstep_timeout_s": 0.05}
+
+
+def kill(stack, name):
+    """The node stops answering, as if its process had died (the stack destroys it at the end)."""
+    stack.executor.remove_node(stack.nodes[name])
+
+
+def assert_walked(summary, vx, rel=0.25):
+    assert not summary["fell"], f"fell at {summary['fell_at_s']} s"
+    assert summary["mean_velocity"]["vx"] == pytest.approx(vx, rel=rel), summary["mean_velocity"]
+
+
+def test_controller_killed_the_simulator_runs_on_with_damped_motors():
+    with InProcessStack(schedule=TROT, overrides={"pybullet_sim": FAST_MISS}) as stack:
+        stack.run(1.0)
+        estimator, planner, sim = (stack.nodes[n] for n in ("state_estimator", "com_planner", "pybullet_sim"))
+        odom_before, plans_before = estimator.published, planner.ticks
+        kill(stack, "grf_controller")
+        stack.run(1.5, stop_on_fall=False)
+        assert stack.monitor.sim_time_s >= 1.5  # nobody commands, the world goes on
+        assert sim.damping and sim.deadline_misses > 0
+        # one more tick by hand: the motors apply -kd qd of the tick's start (no command involved)
+        stack.executor.remove_node(sim)
+        qd = sim.backend.ground_truth().qd
+        sim.advance()
+        np.testing.assert_allclose(sim.backend.read_sensors().tau_applied, -sim.p["motor_damping_kd"] * qd, atol=1e-9)
+        # the estimator and the planner keep going on the sensors alone
+        assert estimator.published > odom_before + 100 and planner.ticks > plans_before + 100
+
+
+@pytest.mark.parametrize("dead,stale_topic", [("state_estimator", "/odom"), ("com_planner", "/plan")])
+def test_estimator_or_planner_killed_the_controller_damps(dead, stale_topic):
+    with InProcessStack(schedule=TROT, overrides={"pybullet_sim": FAST_MISS}) as stack:
+        stack.run(1.0)
+        kill(stack, dead)
+        stack.run(1.4, stop_on_fall=False)
+        controller, sim = stack.nodes["grf_controller"], stack.nodes["pybullet_sim"]
+        assert controller.safe_mode and stale_topic in controller.safe_reason, controller.safe_reason
+        assert controller.counts["safe_ticks"] > 100
+        # the controller answers every tick with damping: the motors follow it, not their own
+        assert not sim.damping
+        tau = sim.backend.read_sensors().tau_applied
+        assert np.all(np.abs(tau) <= sim.backend.torque_limits)
+
+
+def test_simulator_stall_trips_the_controller_watchdog_and_the_run_goes_on():
+    with InProcessStack(schedule=TROT) as stack:
+        stack.run(1.0)
+        controller = stack.nodes["grf_controller"]
+        commands = []
+        spy = rclpy.create_node("command_spy", context=stack.context)
+        spy.create_subscription(JointState, "/joint_commands", commands.append, 10)
+        stack.executor.add_node(spy)
+        sim = stack.nodes["pybullet_sim"]
+        stack.executor.remove_node(sim)  # the simulator stops: no clock, no sensors
+        # spin the rest until the queued tick is done, then stall for 2.5 timeouts
+        end = time.monotonic() + 0.2
+        while time.monotonic() < end:
+            stack.executor.spin_once(timeout_sec=0.02)
+        end = time.monotonic() + 2.5 * controller.p["stall_timeout_s"]
+        commands.clear()
+        while time.monotonic() < end:
+            stack.executor.spin_once(timeout_sec=0.02)
+        assert controller.stalled and controller.counts["watchdog_trips"] == 1
+        assert len(commands) == 1, "the watchdog sends one damping command"
+        assert np.all(np.isfinite(commands[0].effort)) and not commands[0].position
+        stack.executor.remove_node(spy)
+        spy.destroy_node()
+        stack.executor.add_node(sim)
+        summary = stack.run(3.0)
+        assert not controller.stalled  # cleared by the first input
+        assert not summary["fell"] and summary["sim_time_s"] >= 3.0
+        assert summary["mean_velocity"]["vx"] == pytest.approx(0.2, rel=0.25)
+
+
+# 6 ms (5 ms rounded up to 3 control ticks) of joint-sensor latency destabilises the tuned
+# swing PD (100 N m/rad): it falls within 1-2 s. Softer swing gains keep it walking.
+LATE_SENSOR_GAINS = {"kp_swing": [30.0, 30.0, 30.0], "kd_swing": [1.0, 1.0, 0.5]}
+
+
+@pytest.mark.parametrize("schedule,vx,rel", [(WALK, 0.1, 0.25), (TROT, 0.2, 0.6)], ids=["walk", "trot"])
+def test_lossy_and_late_joint_states_it_still_walks(schedule, vx, rel):
+    faults = {"joint_states_drop_fraction": 0.1, "joint_states_delay_s": 0.005}
+    overrides = {"pybullet_sim": faults, "grf_controller": LATE_SENSOR_GAINS}
+    with InProcessStack(schedule=schedule, overrides=overrides) as stack:
+        summary = stack.run(6.0)
+        sim = stack.nodes["pybullet_sim"]
+        ticks = sim.tick
+        assert 0.07 * ticks < sim.dropped_joint_states < 0.13 * ticks
+        assert sim.deadline_misses == 0  # no tick stalls on a lost sample
+        assert not stack.nodes["grf_controller"].safe_mode
+    assert_walked(summary, vx, rel)  # the trot is slower with late sensors: see the README's fault table
+
+
+def test_lost_joint_states_alone_need_no_retuning():
+    overrides = {"pybullet_sim": {"joint_states_drop_fraction": 0.1}}
+    with InProcessStack(schedule=TROT, overrides=overrides) as stack:
+        summary = stack.run(6.0)
+    assert_walked(summary, 0.2)
+
+
+@pytest.mark.parametrize("schedule,vx", [(WALK, 0.1), (TROT, 0.2)], ids=["walk", "trot"])
+def test_five_times_the_sensor_noise_it_still_walks(schedule, vx):
+    noise = {name: 5.0 * std for name, std in experiment.NOISE.items()}
+    with InProcessStack(schedule=schedule, overrides={"pybullet_sim": dict(noise, seed=3)}) as stack:
+        summary = stack.run(6.0)
+    assert_walked(summary, vx)
