@@ -209,7 +209,8 @@ class PybulletSimNode(Node):
             self.advance()
 
     def on_realtime_tick(self):
-        if self.tick > 0 and self.command_tick != self.tick - 1 and self.commands_received:
+        # the deadline: the command computed from the sensors of this tick, one period after them
+        if self.commands_received and self.command_tick != self.tick:
             self.deadline_misses += 1
         self.advance()
 

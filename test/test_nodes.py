@@ -234,3 +234,31 @@ def test_controller_goes_to_safe_mode_when_sensor_data_is_older_than_50_ms(ctx):
         assert np.all(tau < 0.0)  # it damps (against the +40 rad/s)
     node.destroy_node()
     driver.destroy_node()
+
+
+def test_realtime_simulator_counts_a_command_later_than_one_period_as_missed(ctx):
+    # 50 Hz control so that a prompt answer in this executor is surely within the 20 ms period
+    params = [Parameter("mode", value="realtime"), Parameter("control_rate_hz", value=50.0)]
+    sim = PybulletSimNode(context=ctx, parameter_overrides=params)
+    driver = Driver(ctx)
+    commands = driver.create_publisher(JointState, "/joint_commands", common.QOS_STREAM)
+    answering = [True]
+
+    def answer(msg):  # the command of each tick, stamped like its sensors
+        if answering[0]:
+            commands.publish(joint_state_msg(msg.header.stamp, effort=np.zeros(12)))
+
+    driver.create_subscription(JointState, "/joint_states", answer, common.QOS_STREAM)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(sim)
+    executor.add_node(driver)
+    assert spin_until(executor, lambda: sim.commands_received > 0)
+    start = sim.tick
+    assert spin_until(executor, lambda: sim.tick >= start + 25)
+    assert sim.deadline_misses <= 1  # on time: each command comes well within its period
+    answering[0] = False
+    misses, tick = sim.deadline_misses, sim.tick
+    assert spin_until(executor, lambda: sim.tick >= tick + 10)
+    assert sim.deadline_misses - misses >= sim.tick - tick - 1  # every tick without its command
+    sim.destroy_node()
+    driver.destroy_node()

@@ -1,4 +1,4 @@
-"""gait_scheduler node: publishes /gait/state at every control tick of /clock."""
+"""gait_scheduler node: publishes /gait/state, one control tick ahead of /clock."""
 import math
 
 from geometry_msgs.msg import Twist
@@ -20,7 +20,9 @@ class GaitSchedulerNode(Node):
         self.scheduler = GaitScheduler(patterns_from_params(self.p), self.p["gait"])
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])
         self.last_cmd_ns = None
-        self.last_tick_ns = None
+        self.last_tick_ns = None  # the newest tick whose state was published
+        self.last_clock_ns = None
+        self.sent = []  # the last two states sent, offered again with a re-offered tick
         self.pub = self.create_publisher(JointState, "/gait/state", common.QOS_STREAM)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
         self.create_subscription(Clock, "/clock", self.on_clock, common.QOS_STREAM)
@@ -45,12 +47,22 @@ class GaitSchedulerNode(Node):
             self.last_cmd_ns = self.get_clock().now().nanoseconds
 
     def on_clock(self, msg: Clock):
+        """At tick k publishes the gait state of tick k+1 (and of k itself at the start):
+        the state is a function of time and the command, so it can be ready before the
+        sensors of k+1, and the estimator need not wait for this node in the chain."""
         now_ns = common.stamp_ns(msg.clock)
         if now_ns % self.tick_ns:
             return  # not a control tick
-        if now_ns == self.last_tick_ns:  # the simulator offers a tick again (start-up): so do we
-            self.pub.publish(self.last_msg)
+        if now_ns == self.last_clock_ns:  # the simulator offers a tick again (start-up): so do we
+            for sent in self.sent:
+                self.pub.publish(sent)
             return
+        self.last_clock_ns = now_ns
+        for tick_ns in (now_ns, now_ns + self.tick_ns):
+            if self.last_tick_ns is None or tick_ns > self.last_tick_ns:
+                self.publish_tick(tick_ns)
+
+    def publish_tick(self, now_ns):
         self.last_tick_ns = now_ns
         timed_out = self.last_cmd_ns is None or now_ns - self.last_cmd_ns > self.p["cmd_timeout_s"] * 1e9
         if timed_out != self.idle:
@@ -59,8 +71,9 @@ class GaitSchedulerNode(Node):
         self.scheduler.request("stand" if timed_out else self.p["gait"])
         state = self.scheduler.update(now_ns * 1e-9)
         phase, period, duty = self.scheduler.wire(state)
-        self.last_msg = gait_msg(msg.clock, phase, period, duty)
-        self.pub.publish(self.last_msg)
+        msg = gait_msg(common.time_msg(now_ns), phase, period, duty)
+        self.pub.publish(msg)
+        self.sent = (self.sent + [msg])[-2:]
         if (now_ns // self.tick_ns) % 50 == 0:  # 10 Hz at 500 Hz
             level = DiagnosticStatus.OK if not timed_out else DiagnosticStatus.WARN
             common.publish_diagnostics(self, self.diag_pub, [common.diagnostic_status(
