@@ -56,7 +56,7 @@ def test_walks_and_trots_forward(gait, vx):
     ("walk", (0.2, 0.1, 0.1)),   # Eq. 27, walk
     ("trot", (0.4, 0.2, 0.2)),   # Eq. 27, trot
     ("trot", (0.0, 0.1, 0.0)),   # lateral only
-    ("walk", (0.0, 0.05, 0.0)),  # lateral only, walk (0.1 m/s sideways falls: see the README)
+    ("walk", (0.0, 0.1, 0.0)),   # lateral only, walk
     ("trot", (0.0, 0.0, 0.4)),   # turn in place
     ("walk", (0.0, 0.0, 0.2)),   # turn in place, walk
 ])
