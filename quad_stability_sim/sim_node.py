@@ -5,8 +5,8 @@ physics only when the /joint_commands of tick k (same header stamp) arrived,
 so a run is the same whatever the CPU load. A command that does not come
 within lockstep_timeout_s of wall time is a missed deadline: the last command
 is held and the simulation goes on, and while commands stay missing it goes
-on in real time (the world does not wait for a dead controller) until one
-comes again. Until a first command arrives (for up to startup_timeout_s) the
+on in real time (the world does not wait for a dead controller); the first
+new command brings lockstep back (a slow controller catches up). Until a first command arrives (for up to startup_timeout_s) the
 tick-0 sensors are re-sent every 50 ms instead: the nodes may still be
 discovering each other.
 
@@ -173,16 +173,20 @@ class PybulletSimNode(Node):
             self.get_logger().warn(f"/joint_commands rejected: {e}", throttle_duration_sec=1.0)
             return
         tick = common.stamp_ns(msg.header.stamp) // self.tick_ns
-        if self.p["mode"] == "lockstep" and tick < self.command_tick:
+        lockstep = self.p["mode"] == "lockstep"
+        if lockstep and tick < self.command_tick:
             return  # older than one already applied: late
+        newer = tick > self.command_tick
         self.tau_command = tau
         self.command_tick = tick
         self.commands_received += 1
-        if self.p["mode"] == "lockstep" and tick == self.tick:
-            if self.free_running is not None:
-                self.destroy_timer(self.free_running)
-                self.free_running = None
-                self.get_logger().info(f"command for tick {tick} in time again: lockstep")
+        if lockstep and newer and self.free_running is not None:
+            # the controller is back (or was only slow): wait for it again
+            self.destroy_timer(self.free_running)
+            self.free_running = None
+            self.tick_published_wall = time.monotonic()
+            self.get_logger().info(f"commands again (tick {tick}): lockstep")
+        if lockstep and tick == self.tick:
             self.advance()
 
     def on_lockstep_timeout(self):

@@ -50,6 +50,22 @@ def test_controller_killed_the_simulator_runs_on_with_damped_motors():
         assert estimator.published > odom_before + 100 and planner.ticks > plans_before + 100
 
 
+def test_a_controller_that_was_only_slow_brings_lockstep_back():
+    # SingleThreadedExecutor: it takes what queued up for the controller while it was out
+    # (EventsExecutor drops the events of a removed node, which a slow process never loses)
+    with InProcessStack(schedule=TROT, overrides={"pybullet_sim": FAST_MISS}, executor="single") as stack:
+        stack.run(1.0)
+        controller, sim = stack.nodes["grf_controller"], stack.nodes["pybullet_sim"]
+        stack.executor.remove_node(controller)  # a hiccup longer than lockstep_timeout_s
+        assert stack.spin_until(lambda: sim.free_running is not None, 10.0)
+        stack.executor.add_node(controller)
+        assert stack.spin_until(lambda: sim.free_running is None, 10.0)
+        misses = sim.deadline_misses
+        summary = stack.run(3.0)
+        assert sim.free_running is None and sim.deadline_misses == misses  # lockstep again
+        assert not summary["fell"] and summary["sim_time_s"] >= 3.0
+
+
 @pytest.mark.parametrize("dead,stale_topic", [("state_estimator", "/odom"), ("com_planner", "/plan")])
 def test_estimator_or_planner_killed_the_controller_damps(dead, stale_topic):
     with InProcessStack(schedule=TROT, overrides={"pybullet_sim": FAST_MISS}) as stack:
