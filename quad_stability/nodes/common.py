@@ -74,7 +74,8 @@ class StampSync:
     (one node may run a tick ahead of another). held inputs are sampled: the
     newest one stamped at most k and not older than max_age_ns, so that a lost
     or late /joint_states does not stall the chain (the simulator publishes it
-    before the /imu/data of the same tick, so without faults it is tick k's).
+    before the /imu/data of the same tick, so without faults it is tick k's in
+    practice; DDS does not promise that order across topics).
     """
 
     def __init__(self, synced, held=(), max_age_ns=0, depth=8):

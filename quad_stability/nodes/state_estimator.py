@@ -52,8 +52,9 @@ class StateEstimatorNode(Node):
             self.last_joints_ns = joints_ns
         state = self.state
         p_now = state.p_com_in_world + state.v_com_in_world * (ns - joints_ns) * 1e-9
-        self.pub.publish(odometry_msg(m["imu"].header.stamp, p_now, quat_now if joints_ns != ns else state.quat_xyzw,
-                                      state.v_com_in_world, gyro_now if joints_ns != ns else state.omega_in_base))
+        late = joints_ns != ns  # then the orientation and rate of this tick's IMU are the newer ones
+        self.pub.publish(odometry_msg(m["imu"].header.stamp, p_now, quat_now if late else state.quat_xyzw,
+                                      state.v_com_in_world, gyro_now if late else state.omega_in_base))
         self.published += 1
         if self.published % 50 == 1:
             level = DiagnosticStatus.OK if state.healthy else DiagnosticStatus.WARN
