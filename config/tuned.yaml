@@ -18,7 +18,5 @@ com_planner:
 
 grf_controller:
   ros__parameters:
-    kd_swing: [3.0, 2.0, 1.0]       # paper (12, 10, 7): kd dt / I > 2 on these links at 500 Hz, the swing legs oscillated at Nyquist
-    kd_stance: [1.0, 1.0, 0.5]      # paper (5, 4.5, 3): the same discrete-time limit
     qp_S: [5.0, 5.0, 10.0, 200.0, 200.0, 20.0]   # paper (5,5,10,10,10,10); two feet can only roll the base by pushing sideways, and with the paper's S the QP gave up 85 % of the roll moment
     qp_delta: 1.0                   # paper 10; with 10 the QP supplies 5-9 % less than m g and the attitude moments it needs

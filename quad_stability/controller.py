@@ -1,8 +1,16 @@
 """The GRF/torque controller of one control tick (Fig. 2, right half): Eq. 15-26.
 
 Inputs are the estimated base state, the joint measurements, the contact
-states and the plan; the output is the joint torque command. It is the core of
-the grf_controller node and of the ROS-free closed loop.
+states and the plan; the output is the joint drives' command: q_d, qd_d, the
+feed-forward torque tau_ff (Eq. 25) and the PD gains of Eq. 26, which the drives
+close at their own rate. It is the core of the grf_controller node and of the
+ROS-free closed loop.
+
+The tick's critical path: the command of tick k is computed from the joints and
+IMU of tick k, but from the estimate and plan of tick k-1 (the estimator and
+planner compute tick k meanwhile), each carried forward one tick
+(`carried_forward`): the position by the estimated velocity, the orientation and
+rate from this tick's IMU, the plan's points by their velocities.
 """
 from dataclasses import dataclass
 
@@ -36,14 +44,33 @@ class Reference:
     p_feet_in_world: np.ndarray  # (4, 3): swing legs on their spline, stance legs where they stand
     v_feet_in_world: np.ndarray  # (4, 3)
 
+    def carried_forward(self, dt_s: float) -> "Reference":
+        """The reference dt_s later, to first order (positions by their velocities)."""
+        return Reference(self.p_com_in_world + self.v_com_in_world * dt_s, self.v_com_in_world,
+                         self.yaw + self.yaw_rate * dt_s, self.yaw_rate,
+                         self.p_feet_in_world + self.v_feet_in_world * dt_s, self.v_feet_in_world)
+
+
+def base_state_carried_forward(p_com_in_world, v_com_in_world, R_world_from_base_now, omega_in_base_now,
+                               dt_s: float) -> BaseState:
+    """The estimate of one tick ago (position, velocity) moved dt_s on by its velocity, with the
+    orientation and body rate of this tick's IMU (the estimator passes the IMU's through)."""
+    R = np.asarray(R_world_from_base_now, float)
+    return BaseState(np.asarray(p_com_in_world, float) + np.asarray(v_com_in_world, float) * dt_s,
+                     np.asarray(v_com_in_world, float), R, R @ np.asarray(omega_in_base_now, float))
+
 
 @dataclass
 class ControlOutput:
-    tau: np.ndarray  # (12,) N m, within the limits
+    """The drives' command (q_d, qd_d, tau_ff, kp, kd) and what it gives at this tick's joints."""
+
+    tau: np.ndarray  # (12,) N m, Eq. 24 at this tick's joint state, within the limits
     tau_ff: np.ndarray  # (12,) Eq. 25
-    tau_fb: np.ndarray  # (12,) Eq. 26
+    tau_fb: np.ndarray  # (12,) Eq. 26 at this tick's joint state (the drives re-evaluate it every step)
     q_d: np.ndarray  # (12,) rad
     qd_d: np.ndarray  # (12,) rad/s
+    kp: np.ndarray  # (12,) N m/rad, Table 2's stance or swing gains per joint
+    kd: np.ndarray  # (12,) N m s/rad
     f_world: np.ndarray  # (4, 3) N, ground on foot
     qp: QpResult
     saturated: np.ndarray  # (12,) bool
@@ -85,7 +112,7 @@ class GrfController:
         kp, kd = stance_swing_gains(contact, g["kp_stance"], g["kd_stance"], g["kp_swing"], g["kd_swing"])
         tau_fb = joint_pd_torque(q_d, q, qd_d, qd, kp, kd)  # Eq. 26
         tau, saturated = total_torque(tau_ff, tau_fb, self.effort_limit)  # Eq. 24
-        return ControlOutput(tau, tau_ff, tau_fb, q_d, qd_d, qp.f_world, qp, saturated, reachable)
+        return ControlOutput(tau, tau_ff, tau_fb, q_d, qd_d, kp, kd, qp.f_world, qp, saturated, reachable)
 
     def _joint_targets(self, base: BaseState, ref: Reference, contact, q):
         """q_d, qd_d by IK of the foot references (Sec. 3.3.3).
@@ -124,4 +151,9 @@ class GrfController:
         """Damped safe mode: pure joint damping, within the limits, never NaN."""
         qd = np.nan_to_num(np.asarray(qd, float))
         return np.clip(-self.safe_mode_kd * qd, -self.effort_limit, self.effort_limit)
+
+    def safe_command(self):
+        """Safe mode's drive command (q_d, qd_d, tau_ff, kp, kd): pure damping, safe_mode_kd."""
+        zeros = np.zeros(12)
+        return zeros, zeros, zeros, zeros, np.full(12, self.safe_mode_kd)
 

@@ -117,6 +117,8 @@ COM_PLANNER = (
     P("max_yaw_accel", 2.0, "Ramp limit on the commanded yaw rate (rad/s^2).", 0.01, 50.0),
     CMD_TIMEOUT,
     JOINT_STATES_MAX_AGE,
+    P("marker_rate_hz", 50.0, "Rate of /plan/support_triangle (Hz; a whole divisor of the control rate); "
+      "0: none.", 0.0, 500.0),
 )
 
 STATE_ESTIMATOR = (
@@ -156,7 +158,8 @@ SIMULATOR = (
     CONTROL_RATE,
     P("mode", "lockstep", "lockstep: step when the command for the tick arrived; realtime: step on a wall timer.",
       choices=("lockstep", "realtime")),
-    P("physics_rate_hz", 1000.0, "Physics step rate (Hz).", 100.0, 10000.0),
+    P("physics_rate_hz", 4000.0, "Physics step rate (Hz): the drives close their PD at every step (README, "
+      "Motor drives).", 100.0, 20000.0),
     P("lockstep_timeout_s", 1.0, "Wall time to wait for a command in lockstep before counting a missed deadline (s).", 0.001, 60.0),
     P("startup_timeout_s", 10.0, "Lockstep: wall time to wait for the very first command before deadlines count (s).",
       0.0, 600.0),
@@ -166,6 +169,11 @@ SIMULATOR = (
     P("joint_states_drop_fraction", 0.0, "Fault injection: share of /joint_states samples dropped (seeded).", 0.0, 0.9),
     P("joint_states_delay_s", 0.0, "Fault injection: /joint_states samples are sent this much later (sim time, "
       "rounded up to control ticks) (s).", 0.0, 0.1),
+    P("joint_commands_drop_fraction", 0.0, "Fault injection: share of /joint_commands lost before the drives "
+      "(seeded); the drives hold the last one and lockstep steps on at once.", 0.0, 0.9),
+    P("joint_commands_stall_at_s", -1.0, "Fault injection: from this sim time the controller's commands are lost "
+      "for joint_commands_stall_s, as if it stalled (s); negative: off.", -1.0, 1e6),
+    P("joint_commands_stall_s", 0.0, "Fault injection: how long the stall lasts (sim time, s).", 0.0, 10.0),
     P("seed", 0, "Seed of the sensor noise.", 0, 2**31 - 1),
     P("encoder_noise_rad", 0.0, "Joint position noise std (rad).", 0.0, 1.0),
     P("encoder_velocity_noise_rad_s", 0.0, "Joint velocity noise std (rad/s).", 0.0, 10.0),

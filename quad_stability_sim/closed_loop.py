@@ -1,12 +1,14 @@
 """The whole controller and the simulator in one loop, without ROS.
 
-Per control tick it runs exactly what the nodes run (the same core objects in
-the same order: gait scheduler, estimator, planner, controller), so it is the
-quick way to tune and to check the physics (about 2x faster than real time).
-The ROS path is quad_stability_sim.launcher / stack.
+Per control tick it runs exactly what the nodes run, with the same timing: the
+controller's command of tick k from the sensors of tick k and the estimate and plan
+of tick k-1 carried forward (of tick 0 at the first ticks), the estimator and planner
+computing tick k for the next one, and the drives closing the joint PD at every
+physics step. So it is the quick way to tune and to check the physics. The ROS path
+is quad_stability_sim.launcher / stack.
 """
 from quad_stability.command import CommandFilter
-from quad_stability.controller import BaseState, GrfController, Reference
+from quad_stability.controller import GrfController, Reference, base_state_carried_forward
 from quad_stability.estimator import LegOdometry
 from quad_stability.gait_scheduler import GaitScheduler, patterns_from_params
 from quad_stability.params import load_yaml, resolve
@@ -41,6 +43,7 @@ class ClosedLoop:
         self.steps_per_tick = int(round(self.control_dt / self.sim.dt))
         self.t = 0.0
         self.gait = pg["gait"]
+        self.previous = None  # (t, estimated position, velocity, reference) of the last tick
 
     def tick(self):
         t = self.t
@@ -51,13 +54,16 @@ class ClosedLoop:
         v_cmd = self.command.update(t, standing=gait.next_swing_leg < 0)
         plan = self.planner.update(t, est.p_com_in_world, est.v_com_in_world, est.rpy[2], est.p_feet_in_world,
                                    v_cmd, gait=gait)
-        R = quat_to_rotation(est.quat_xyzw)
-        base = BaseState(est.p_com_in_world, est.v_com_in_world, R, est.omega_in_world)
-        ref = Reference(plan.p_com_d, plan.v_com_d, plan.yaw_d, plan.yaw_rate_d, plan.p_feet_d, plan.v_feet_d)
-        out = self.controller.compute(base, s.q, s.qd, gait.contact, ref)
-        self.sim.set_torque_command(out.tau)
-        for _ in range(self.steps_per_tick):
-            self.sim.step()
+        ref_now = Reference(plan.p_com_d, plan.v_com_d, plan.yaw_d, plan.yaw_rate_d, plan.p_feet_d, plan.v_feet_d)
+        if self.previous is None:  # the first tick uses its own estimate and plan, as the node does
+            self.previous = (t, est.p_com_in_world, est.v_com_in_world, ref_now)
+        t_prev, p_prev, v_prev, ref_prev = self.previous
+        base = base_state_carried_forward(p_prev, v_prev, quat_to_rotation(s.imu_quat_xyzw), s.imu_gyro_in_base,
+                                          t - t_prev)
+        out = self.controller.compute(base, s.q, s.qd, gait.contact, ref_prev.carried_forward(t - t_prev))
+        self.previous = (t, est.p_com_in_world, est.v_com_in_world, ref_now)
+        self.sim.set_joint_command(out.q_d, out.qd_d, out.tau_ff, out.kp, out.kd)
+        self.sim.step(self.steps_per_tick)
         self.t = round((t + self.control_dt) * 1e9) / 1e9
         return est, plan, out
 

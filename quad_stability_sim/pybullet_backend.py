@@ -7,10 +7,18 @@ Joint vectors are 12 long in legs.JOINT_NAMES order (LF, RF, RH, LH; HAA, HFE, K
 The base_link origin is its centre of mass (the URDF puts the inertial origin
 there), so pybullet's base CoM state is the base_link state.
 
-The torque path, evaluated before every physics step (pybullet forgets
+The motor drives. Each joint's drive holds the last command (set_joint_command: q_d,
+qd_d, tau_ff, kp, kd) and closes its PD loop itself at every physics step, as real
+quadruped drives do (the joint PD of Eq. 26 run at the physics rate, not held for a
+control period):
+
+    tau_command   tau_ff + kp (q_d - q) + kd (qd_d - qd), with q, qd the joint's state at the
+                  start of the step; non-finite -> 0 (counted), clipped to the torque limits.
+                  set_torque_command(tau) is the same with kp = kd = 0.
+
+The torque path after it, evaluated before every physics step (pybullet forgets
 TORQUE_CONTROL torques after each stepSimulation, so they are re-sent each step):
 
-    tau_command   set_torque_command(): non-finite -> 0 (counted), clipped to the torque limits
     tau_motor     first-order lag, time constant motor_delay_s (exact discretisation of
                   d tau/dt = (tau_command - tau)/T for a command held over the step; T = 0: no lag)
     velocity limit: where |qd| > velocity limit and tau_motor pushes the same way as qd,
@@ -54,7 +62,9 @@ FALL_TILT_RAD = math.radians(60.0)
 
 @dataclass(frozen=True)
 class SimConfig:
-    physics_dt: float = 0.001  # s
+    # s; 4 kHz: the drives' explicit PD needs lambda_max(M_leg^-1 Kd) dt < 1 to damp without
+    # ringing, and Table 2's swing kd gives lambda_max 2350 1/s on these legs (README, Motor drives)
+    physics_dt: float = 0.00025
     gravity: float = 9.81  # m/s^2, along world -z
     ground_lateral_friction: float = 1.0
     ground: str = "plane"  # one of GROUNDS (module docstring)
@@ -108,11 +118,31 @@ class SimConfig:
 
 
 @dataclass
+class DriveCommand:
+    """What each joint's drive holds between control ticks, (12,) each."""
+
+    q_d: np.ndarray  # rad
+    qd_d: np.ndarray  # rad/s
+    tau_ff: np.ndarray  # N m
+    kp: np.ndarray  # N m/rad
+    kd: np.ndarray  # N m s/rad
+
+    @classmethod
+    def torque(cls, tau):
+        zeros = np.zeros(N_JOINTS)
+        return cls(zeros, zeros, np.asarray(tau, dtype=float), zeros, zeros)
+
+    def arrays(self):
+        return self.q_d, self.qd_d, self.tau_ff, self.kp, self.kd
+
+
+@dataclass
 class SensorReading:
     t: float  # s, sim time
     q: np.ndarray  # rad (12,)
     qd: np.ndarray  # rad/s (12,)
     tau_applied: np.ndarray  # N m (12,), the torque sent to pybullet in the last step
+    tau_applied_mean: np.ndarray  # N m (12,), its mean over the steps since the previous read_sensors()
     imu_quat_xyzw: np.ndarray  # (4,), base orientation in world
     imu_gyro_in_base: np.ndarray  # rad/s (3,)
     imu_accel_in_base: np.ndarray  # m/s^2 (3,), specific force
@@ -160,6 +190,7 @@ class PybulletBackend:
         self.dt = float(config.physics_dt)
         mode = pybullet.GUI if config.gui else pybullet.DIRECT
         self.client = bullet_client.BulletClient(connection_mode=mode)
+        self._cid = self.client._client  # the hot path calls pybullet directly, without the wrapper
         self._g_in_world = np.array([0.0, 0.0, -config.gravity])
         self._build_world()
 
@@ -346,39 +377,68 @@ class PybulletBackend:
         self.t = 0.0
         self.step_count = 0
         self.non_finite_command_count = 0  # entries of torque commands that were NaN or inf
-        self._tau_command = np.zeros(N_JOINTS)
+        self._drive_command = DriveCommand.torque(np.zeros(N_JOINTS))
         self._tau_motor = np.zeros(N_JOINTS)
         self._tau_applied = np.zeros(N_JOINTS)
+        self._tau_applied_sum = np.zeros(N_JOINTS)
+        self._steps_since_read = 0
         self._pushes = []  # [force_world (3,), point_in_base (3,), steps left]
         self._rng = np.random.default_rng(self.config.seed)
         self._read_state()
         self._a_base_in_world = np.zeros(3)
 
-    def _read_state(self):
-        """Cache the joint and base state after a physics step (one query each)."""
-        joint_states = self.client.getJointStates(self.robot_id, self.joint_ids)
+    def _read_joints(self):
+        joint_states = pybullet.getJointStates(self.robot_id, self.joint_ids, physicsClientId=self._cid)
         self._q = np.array([s[0] for s in joint_states])
         self._qd = np.array([s[1] for s in joint_states])
-        p, quat = self.client.getBasePositionAndOrientation(self.robot_id)
-        v, omega = self.client.getBaseVelocity(self.robot_id)
+
+    def _read_state(self):
+        """Cache the joint and base state after a physics step (one query each)."""
+        self._read_joints()
+        p, quat = pybullet.getBasePositionAndOrientation(self.robot_id, physicsClientId=self._cid)
+        v, omega = pybullet.getBaseVelocity(self.robot_id, physicsClientId=self._cid)
         self._quat_base_xyzw = np.array(quat)
-        self._R_world_from_base = np.array(self.client.getMatrixFromQuaternion(quat)).reshape(3, 3)
-        self._omega_base_in_world = np.array(omega)
-        r_com_in_world = self._R_world_from_base @ self._base_com_in_base
-        self._p_base_in_world = np.array(p) - r_com_in_world
-        self._v_base_in_world = np.array(v) - np.cross(self._omega_base_in_world, r_com_in_world)
+        self._R_world_from_base = np.array(pybullet.getMatrixFromQuaternion(quat)).reshape(3, 3)
+        w = self._omega_base_in_world = np.array(omega)
+        r = self._R_world_from_base @ self._base_com_in_base  # base origin -> CoM, world
+        self._p_base_in_world = np.array(p) - r
+        # v_origin = v_com - omega x r, the cross product written out (np.cross costs 45 us)
+        self._v_base_in_world = np.array(v) - np.array(
+            [w[1] * r[2] - w[2] * r[1], w[2] * r[0] - w[0] * r[2], w[0] * r[1] - w[1] * r[0]])
 
     # ----- commands and stepping -----
 
+    def set_joint_command(self, q_d, qd_d, tau_ff, kp, kd):
+        """Hold this drive command ((12,) each: rad, rad/s, N m, N m/rad, N m s/rad) until the next
+        one; the drives evaluate it at every physics step (module docstring)."""
+        arrays = [np.array(a, dtype=float) for a in (q_d, qd_d, tau_ff, kp, kd)]
+        for name, a in zip(DriveCommand.__dataclass_fields__, arrays):
+            if a.shape != (N_JOINTS,):
+                raise ValueError(f"joint command {name}: expected {N_JOINTS} values, got shape {a.shape}")
+        self._drive_command = self._sanitized(DriveCommand(*arrays))
+
     def set_torque_command(self, tau12):
-        """Hold this joint torque command (N m, (12,)) until the next one."""
+        """Hold this joint torque command (N m, (12,)) until the next one: a drive command with
+        zero gains."""
         tau = np.array(tau12, dtype=float)
         if tau.shape != (N_JOINTS,):
             raise ValueError(f"torque command: expected {N_JOINTS} values, got shape {tau.shape}")
-        non_finite = ~np.isfinite(tau)
-        self.non_finite_command_count += int(non_finite.sum())
-        tau[non_finite] = 0.0
-        self._tau_command = np.clip(tau, -self.torque_limits, self.torque_limits)
+        self._drive_command = self._sanitized(DriveCommand.torque(tau))
+
+    def _sanitized(self, command):
+        """A joint with any non-finite value in its command gets zero torque (counted)."""
+        bad = ~np.all(np.isfinite(np.stack(command.arrays())), axis=0)
+        if bad.any():
+            self.non_finite_command_count += int(bad.sum())
+            for a in command.arrays():
+                a[bad] = 0.0
+        return command
+
+    def _drive_torque(self):
+        """The drives' PD on this step's joint state, clipped to the torque limits."""
+        c = self._drive_command
+        tau = c.tau_ff + c.kp * (c.q_d - self._q) + c.kd * (c.qd_d - self._qd)
+        return np.clip(tau, -self.torque_limits, self.torque_limits)
 
     def apply_external_force(self, force_world, point_in_base, duration_s):
         """Push the base with force_world (N) at point_in_base (m) for duration_s (at least one step)."""
@@ -386,7 +446,7 @@ class PybulletBackend:
         self._pushes.append([np.array(force_world, dtype=float), np.array(point_in_base, dtype=float), steps])
 
     def _motor_torque(self):
-        tau_command = self._tau_command
+        tau_command = self._drive_torque()
         if self.config.motor_delay_s > 0.0:
             alpha = 1.0 - math.exp(-self.dt / self.config.motor_delay_s)
             self._tau_motor = self._tau_motor + alpha * (tau_command - self._tau_motor)
@@ -409,17 +469,27 @@ class PybulletBackend:
                 still_active.append(push)
         self._pushes = still_active
 
-    def step(self):
-        """Advance one physics step with the held torque command."""
-        self._tau_applied = self._motor_torque()
-        self.client.setJointMotorControlArray(
-            self.robot_id, self.joint_ids, pybullet.TORQUE_CONTROL, forces=self._tau_applied.tolist())
-        self._apply_pushes()
-        self.client.stepSimulation()
-        v_before = self._v_base_in_world
-        self._read_state()
-        self._a_base_in_world = (self._v_base_in_world - v_before) / self.dt
-        self.step_count += 1
+    def step(self, n_steps=1):
+        """Advance n_steps physics steps with the held drive command.
+
+        The drives need the joint state at every step; the base state is read only where
+        something uses it: the last two steps (the IMU's finite difference) and while a push acts.
+        """
+        for i in range(n_steps):
+            self._tau_applied = self._motor_torque()
+            pybullet.setJointMotorControlArray(self.robot_id, self.joint_ids, pybullet.TORQUE_CONTROL,
+                                               forces=self._tau_applied.tolist(), physicsClientId=self._cid)
+            self._tau_applied_sum += self._tau_applied
+            self._steps_since_read += 1
+            self._apply_pushes()
+            pybullet.stepSimulation(physicsClientId=self._cid)
+            self.step_count += 1
+            if i >= n_steps - 2 or self._pushes:
+                v_before = self._v_base_in_world
+                self._read_state()
+                self._a_base_in_world = (self._v_base_in_world - v_before) / self.dt
+            else:
+                self._read_joints()
         self.t = self.step_count * self.dt
 
     # ----- outputs -----
@@ -445,8 +515,15 @@ class PybulletBackend:
         if cfg.orientation_noise_std > 0.0:
             rotvec_in_base = cfg.orientation_noise_std * rng.standard_normal(3)
             quat_xyzw = quat_multiply_xyzw(quat_xyzw, quat_from_rotation_vector_xyzw(rotvec_in_base))
+        if self._steps_since_read:
+            tau_mean = self._tau_applied_sum / self._steps_since_read
+        else:
+            tau_mean = self._tau_applied.copy()
+        self._tau_applied_sum = np.zeros(N_JOINTS)
+        self._steps_since_read = 0
         return SensorReading(
-            t=self.t, q=q, qd=qd, tau_applied=self._tau_applied.copy(), imu_quat_xyzw=quat_xyzw,
+            t=self.t, q=q, qd=qd, tau_applied=self._tau_applied.copy(), tau_applied_mean=tau_mean,
+            imu_quat_xyzw=quat_xyzw,
             imu_gyro_in_base=gyro_in_base, imu_accel_in_base=accel_in_base)
 
     def _ground_contacts(self):

@@ -16,7 +16,7 @@ directory itself):
 
 What is read (README, topic table): /ground_truth/odom (CoM pose and twist),
 /joint_states (q, qd), /gait/state (contacts), /plan/support_triangle,
-/plan/reference, /joint_commands, /grf_controller/{forces,torques,qp},
+/plan/reference, /joint_commands, /grf_controller/{forces,qp},
 /odom (the estimate), /diagnostics, /cmd_vel. Every per-tick stream is joined on its header stamp
 (the control tick). run.json (written by quad-stability-experiment beside the
 bag) gives the condition: gait, scheme, eco, command, mass, wall time; without
@@ -36,8 +36,9 @@ ticks from `settle_s` after the first tick to the end, or to a fall):
                           (stance from /gait/state, feet by forward kinematics of
                           /joint_states on the ground-truth base pose)
   mean_fz_N               the QP's f_z averaged over stance feet and ticks
-  power, energy, CoT      metrics.MotorModel on the commanded torque
-                          (/grf_controller/torques effort) and /joint_states velocity
+  power, energy, CoT      metrics.MotorModel on the torque the drives applied over each tick
+                          (the effort of the next /joint_states: its mean over the tick)
+                          and /joint_states velocity
   velocity_rmse           base-frame vx, vy and wz against the command
   orientation_rmse_rad    roll, pitch against 0, yaw against the plan's yaw
 A fall is the monitor's: base below 0.20 m or tilted more than 0.6 rad.
@@ -55,7 +56,7 @@ from quad_stability.gait_scheduler import gait_state_from_phases
 from quad_stability.kinematics import feet_positions_in_world
 from quad_stability.legs import JOINT_NAMES, JOINT_SUFFIXES, LEG_NAMES, N_LEGS
 from quad_stability.nodes.common import stamp_ns
-from quad_stability.nodes.conversions import FORCE_NAMES, quat_xyzw, vec, yaw_of
+from quad_stability.nodes.conversions import FORCE_NAMES, JOINT_COMMAND_FIELDS, quat_xyzw, vec, yaw_of
 from quad_stability.metrics import MINI_CHEETAH_MOTOR, MetricsAccumulator, stability_margin, \
     support_polygon_margin, total_power_W
 from quad_stability.rotations import quat_to_rotation, rotation_to_rpy, wrap_angle
@@ -68,14 +69,14 @@ RF = LEG_NAMES.index("RF")
 
 T_TRUTH, T_JOINTS, T_GAIT = "/ground_truth/odom", "/joint_states", "/gait/state"
 T_TRIANGLE, T_PLAN, T_COMMANDS = "/plan/support_triangle", "/plan/reference", "/joint_commands"
-T_FORCES, T_TORQUES, T_QP = "/grf_controller/forces", "/grf_controller/torques", "/grf_controller/qp"
+T_FORCES, T_QP = "/grf_controller/forces", "/grf_controller/qp"
 T_DIAG, T_CMD, T_ODOM = "/diagnostics", "/cmd_vel", "/odom"
-REQUIRED = (T_TRUTH, T_JOINTS, T_GAIT, T_TORQUES)
+REQUIRED = (T_TRUTH, T_JOINTS, T_GAIT, T_COMMANDS)
 
 
 # ---------------------------------------------------------------- reading
 
-READ_TOPICS = (T_TRUTH, T_JOINTS, T_GAIT, T_TRIANGLE, T_PLAN, T_COMMANDS, T_FORCES, T_TORQUES, T_QP, T_DIAG, T_CMD,
+READ_TOPICS = (T_TRUTH, T_JOINTS, T_GAIT, T_TRIANGLE, T_PLAN, T_COMMANDS, T_FORCES, T_QP, T_DIAG, T_CMD,
                T_ODOM)
 
 
@@ -113,7 +114,7 @@ class RunData:
     v_world (n, 3), v_base (n, 3) m/s; w_base (n, 3) rad/s; p_est, quat_est (n, 3), (n, 4)
     the estimator's pose (/odom); q, qd, effort (n, 12); phase, period, duty (n, 4) and contact
     (n, 4) bool; triangle (n, 3, 2), target (n, 2) in the world (see collect), triangle_odom
-    (n, 3, 3), target_odom (n, 3) as published; p_com_d, v_com_d (n, 3), yaw_d, yaw_rate_d (n,); q_d, qd_d, tau_cmd (n, 12);
+    (n, 3, 3), target_odom (n, 3) as published; p_com_d, v_com_d (n, 3), yaw_d, yaw_rate_d (n,); q_d, qd_d, tau_ff, kp, kd (n, 12) commanded;
     f (n, 4, 3) N; tau_ff, tau_fb, tau (n, 12); qp_ok, qp_fallback, qp_iterations,
     qp_solve_us (n,), NaN where no QP ran; p_feet (n, 4, 3). NaN where a stream had
     no message for the tick. diagnostics: status name -> list of (stamp_s, {key: value}).
@@ -141,9 +142,12 @@ def collect(messages) -> RunData:
             pose, tw = msg.pose.pose, msg.twist.twist
             quat = quat_xyzw(pose.orientation)
             per[topic][stamp_ns(msg.header.stamp)] = (vec(pose.position), quat, vec(tw.linear), vec(tw.angular))
-        elif topic in (T_JOINTS, T_COMMANDS, T_TORQUES):
+        elif topic == T_JOINTS:
             per[topic][stamp_ns(msg.header.stamp)] = tuple(
                 _named(msg.name, getattr(msg, f), JOINT_NAMES) for f in ("position", "velocity", "effort"))
+        elif topic == T_COMMANDS:
+            per[topic][stamp_ns(msg.header.stamp)] = tuple(
+                _named(msg.name, getattr(msg, f), JOINT_NAMES) for f in JOINT_COMMAND_FIELDS)
         elif topic == T_GAIT:
             per[topic][stamp_ns(msg.header.stamp)] = tuple(
                 _named(msg.name, getattr(msg, f), LEG_NAMES) for f in ("position", "velocity", "effort"))
@@ -227,9 +231,13 @@ def collect(messages) -> RunData:
     data.v_com_d = column(T_PLAN, 1, (3,))
     data.yaw_d = column(T_PLAN, 2, ())
     data.yaw_rate_d = column(T_PLAN, 3, ())
-    data.q_d, data.qd_d, data.tau_cmd = (column(T_COMMANDS, k, (12,)) for k in range(3))
+    data.q_d, data.qd_d, data.tau_ff, data.kp, data.kd = (column(T_COMMANDS, k, (12,)) for k in range(5))
     data.f = column(T_FORCES, None, (N_LEGS, 3))
-    data.tau_ff, data.tau_fb, data.tau = (column(T_TORQUES, k, (12,)) for k in range(3))
+    # the drives' torque over tick k -> k+1: the mean the next /joint_states reports (at the last
+    # tick, the last one reported)
+    data.tau = data.effort.copy()
+    data.tau[:-1] = data.effort[1:]
+    data.tau_fb = data.tau - data.tau_ff  # Eq. 26 as the drives closed it (mean over the tick)
     qp = per[T_QP]
     data.qp_ok, data.qp_fallback, data.qp_iterations, data.qp_solve_us = (
         np.array([qp[s].get(key, np.nan) if s in qp else np.nan for s in stamps], dtype=float)

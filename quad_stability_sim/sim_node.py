@@ -1,4 +1,9 @@
-"""pybullet_sim node: the robot's motors (torque control) and IMU, and /clock.
+"""pybullet_sim node: the robot's motor drives and IMU, and /clock.
+
+The drives: each /joint_commands (quad_stability_msgs/JointCommand: q_d, qd_d, tau_ff,
+kp, kd per named joint) is held by the joints' drives, which apply
+tau = tau_ff + kp (q_d - q) + kd (qd_d - qd), clipped to the limits, at every physics
+step until the next command (pybullet_backend), as real quadruped drives do.
 
 Lockstep (default): the node publishes the sensors of tick k and steps the
 physics only when the /joint_commands of tick k (same header stamp) arrived,
@@ -13,8 +18,10 @@ discovering each other.
 Either mode: without a fresh command for command_timeout_s of sim time the
 motors go to joint damping (motor_damping_kd), as a motor driver whose command
 stream stopped would. The /joint_states "bus" can drop a share of the samples
-and delay them by whole control ticks (fault injection, seeded; none by default
-and never at tick 0, the start-up tick).
+and delay them by whole control ticks, and the /joint_commands one can lose a share
+of the commands or all of them for a while (a controller stall); the drives then
+hold the last command they got and lockstep steps on at once, so these runs stay
+deterministic (fault injection, seeded; none by default, never at tick 0).
 
 Realtime: a wall timer steps the physics at the control rate and applies
 whatever command came last (zero-order hold); a tick whose command did not
@@ -34,9 +41,10 @@ from sensor_msgs.msg import Imu, JointState
 from std_srvs.srv import Trigger
 
 from quad_stability.nodes import common
-from quad_stability.nodes.conversions import (MalformedMessage, joint_state_arrays, joint_state_msg, odometry_msg,
+from quad_stability.nodes.conversions import (MalformedMessage, joint_command_arrays, joint_state_msg, odometry_msg,
                                               to_quaternion, to_vector3, vec)
-from quad_stability_sim.pybullet_backend import PybulletBackend, SimConfig
+from quad_stability_msgs.msg import JointCommand
+from quad_stability_sim.pybullet_backend import DriveCommand, PybulletBackend, SimConfig
 
 def _covariance(std):
     # sensor_msgs/Imu: row-major 3x3; all zeros would mean "unknown", so a noise-free
@@ -58,9 +66,14 @@ class PybulletSimNode(Node):
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])
         self.backend = PybulletBackend(SimConfig.from_params(self.p))
         self.tick = 0
-        self.tau_command = np.zeros(12)
+        self.drive_command = DriveCommand.torque(np.zeros(12))  # held by the drives until the next one
         self.command_tick = -1  # tick of the last command received
         self.commands_received = 0
+        self.commands_lost = 0  # by the fault injection below
+        self.command_bus_rng = np.random.default_rng(self.p["seed"] + 2)
+        stall_at, stall_s = self.p["joint_commands_stall_at_s"], self.p["joint_commands_stall_s"]
+        self.stall_ticks = (range(round(stall_at * self.p["control_rate_hz"]),
+                                  round((stall_at + stall_s) * self.p["control_rate_hz"])) if stall_at >= 0 else range(0))
         self.deadline_misses = 0
         self.rejected_commands = 0
         self.command_timeout_ticks = self.p["command_timeout_s"] * self.p["control_rate_hz"]
@@ -79,7 +92,7 @@ class PybulletSimNode(Node):
         self.imu_pub = self.create_publisher(Imu, "/imu/data", common.QOS_STREAM)
         self.truth_pub = self.create_publisher(Odometry, "/ground_truth/odom", common.QOS_STREAM)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
-        self.create_subscription(JointState, "/joint_commands", self.on_command, common.QOS_STREAM)
+        self.create_subscription(JointCommand, "/joint_commands", self.on_command, common.QOS_STREAM)
         self.create_subscription(WrenchStamped, "/sim/push", self.on_push, common.QOS_COMMAND)
         self.create_service(Trigger, "/sim/reset", self.on_reset)
         if self.p["mode"] == "lockstep":
@@ -105,21 +118,20 @@ class PybulletSimNode(Node):
                                         f"MOTORS DAMPING (kd {self.p['motor_damping_kd']:g} N m s/rad)")
             else:
                 self.get_logger().info("commands again: motors follow them")
-        if stale:
-            self.backend.set_torque_command(-self.p["motor_damping_kd"] * self.backend.ground_truth().qd)
+        if stale:  # pure damping, closed by the drives at every step
+            zeros = np.zeros(12)
+            self.backend.set_joint_command(zeros, zeros, zeros, zeros, np.full(12, self.p["motor_damping_kd"]))
         else:
-            self.backend.set_torque_command(self.tau_command)
-        for _ in range(self.steps_per_tick):
-            self.backend.step()
+            self.backend.set_joint_command(*self.drive_command.arrays())
+        self.backend.step(self.steps_per_tick)
         self.tick += 1
         self.publish_sensors()
 
     def publish_sensors(self, first_time=True):
+        """The sensors of this tick: the controller's inputs first, then /clock and ground truth."""
         stamp = self.stamp()
-        clock = Clock(clock=stamp)
-        self.clock_pub.publish(clock)
         s = self.backend.read_sensors()
-        self.publish_joint_states(joint_state_msg(stamp, s.q, s.qd, s.tau_applied), first_time)
+        self.publish_joint_states(joint_state_msg(stamp, s.q, s.qd, s.tau_applied_mean), first_time)
         imu = Imu()
         imu.header.stamp = stamp
         imu.header.frame_id = "imu_link"  # coincides with base_link
@@ -131,6 +143,7 @@ class PybulletSimNode(Node):
         imu.angular_velocity_covariance = _covariance(cfg.gyro_noise_std)
         imu.linear_acceleration_covariance = _covariance(cfg.accel_noise_std)
         self.imu_pub.publish(imu)
+        self.clock_pub.publish(Clock(clock=stamp))
         g = self.backend.ground_truth()
         self.truth_pub.publish(odometry_msg(stamp, g.p_base_in_world, g.quat_base_xyzw, g.v_base_in_world,
                                             g.omega_base_in_base))
@@ -159,15 +172,16 @@ class PybulletSimNode(Node):
         level = DiagnosticStatus.ERROR if fell else (DiagnosticStatus.WARN if self.deadline_misses else DiagnosticStatus.OK)
         common.publish_diagnostics(self, self.diag_pub, [common.diagnostic_status(
             "pybullet_sim", "quad_stability", level, "fell" if fell else "ok",
-            {"mode": self.p["mode"], "sim_time_s": self.sim_time_s(), "deadline_misses": self.deadline_misses,
-             "commands_received": self.commands_received, "rejected_commands": self.rejected_commands,
+            {"mode": self.p["mode"], "sim_time_s": self.sim_time_s(), "ticks": self.tick,
+             "deadline_misses": self.deadline_misses, "commands_received": self.commands_received,
+             "rejected_commands": self.rejected_commands, "commands_lost": self.commands_lost,
              "motors_damping": self.damping, "dropped_joint_states": self.dropped_joint_states,
              "fell": fell})])
 
     # -- callbacks --
-    def on_command(self, msg: JointState):
+    def on_command(self, msg: JointCommand):
         try:
-            (tau,) = joint_state_arrays(msg, ("effort",))
+            command = DriveCommand(*joint_command_arrays(msg))
         except MalformedMessage as e:
             self.rejected_commands += 1
             self.get_logger().warn(f"/joint_commands rejected: {e}", throttle_duration_sec=1.0)
@@ -177,7 +191,10 @@ class PybulletSimNode(Node):
         if lockstep and tick < self.command_tick:
             return  # older than one already applied: late
         newer = tick > self.command_tick
-        self.tau_command = tau
+        if tick > 0 and self.command_lost(tick):
+            self.commands_lost += 1
+        else:
+            self.drive_command = command
         self.command_tick = tick
         self.commands_received += 1
         if lockstep and newer and self.free_running is not None:
@@ -188,6 +205,10 @@ class PybulletSimNode(Node):
             self.get_logger().info(f"commands again (tick {tick}): lockstep")
         if lockstep and tick == self.tick:
             self.advance()
+
+    def command_lost(self, tick) -> bool:
+        """Fault injection on the command bus: lost at random (seeded) or in the stall window."""
+        return tick in self.stall_ticks or self.command_bus_rng.random() < self.p["joint_commands_drop_fraction"]
 
     def on_lockstep_timeout(self):
         now = time.monotonic()
@@ -228,7 +249,7 @@ class PybulletSimNode(Node):
 
     def on_reset(self, request, response):
         self.backend.reset()
-        self.tau_command = np.zeros(12)
+        self.drive_command = DriveCommand.torque(np.zeros(12))
         response.success = True
         response.message = f"robot reset to the initial stand at sim time {self.sim_time_s():.3f} s"
         return response

@@ -14,7 +14,25 @@ pick_python() {
   echo "bootstrap: need CPython 3.11, 3.12 or 3.13 (the ROS 2 Jazzy wheels exist for these)" >&2
   return 1
 }
-stamp_of() { cat "$ROOT/requirements.txt" "$ROOT/setup.py" "$ROOT/setup.cfg" "$ROOT/package.xml" | sha256sum | cut -d' ' -f1; }
+stamp_of() { cat "$ROOT/requirements.txt" "$ROOT/requirements-interfaces.txt" "$ROOT/setup.py" "$ROOT/setup.cfg" \
+  "$ROOT/package.xml" | sha256sum | cut -d' ' -f1; }
+interfaces_stamp_of() { cat "$ROOT"/quad_stability_msgs/CMakeLists.txt "$ROOT"/quad_stability_msgs/package.xml \
+  "$ROOT"/quad_stability_msgs/msg/*.msg | sha256sum | cut -d' ' -f1; }
+# quad_stability_msgs (the joint-drive command) is an ament_cmake interface package: built with
+# the rosidl wheels and cmake and installed into the venv prefix, where the ROS wheels keep their
+# own libraries, Python modules and share/ files, so nothing else needs setting at run time.
+build_interfaces() {
+  local build="$VENV/build/quad_stability_msgs"
+  echo "bootstrap: building quad_stability_msgs into $VENV (cmake, about 15 s)"
+  rm -rf "$build" && mkdir -p "$build"
+  if ! (cd "$build" && AMENT_PREFIX_PATH="$VENV" CMAKE_PREFIX_PATH="$VENV" cmake "$ROOT/quad_stability_msgs" \
+          -DCMAKE_INSTALL_PREFIX="$VENV" -DPython3_EXECUTABLE="$VENV/bin/python" -DBUILD_TESTING=OFF \
+          -DQUAD_STABILITY_FIX_WHEEL_PYTHON_INCLUDES=ON && make -j2 && make install) > "$build.log" 2>&1; then
+    echo "bootstrap: building quad_stability_msgs failed; the build log:" >&2
+    tail -40 "$build.log" >&2
+    return 1
+  fi
+}
 if [ ! -x "$VENV/bin/python" ]; then
   py=$(pick_python)
   echo "bootstrap: creating $VENV with $py"
@@ -24,8 +42,13 @@ stamp=$(stamp_of)
 if [ "$(cat "$VENV/.quad_stability_stamp" 2>/dev/null)" != "$stamp" ]; then
   echo "bootstrap: installing dependencies into $VENV (pybullet builds from source the first time: about 4 minutes)"
   "$VENV/bin/python" -m pip install --quiet --upgrade pip
-  "$VENV/bin/python" -m pip install --quiet -r "$ROOT/requirements.txt"
+  "$VENV/bin/python" -m pip install --quiet -r "$ROOT/requirements.txt" -r "$ROOT/requirements-interfaces.txt"
   echo "$stamp" > "$VENV/.quad_stability_stamp.pending"
+fi
+istamp=$(interfaces_stamp_of)
+if [ "$(cat "$VENV/.quad_stability_msgs_stamp" 2>/dev/null)" != "$istamp" ]; then
+  build_interfaces
+  echo "$istamp" > "$VENV/.quad_stability_msgs_stamp"
 fi
 # The package itself: reinstalled every time (a few seconds) so that the
 # lib/quad_stability executables and share/ files match the checkout.

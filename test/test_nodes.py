@@ -20,11 +20,12 @@ from quad_stability.gait_scheduler import gait_state_from_phases
 from quad_stability.legs import JOINT_NAMES, LEG_NAMES
 from quad_stability.nodes import common
 from quad_stability.nodes.com_planner import ComPlannerNode
-from quad_stability.nodes.conversions import gait_arrays, joint_state_msg
+from quad_stability.nodes.conversions import gait_arrays, joint_command_msg, joint_state_msg
 from quad_stability.nodes.gait_scheduler import GaitSchedulerNode
 from quad_stability.nodes.grf_controller import GrfControllerNode
 from quad_stability.nodes.state_estimator import StateEstimatorNode
 from quad_stability.params import NODE_PARAMS, ParameterError, load_yaml
+from quad_stability_msgs.msg import JointCommand
 from quad_stability_sim.sim_node import PybulletSimNode
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -32,6 +33,12 @@ CONFIG_FILES = sorted(glob.glob(os.path.join(ROOT, "config", "*.yaml")))
 NODE_CLASSES = {"gait_scheduler": GaitSchedulerNode, "state_estimator": StateEstimatorNode,
                 "com_planner": ComPlannerNode, "grf_controller": GrfControllerNode, "pybullet_sim": PybulletSimNode}
 SIM_TIME = [Parameter("use_sim_time", value=True)]
+ZEROS = np.zeros(12)
+
+
+def torque_command(stamp, tau):
+    """A drive command of pure torque (zero gains)."""
+    return joint_command_msg(stamp, ZEROS, ZEROS, tau, ZEROS, ZEROS)
 
 
 @pytest.fixture
@@ -179,7 +186,7 @@ def test_estimator_rejects_a_malformed_joint_state(ctx):
 def test_simulator_rejects_bad_commands_resets_and_takes_pushes(ctx):
     sim = PybulletSimNode(context=ctx, parameter_overrides=[Parameter("mode", value="lockstep")])
     driver = Driver(ctx)
-    commands = driver.create_publisher(JointState, "/joint_commands", common.QOS_STREAM)
+    commands = driver.create_publisher(JointCommand, "/joint_commands", common.QOS_STREAM)
     push = driver.create_publisher(WrenchStamped, "/sim/push", common.QOS_COMMAND)
     reset = driver.create_client(Trigger, "/sim/reset")
     executor = SingleThreadedExecutor(context=ctx)
@@ -187,16 +194,20 @@ def test_simulator_rejects_bad_commands_resets_and_takes_pushes(ctx):
     executor.add_node(driver)
     assert spin_until(executor, lambda: commands.get_subscription_count() and push.get_subscription_count()
                       and reset.service_is_ready())
-    bad = joint_state_msg(stamp_of(0.0), effort=[0.0] * 11, names=JOINT_NAMES[:11])
+    bad = joint_command_msg(stamp_of(0.0), *([np.zeros(11)] * 5), names=JOINT_NAMES[:11])
     commands.publish(bad)
     assert spin_until(executor, lambda: sim.rejected_commands == 1)
+    negative_gain = torque_command(stamp_of(0.0), ZEROS)
+    negative_gain.kd[3] = -1.0
+    commands.publish(negative_gain)
+    assert spin_until(executor, lambda: sim.rejected_commands == 2)
     assert sim.tick == 0  # a rejected command does not step the lockstep simulation
     wrench = WrenchStamped()
     wrench.wrench.force.y = 200.0  # N, for push_duration_s = 0.1 s: 20 N s sideways
     push.publish(wrench)
     assert spin_until(executor, lambda: len(sim.backend._pushes) == 1)
     for k in range(50):  # 0.1 s of zero-torque ticks
-        commands.publish(joint_state_msg(stamp_of(k * 0.002), effort=np.zeros(12)))
+        commands.publish(torque_command(stamp_of(k * 0.002), ZEROS))
         assert spin_until(executor, lambda: sim.tick == k + 1)
     assert sim.backend.ground_truth().v_base_in_world[1] > 0.5
     future = reset.call_async(Trigger.Request())
@@ -211,27 +222,31 @@ def test_simulator_rejects_bad_commands_resets_and_takes_pushes(ctx):
 def test_controller_goes_to_safe_mode_when_sensor_data_is_older_than_50_ms(ctx):
     node = GrfControllerNode(context=ctx, parameter_overrides=SIM_TIME)
     driver = Driver(ctx)
-    driver.record("/joint_commands", JointState)
+    driver.record("/joint_commands", JointCommand)
     joints = driver.create_publisher(JointState, "/joint_states", common.QOS_STREAM)
+    imu = driver.create_publisher(Imu, "/imu/data", common.QOS_STREAM)
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)
     executor.add_node(driver)
-    assert spin_until(executor, lambda: joints.get_subscription_count() and driver.count_subscribers("/clock") >= 1)
-    qd = np.full(12, 40.0)  # rad/s: damping alone would want 40 N m, past every limit
-    joints.publish(joint_state_msg(stamp_of(0.0), np.zeros(12), qd, np.zeros(12)))
+    assert spin_until(executor, lambda: joints.get_subscription_count() and imu.get_subscription_count())
+    joints.publish(joint_state_msg(stamp_of(0.0), np.zeros(12), np.full(12, 40.0), np.zeros(12)))
     assert spin_until(executor, lambda: node.newest_ns["joints"] == 0)
     commands = driver.received["/joint_commands"]
-    for k in range(1, 41):  # the clock goes on, no sensor data: 80 ms
-        driver.clock.publish(Clock(clock=stamp_of(k * 0.002)))
-        executor.spin_once(timeout_sec=0.05)
-    assert spin_until(executor, lambda: len(commands) > 0)
-    assert node.safe_mode and "/joints" in node.safe_reason
+    for k in range(1, 41):  # the IMU goes on, nothing else: 80 ms
+        msg = Imu()
+        msg.header.stamp = stamp_of(k * 0.002)
+        msg.orientation.w = 1.0
+        imu.publish(msg)
+        assert spin_until(executor, lambda: node.newest_ns["imu"] == round(k * 2e6))
+    assert spin_until(executor, lambda: len(commands) >= 40 - 25 + 1)  # every tick from 50 ms to 80 ms
+    assert node.safe_mode and "/joints" in node.safe_reason and "/odom" in node.safe_reason
     first = min(common.stamp_ns(c.header.stamp) for c in commands)
-    assert first >= 50_000_000  # not before sensor_timeout_s has passed
-    for c in commands:
-        tau = np.array(c.effort)
-        assert np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= node.effort_limit + 1e-12)
-        assert np.all(tau < 0.0)  # it damps (against the +40 rad/s)
+    assert first == 50_000_000  # not before sensor_timeout_s has passed
+    assert len(commands) == 40 - 25 + 1
+    for c in commands:  # pure damping, closed by the drives
+        assert list(c.name) == list(JOINT_NAMES)
+        assert np.all(np.array(c.kp) == 0.0) and np.all(np.array(c.effort) == 0.0)
+        assert np.all(np.array(c.velocity) == 0.0) and np.all(np.array(c.kd) == node.p["safe_mode_kd"])
     node.destroy_node()
     driver.destroy_node()
 
@@ -241,12 +256,12 @@ def test_realtime_simulator_counts_a_command_later_than_one_period_as_missed(ctx
     params = [Parameter("mode", value="realtime"), Parameter("control_rate_hz", value=50.0)]
     sim = PybulletSimNode(context=ctx, parameter_overrides=params)
     driver = Driver(ctx)
-    commands = driver.create_publisher(JointState, "/joint_commands", common.QOS_STREAM)
+    commands = driver.create_publisher(JointCommand, "/joint_commands", common.QOS_STREAM)
     answering = [True]
 
     def answer(msg):  # the command of each tick, stamped like its sensors
         if answering[0]:
-            commands.publish(joint_state_msg(msg.header.stamp, effort=np.zeros(12)))
+            commands.publish(torque_command(msg.header.stamp, ZEROS))
 
     driver.create_subscription(JointState, "/joint_states", answer, common.QOS_STREAM)
     executor = SingleThreadedExecutor(context=ctx)

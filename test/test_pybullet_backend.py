@@ -1,4 +1,8 @@
-"""The pybullet backend: real physics, the torque path, sensors, determinism, reset, pushes, noise."""
+"""The pybullet backend: real physics, the torque path, the motor drives, sensors, determinism,
+reset, pushes, noise.
+
+The tests of the torque path count physics steps of 1 ms (the rate they were written for:
+the mechanics do not depend on it); the drive tests use the default rate."""
 import time
 
 import numpy as np
@@ -11,6 +15,7 @@ Q_STAND = nominal_joint_positions(height=0.315)  # rad (12,)
 KP, KD = 80.0, 2.0  # N m/rad, N m s/rad
 TOTAL_MASS_KG = 10.5  # Table 1; the URDF's link masses sum to it
 G = 9.81
+DT_1KHZ = 0.001  # s
 
 
 def pd_torque(reading, kp=KP, kd=KD):
@@ -25,7 +30,7 @@ def hold_stand(sim, steps, kp=KP, kd=KD):
 
 
 def test_joints_found_by_name_in_leg_order():
-    with PybulletBackend() as sim:
+    with PybulletBackend(SimConfig(physics_dt=DT_1KHZ)) as sim:
         names = [sim.client.getJointInfo(sim.robot_id, j)[1].decode() for j in sim.joint_ids]
         assert tuple(names) == JOINT_NAMES
         np.testing.assert_array_equal(sim.torque_limits, [18.0, 18.0, 26.0] * 4)
@@ -35,7 +40,7 @@ def test_joints_found_by_name_in_leg_order():
 
 
 def test_zero_torque_falls():
-    with PybulletBackend() as sim:
+    with PybulletBackend(SimConfig(physics_dt=DT_1KHZ)) as sim:
         assert not sim.fell()
         for _ in range(2000):
             sim.step()
@@ -44,7 +49,7 @@ def test_zero_torque_falls():
 
 
 def test_joint_pd_holds_the_stand():
-    with PybulletBackend() as sim:
+    with PybulletBackend(SimConfig(physics_dt=DT_1KHZ)) as sim:
         worst_height_error_m = 0.0
         for _ in range(2000):
             hold_stand(sim, 1)
@@ -61,7 +66,7 @@ def test_joint_pd_holds_the_stand():
 
 
 def test_imu_at_rest():
-    with PybulletBackend() as sim:
+    with PybulletBackend(SimConfig(physics_dt=DT_1KHZ)) as sim:
         before_any_step = sim.read_sensors()
         np.testing.assert_allclose(before_any_step.imu_accel_in_base, [0.0, 0.0, G], atol=1e-12)
         hold_stand(sim, 2000)  # the 2 mm drop's pitch rocking dies out within about 1.5 s
@@ -85,7 +90,7 @@ def run_scripted(sim, steps=500):
 
 
 def test_determinism_two_backends_bit_identical():
-    config = SimConfig(motor_delay_s=0.002, motor_viscous_friction=0.05,
+    config = SimConfig(physics_dt=DT_1KHZ, motor_delay_s=0.002, motor_viscous_friction=0.05,
                        encoder_position_noise_std=1e-3, gyro_noise_std=1e-3, seed=7)
     with PybulletBackend(config) as sim_a, PybulletBackend(config) as sim_b:
         q_a, q_b = run_scripted(sim_a), run_scripted(sim_b)
@@ -100,7 +105,7 @@ def assert_same_state(a, b):
 
 
 def test_reset_returns_the_exact_initial_state():
-    config = SimConfig(encoder_position_noise_std=1e-3, seed=3)
+    config = SimConfig(physics_dt=DT_1KHZ, encoder_position_noise_std=1e-3, seed=3)
     with PybulletBackend(config) as sim:
         sensors_0, truth_0 = sim.read_sensors(), sim.ground_truth()
         q_first_run = run_scripted(sim, 300)
@@ -113,7 +118,7 @@ def test_reset_returns_the_exact_initial_state():
 
 
 def test_torque_clipping_and_non_finite_commands():
-    with PybulletBackend() as sim:
+    with PybulletBackend(SimConfig(physics_dt=DT_1KHZ)) as sim:
         limits = np.array([18.0, 18.0, 26.0] * 4)
         sim.set_torque_command(np.full(N_JOINTS, 100.0))
         sim.step()
@@ -136,13 +141,13 @@ def test_torque_clipping_and_non_finite_commands():
 
 def test_motor_lag_and_viscous_friction():
     # in the air without gravity, so nothing but the motors moves the joints
-    config = SimConfig(gravity=0.0, initial_base_height=1.0, motor_delay_s=0.01)
+    config = SimConfig(physics_dt=DT_1KHZ, gravity=0.0, initial_base_height=1.0, motor_delay_s=0.01)
     with PybulletBackend(config) as sim:
         sim.set_torque_command(np.full(N_JOINTS, 1.0))
         for _ in range(10):
             sim.step()
         np.testing.assert_allclose(sim.read_sensors().tau_applied, 1.0 - np.exp(-1.0), rtol=1e-9)
-    config = SimConfig(gravity=0.0, initial_base_height=1.0, motor_viscous_friction=0.5)
+    config = SimConfig(physics_dt=DT_1KHZ, gravity=0.0, initial_base_height=1.0, motor_viscous_friction=0.5)
     with PybulletBackend(config) as sim:
         sim.set_torque_command(np.full(N_JOINTS, 0.3))
         for _ in range(50):
@@ -154,7 +159,7 @@ def test_motor_lag_and_viscous_friction():
 
 def test_velocity_limit_stops_pushing_a_joint_past_it():
     limit_rad_s = 1.0
-    config = SimConfig(gravity=0.0, initial_base_height=1.0, velocity_limits=[limit_rad_s] * N_JOINTS)
+    config = SimConfig(physics_dt=DT_1KHZ, gravity=0.0, initial_base_height=1.0, velocity_limits=[limit_rad_s] * N_JOINTS)
     with PybulletBackend(config) as sim:
         knee = JOINT_NAMES.index("LF_KFE")
         command = np.zeros(N_JOINTS)
@@ -172,7 +177,7 @@ def test_velocity_limit_stops_pushing_a_joint_past_it():
 
 def test_lateral_push_changes_base_velocity_by_impulse_over_mass():
     # in the air without gravity, joints held stiff: the robot moves as one rigid body
-    config = SimConfig(gravity=0.0, initial_base_height=1.0)
+    config = SimConfig(physics_dt=DT_1KHZ, gravity=0.0, initial_base_height=1.0)
     with PybulletBackend(config) as sim:
         force_n, duration_s = 50.0, 0.1
         hold_stand(sim, 50, kp=300.0, kd=5.0)
@@ -187,7 +192,7 @@ def test_lateral_push_changes_base_velocity_by_impulse_over_mass():
 
 
 def test_sensor_noise_has_the_configured_std_and_is_seeded():
-    config = SimConfig(encoder_position_noise_std=0.01, encoder_velocity_noise_std=0.1,
+    config = SimConfig(physics_dt=DT_1KHZ, encoder_position_noise_std=0.01, encoder_velocity_noise_std=0.1,
                        gyro_noise_std=0.02, gyro_bias_in_base=(0.01, -0.02, 0.03),
                        accel_noise_std=0.05, accel_bias_in_base=(0.1, 0.0, -0.1),
                        orientation_noise_std=0.01, seed=11)
@@ -212,14 +217,14 @@ def test_sensor_noise_has_the_configured_std_and_is_seeded():
 
     with PybulletBackend(config) as same_seed:
         np.testing.assert_array_equal(same_seed.read_sensors().q, readings[0].q)
-    with PybulletBackend(SimConfig(encoder_position_noise_std=0.01, seed=12)) as other_seed:
+    with PybulletBackend(SimConfig(physics_dt=DT_1KHZ, encoder_position_noise_std=0.01, seed=12)) as other_seed:
         assert not np.array_equal(other_seed.read_sensors().q, readings[0].q)
 
 
 def test_measure_step_and_read_rate(capsys):
     """Printed, not asserted: the robot standing under the joint PD; only the two calls are timed."""
     steps = 2000
-    with PybulletBackend() as sim:
+    with PybulletBackend(SimConfig(physics_dt=DT_1KHZ)) as sim:
         reading, elapsed_s = sim.read_sensors(), 0.0
         for _ in range(steps):
             sim.set_torque_command(pd_torque(reading))
@@ -229,3 +234,67 @@ def test_measure_step_and_read_rate(capsys):
             elapsed_s += time.perf_counter() - start_s
     with capsys.disabled():
         print(f"\npybullet backend: {steps / elapsed_s:.0f} step()+read_sensors() per second (wall clock)")
+
+
+def test_drives_close_the_pd_at_every_physics_step_on_the_held_command():
+    """tau = tau_ff + kp (q_d - q) + kd (qd_d - qd), clipped, re-evaluated each step from the joint
+    state at its start, with the command held; checked against the ground truth's joints."""
+    config = SimConfig(gravity=0.0, initial_base_height=1.0)
+    rng = np.random.default_rng(4)
+    q_d, qd_d = Q_STAND + rng.uniform(-0.3, 0.3, N_JOINTS), rng.uniform(-1.0, 1.0, N_JOINTS)
+    tau_ff, kp, kd = rng.uniform(-2.0, 2.0, N_JOINTS), rng.uniform(0.0, 100.0, N_JOINTS), rng.uniform(0.0, 5.0, N_JOINTS)
+    tau_ff[0] = 1e3  # one joint past its limit: clipped
+    with PybulletBackend(config) as sim:
+        sim.set_joint_command(q_d, qd_d, tau_ff, kp, kd)
+        limits = sim.torque_limits
+        applied = []
+        for _ in range(3):  # one command, three steps
+            truth = sim.ground_truth()
+            expected = np.clip(tau_ff + kp * (q_d - truth.q) + kd * (qd_d - truth.qd), -limits, limits)
+            sim.step()
+            np.testing.assert_allclose(sim.read_sensors().tau_applied, expected, rtol=1e-12, atol=1e-12)
+            applied.append(expected)
+        assert applied[0][0] == limits[0]
+        assert np.abs(applied[2] - applied[0]).max() > 1e-3  # the PD moved with the joints: not held torque
+        sim.step(4)
+        reading = sim.read_sensors()
+        assert reading.tau_applied_mean.shape == (N_JOINTS,)
+        # the mean over the four steps since the last read lies within what the last steps applied
+        assert np.all(np.abs(reading.tau_applied_mean) <= limits + 1e-12)
+
+
+def test_drive_command_with_a_non_finite_value_gives_that_joint_zero_torque():
+    with PybulletBackend(SimConfig(gravity=0.0, initial_base_height=1.0)) as sim:
+        kp = np.full(N_JOINTS, 50.0)
+        q_d = Q_STAND.copy()
+        q_d[4] = np.nan
+        sim.set_joint_command(q_d, np.zeros(N_JOINTS), np.zeros(N_JOINTS), kp, np.zeros(N_JOINTS))
+        sim.step()
+        tau = sim.read_sensors().tau_applied
+        assert tau[4] == 0.0 and np.all(np.isfinite(tau)) and sim.non_finite_command_count == 1
+
+
+def swing_step_response(physics_dt, seconds=0.4):
+    """All twelve joints in the air (no gravity) on Table 2's swing gains, a 0.2 rad step: the
+    joint errors and velocities of the last 0.1 s."""
+    kp, kd = np.full(N_JOINTS, 100.0), np.tile([12.0, 10.0, 7.0], 4)
+    with PybulletBackend(SimConfig(physics_dt=physics_dt, gravity=0.0, initial_base_height=1.0)) as sim:
+        q_d = Q_STAND + 0.2
+        sim.set_joint_command(q_d, np.zeros(N_JOINTS), np.zeros(N_JOINTS), kp, kd)
+        steps = round(seconds / physics_dt)
+        tail = []
+        for k in range(steps):
+            sim.step()
+            if k >= steps - round(0.1 / physics_dt):
+                truth = sim.ground_truth()
+                tail.append(np.r_[np.abs(q_d - truth.q), np.abs(truth.qd)])
+        return np.array(tail)
+
+
+def test_table2_swing_gains_settle_at_the_default_physics_rate_and_ring_at_1khz():
+    """The drives' explicit PD damps only while lambda_max(M_leg^-1 Kd) dt < 2 (about 2350 1/s for
+    Table 2's swing kd on these legs): at 1 kHz (2.35) it is unstable, at 4 kHz (0.59) it settles."""
+    settled = swing_step_response(SimConfig().physics_dt)
+    assert settled[:, :N_JOINTS].max() < 0.02 and settled[:, N_JOINTS:].max() < 0.5, settled.max(axis=0)
+    ringing = swing_step_response(DT_1KHZ)
+    assert ringing[:, N_JOINTS:].max() > 2.0, ringing.max(axis=0)  # rad/s: a limit cycle (4.5 measured), not a hold

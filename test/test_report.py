@@ -14,7 +14,7 @@ from nav_msgs.msg import Odometry
 from quad_stability.kinematics import nominal_joint_positions
 from quad_stability.legs import JOINT_NAMES, LEG_NAMES
 from quad_stability.nodes import common
-from quad_stability.nodes.conversions import FORCE_NAMES, joint_state_msg, plan_msg, triangle_markers
+from quad_stability.nodes.conversions import FORCE_NAMES, joint_command_msg, joint_state_msg, plan_msg, triangle_markers
 from quad_stability_sim import report
 
 DT = 0.002
@@ -63,7 +63,9 @@ def messages(fall=False, odom=True):
             add("/odom", est, k)
         qd = np.zeros(12)
         qd[KFE] = -QD_KFE if k == 1 else QD_KFE  # tick 1 brakes: no mechanical power counted
-        add("/joint_states", joint_state_msg(st, q, qd, np.zeros(12)), k)
+        tau = np.zeros(12)
+        tau[KFE] = TAU_KFE
+        add("/joint_states", joint_state_msg(st, q, qd, tau), k)  # the drives' torque over the last tick
         if k < 3:
             gait = joint_state_msg(st, [0.0] * 4, [0.0] * 4, [1.0] * 4, names=LEG_NAMES)  # stand
         else:
@@ -74,16 +76,13 @@ def messages(fall=False, odom=True):
             st, (TRIANGLE_IN if k < 3 else TRIANGLE_OUT) + shift, np.zeros(2) + shift), k)
         zeros = np.zeros((4, 3))
         add("/plan/reference", plan_msg(st, (0, 0, 0.315), (0.2, 0, 0), (0, 0, 0), YAW_D, 0.0, zeros, zeros, zeros), k)
-        add("/joint_commands", joint_state_msg(st, q, np.zeros(12), np.zeros(12)), k)
+        add("/joint_commands", joint_command_msg(st, q, np.zeros(12), tau, np.zeros(12), np.zeros(12)), k)
         f = np.zeros((4, 3))
         if k < 3:
             f[:, 2] = 25.0
         else:
             f[[0, 2], 2] = 50.0
         add("/grf_controller/forces", joint_state_msg(st, effort=f.reshape(-1), names=FORCE_NAMES), k)
-        tau = np.zeros(12)
-        tau[KFE] = TAU_KFE
-        add("/grf_controller/torques", joint_state_msg(st, tau, np.zeros(12), tau), k)
         qp = DiagnosticArray(status=[common.diagnostic_status(
             "grf_controller/qp", "quad_stability", 0, "PROXQP_SOLVED",
             {"ok": int(k != 4), "fallback": int(k == 4), "iterations": 3, "solve_time_us": 10.0 * (k + 1),
@@ -177,8 +176,8 @@ def test_the_settling_time_is_left_out():
 
 
 def test_a_recording_without_the_controller_streams_is_refused():
-    msgs = [m for m in messages() if m[0] != "/grf_controller/torques"]
-    with pytest.raises(ValueError, match="/grf_controller/torques"):
+    msgs = [m for m in messages() if m[0] != "/joint_commands"]
+    with pytest.raises(ValueError, match="/joint_commands"):
         report.collect(msgs)
 
 
@@ -188,7 +187,8 @@ def write_bag(bag_dir):
     types = {"Odometry": "nav_msgs/msg/Odometry", "JointState": "sensor_msgs/msg/JointState",
              "MarkerArray": "visualization_msgs/msg/MarkerArray",
              "MultiDOFJointTrajectory": "trajectory_msgs/msg/MultiDOFJointTrajectory",
-             "DiagnosticArray": "diagnostic_msgs/msg/DiagnosticArray", "Twist": "geometry_msgs/msg/Twist"}
+             "DiagnosticArray": "diagnostic_msgs/msg/DiagnosticArray", "Twist": "geometry_msgs/msg/Twist",
+             "JointCommand": "quad_stability_msgs/msg/JointCommand"}
     with BagWriter(bag_dir) as writer:
         for topic, type_name, log_ns, _, msg in messages():
             writer.add_topic(topic, types[type_name])

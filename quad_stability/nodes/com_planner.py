@@ -1,7 +1,9 @@
 """com_planner node: footholds, swing splines, support triangle and CoM plan (Sec. 3.2-3.3).
 
 Inputs of tick k (same stamp): /odom, /gait/state, /joint_states; plus /cmd_vel
-whenever it comes. Outputs, stamped k: /plan/reference and /plan/support_triangle.
+whenever it comes. Outputs, stamped k: /plan/reference every tick and, for viewers and
+the metrics, /plan/support_triangle at marker_rate_hz (markers cost more to build
+than the whole plan).
 """
 import math
 
@@ -41,6 +43,9 @@ class ComPlannerNode(Node):
                                      max_age_ns=round(self.p["joint_states_max_age_s"] * 1e9))
         self.rejected = 0
         self.ticks = 0
+        rate = self.p["marker_rate_hz"]
+        self.marker_every_ticks = round(self.p["control_rate_hz"] / rate) if rate > 0 else 0
+        self.tick_ns = round(1e9 / self.p["control_rate_hz"])
         self.pulled_in = 0
         self.pub = self.create_publisher(MultiDOFJointTrajectory, "/plan/reference", common.QOS_STREAM)
         self.triangle_pub = self.create_publisher(MarkerArray, "/plan/support_triangle", common.QOS_STREAM)
@@ -79,7 +84,8 @@ class ComPlannerNode(Node):
         stamp = m["odom"].header.stamp
         self.pub.publish(plan_msg(stamp, plan.p_com_d, plan.v_com_d, plan.a_com_d, plan.yaw_d, plan.yaw_rate_d,
                                   plan.p_feet_d, plan.v_feet_d, plan.a_feet_d))
-        self.triangle_pub.publish(triangle_markers(stamp, plan.triangle, plan.com_target.p_xy))
+        if self.marker_every_ticks and (ns // self.tick_ns) % self.marker_every_ticks == 0:
+            self.triangle_pub.publish(triangle_markers(stamp, plan.triangle, plan.com_target.p_xy))
         self.ticks += 1
         self.pulled_in += "target pulled in" in plan.events
         if self.ticks % 50 == 1:

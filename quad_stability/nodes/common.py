@@ -65,43 +65,55 @@ def stamp_s(stamp) -> float:
 class StampSync:
     """Matches a tick's inputs by header stamp.
 
-    Lockstep ticks are chains (sim -> estimator -> planner -> controller -> sim):
-    a node computes tick k only from inputs of tick k, so a run does not depend
-    on the order in which an executor happens to deliver messages. `put` files
-    a message and returns (k, {name: msg}) when that completes tick k, else None.
+    Lockstep ticks are chains (sim -> estimator -> planner, sim -> controller -> sim):
+    a node computes tick k only from inputs of known ticks, so a run does not depend on
+    the order in which an executor happens to deliver messages. `put` files an input
+    (a message, or what was parsed from it, with its stamp) and returns (k, {name: item})
+    when that completes tick k, else None.
 
-    synced inputs must carry stamp k; the last `depth` stamps of each are kept
-    (one node may run a tick ahead of another). held inputs are sampled: the
-    newest one stamped at most k and not older than max_age_ns, so that a lost
-    or late /joint_states does not stall the chain (the simulator publishes it
-    before the /imu/data of the same tick, so without faults it is tick k's in
-    practice; DDS does not promise that order across topics).
+    synced inputs must carry stamp k. lagged inputs are those of tick k - lag_ns (of tick
+    0 at the first ticks), returned as (item, stamp ns). The last `depth` stamps of each
+    are kept (one node may run a tick ahead of another). held inputs are sampled: the
+    newest one stamped at most k and not older than max_age_ns, so that a lost or late
+    /joint_states does not stall the chain (the simulator publishes it before the
+    /imu/data of the same tick, so without faults it is tick k's in practice; DDS does
+    not promise that order across topics).
     """
 
-    def __init__(self, synced, held=(), max_age_ns=0, depth=8):
-        self.synced = {name: {} for name in synced}  # name -> {stamp ns: msg}
-        self.held = {name: [] for name in held}  # name -> the last `depth` messages, in arrival order
+    def __init__(self, synced, held=(), max_age_ns=0, depth=8, lagged=(), lag_ns=0):
+        self.synced = {name: {} for name in synced}  # name -> {stamp ns: item}
+        self.lagged = {name: {} for name in lagged}  # name -> {stamp ns: item}
+        self.held = {name: [] for name in held}  # name -> the last `depth` (stamp ns, item), in arrival order
         self.max_age_ns = max_age_ns
+        self.lag_ns = lag_ns
         self.depth = depth
         self.last_tick_ns = None
 
-    def put(self, name, msg):
-        ns = stamp_ns(msg.header.stamp)
+    def put(self, name, item, ns=None):
+        ns = stamp_ns(item.header.stamp) if ns is None else ns
         if name in self.held:
             box = self.held[name]
-            box.append(msg)
+            box.append((ns, item))
             del box[:-self.depth]
             # a sample that comes after the rest of a tick completes the newest such tick
             pending = [k for k in self._synced_stamps() if self.last_tick_ns is None or k > self.last_tick_ns]
             return self._complete(max(pending)) if pending else None
-        box = self.synced[name]
-        box[ns] = msg
+        box = self.synced[name] if name in self.synced else self.lagged[name]
+        box[ns] = item
         for old in sorted(box)[:-self.depth]:
             del box[old]
-        return self._complete(ns)
+        if name in self.synced:
+            return self._complete(ns)
+        # a lagged input of tick j completes tick j + lag (and, at the start, the ticks that use tick 0's)
+        for k in sorted({ns + self.lag_ns} | ({k for k in self._synced_stamps() if k <= self.lag_ns} if ns == 0 else set())):
+            if self.last_tick_ns is None or k > self.last_tick_ns:
+                tick = self._complete(k)
+                if tick is not None:
+                    return tick
+        return None
 
     def synced_at(self, name, ns):
-        """The kept message of synced input `name` stamped ns, or None."""
+        """The kept item of synced input `name` stamped ns, or None."""
         return self.synced[name].get(ns)
 
     def _synced_stamps(self):
@@ -114,11 +126,16 @@ class StampSync:
         if any(ns not in box for box in self.synced.values()):
             return None
         inputs = {name: box[ns] for name, box in self.synced.items()}
+        lagged_ns = max(ns - self.lag_ns, 0)
+        for name, box in self.lagged.items():
+            if lagged_ns not in box:
+                return None
+            inputs[name] = (box[lagged_ns], lagged_ns)
         for name, box in self.held.items():
-            usable = [m for m in box if 0 <= ns - stamp_ns(m.header.stamp) <= self.max_age_ns]
+            usable = [(k, item) for k, item in box if 0 <= ns - k <= self.max_age_ns]
             if not usable:
                 return None
-            inputs[name] = max(usable, key=lambda m: stamp_ns(m.header.stamp))
+            inputs[name] = max(usable, key=lambda pair: pair[0])[1]
         self.last_tick_ns = ns
         return ns, inputs
 

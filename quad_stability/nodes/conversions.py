@@ -2,9 +2,12 @@
 
 The README's topic table documents the same meanings.
 """
+from array import array
+
 import numpy as np
 from geometry_msgs.msg import Point, Quaternion, Transform, Twist, Vector3
 from nav_msgs.msg import Odometry
+from quad_stability_msgs.msg import JointCommand
 from sensor_msgs.msg import Imu, JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
@@ -17,6 +20,10 @@ BASE_FRAME = "base_link"
 PLAN_NAMES = (BASE_FRAME,) + FOOT_NAMES
 # /grf_controller/forces: one "joint" per force component, leg-major (LF, RF, RH, LH; x, y, z).
 FORCE_NAMES = tuple(f"{leg}_f{axis}" for leg in LEG_NAMES for axis in "xyz")
+
+
+# quad_stability_msgs/JointCommand's per-joint arrays: q_d, qd_d, tau_ff, kp, kd
+JOINT_COMMAND_FIELDS = ("position", "velocity", "effort", "kp", "kd")
 
 
 class MalformedMessage(ValueError):
@@ -46,6 +53,24 @@ def joint_state_arrays(msg: JointState, fields=("position", "velocity"), names=J
             raise MalformedMessage(f"{field} is not finite")
         out.append(a)
     return out
+
+
+def joint_command_arrays(msg):
+    """(q_d, qd_d, tau_ff, kp, kd) of a quad_stability_msgs/JointCommand in JOINT_NAMES order; the
+    same checks as joint_state_arrays (any joint order), and gains must not be negative."""
+    arrays = joint_state_arrays(msg, JOINT_COMMAND_FIELDS)
+    if np.any(arrays[3] < 0.0) or np.any(arrays[4] < 0.0):
+        raise MalformedMessage("negative gains")
+    return arrays
+
+
+def joint_command_msg(stamp, q_d, qd_d, tau_ff, kp, kd, names=JOINT_NAMES):
+    msg = JointCommand()
+    msg.header.stamp = stamp
+    msg.name = list(names)
+    for field, values in zip(JOINT_COMMAND_FIELDS, (q_d, qd_d, tau_ff, kp, kd)):
+        setattr(msg, field, array("d", np.asarray(values, dtype=float).tobytes()))
+    return msg
 
 
 def joint_state_msg(stamp, position=None, velocity=None, effort=None, names=JOINT_NAMES) -> JointState:

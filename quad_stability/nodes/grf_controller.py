@@ -1,17 +1,20 @@
-"""grf_controller node: Eq. 15-26, from the plan and the state to /joint_commands.
+"""grf_controller node: Eq. 15-26, from the plan and the state to the joint drives' command.
 
-Inputs of tick k (same stamp): /joint_states, /odom, /gait/state, /plan/reference.
-When any input is older than sensor_timeout_s of sim time, or the last inputs
-were malformed, it commands joint damping only (safe mode) and says so; a sim
-clock tick without fresh inputs still gets a (safe) command, so a lockstep
-simulator is never left waiting.
+Inputs of tick k: /imu/data and /gait/state stamped k, the newest /joint_states (at
+most sensor_timeout_s old: a lost sample does not stall the tick), and /odom and
+/plan/reference of tick k-1 (of tick 0 at tick 0), carried forward one tick
+(controller.py). So the command of tick k waits only for the simulator's sensors:
+the estimator and planner compute tick k while the controller computes it too.
 
-Per-tick data for the metrics and the recorder (README, topic table), all stamped
-with the tick, published just before the /joint_commands of that tick:
-/grf_controller/forces (the QP's ground-on-foot forces), /grf_controller/torques
-(tau_ff, tau_fb, tau) and /grf_controller/qp (the solver's result). In safe mode
-the forces are zero, tau_ff = 0 and tau_fb = tau = the damping torque, and no
-/grf_controller/qp is sent (no QP was solved).
+Output, stamped k: /joint_commands (quad_stability_msgs/JointCommand: q_d, qd_d,
+tau_ff and Table 2's kp, kd per joint; the drives close the PD). Then the tick's
+data for the metrics and the recorder: /grf_controller/forces (the QP's
+ground-on-foot forces) and /grf_controller/qp (the solver's result).
+
+Safe mode: when /imu/data of a tick arrives and an input the tick needs is older
+than sensor_timeout_s of sim time (or never came), or the last inputs were
+malformed, the command is pure joint damping (kp = 0, kd = safe_mode_kd) and the
+node says so; the forces are then zero and no /grf_controller/qp is sent.
 
 Watchdog (wall time): when no input at all comes for stall_timeout_s, sim time
 itself has stopped (a stalled simulator or driver), so the sim-time check above
@@ -24,19 +27,22 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock as RclpyClock, ClockType
 from rclpy.node import Node
-from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import Imu, JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from quad_stability.controller import BaseState, GrfController, Reference
+from quad_stability.controller import GrfController, Reference, base_state_carried_forward
 from quad_stability.gait_scheduler import gait_state_from_phases
 from quad_stability.legs import LEG_NAMES
 from quad_stability.nodes import common
-from quad_stability.nodes.conversions import (FORCE_NAMES, MalformedMessage, gait_arrays, joint_state_arrays, joint_state_msg,
-                                              odometry_arrays, plan_arrays)
+from quad_stability.nodes.conversions import (FORCE_NAMES, MalformedMessage, gait_arrays, imu_arrays,
+                                              joint_command_msg, joint_state_arrays, joint_state_msg, odometry_arrays,
+                                              plan_arrays)
+from quad_stability.rotations import quat_to_rotation
 from quad_stability.robot_model import RobotModel
+from quad_stability_msgs.msg import JointCommand
 
-INPUTS = ("joints", "odom", "gait", "plan")
+INPUTS = ("joints", "imu", "gait", "odom", "plan")
+DIAGNOSTICS_EVERY_TICKS = 50  # 10 Hz at 500 Hz
 
 
 class GrfControllerNode(Node):
@@ -47,11 +53,11 @@ class GrfControllerNode(Node):
         self.controller = GrfController(self.p, self.effort_limit)
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])
         self.timeout_ns = round(self.p["sensor_timeout_s"] * 1e9)
-        # joints: the newest sample; older than sensor_timeout_s is stale (safe mode below)
-        self.sync = common.StampSync(["odom", "gait", "plan"], held=["joints"], max_age_ns=self.timeout_ns)
+        self.sync = common.StampSync(["imu", "gait"], held=["joints"], lagged=["odom", "plan"], lag_ns=self.tick_ns,
+                                     max_age_ns=self.timeout_ns)
         self.newest_ns = {name: None for name in INPUTS}
         self.last_qd = np.zeros(12)
-        self.last_command_ns = None
+        self.last_command_ns = -1
         self.safe_mode = False
         self.safe_reason = ""
         self.counts = {"ticks": 0, "qp_failures": 0, "safe_ticks": 0, "rejected_inputs": 0, "saturated_ticks": 0,
@@ -59,17 +65,16 @@ class GrfControllerNode(Node):
         self.last_input_wall = None
         self.stalled = False
         self.last_qp = None
-        self.pub = self.create_publisher(JointState, "/joint_commands", common.QOS_STREAM)
+        self.pub = self.create_publisher(JointCommand, "/joint_commands", common.QOS_STREAM)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
         self.forces_pub = self.create_publisher(JointState, "/grf_controller/forces", common.QOS_STREAM)
-        self.torques_pub = self.create_publisher(JointState, "/grf_controller/torques", common.QOS_STREAM)
         self.qp_pub = self.create_publisher(DiagnosticArray, "/grf_controller/qp", common.QOS_STREAM)
         self.create_subscription(JointState, "/joint_states", lambda m: self.on_input("joints", m), common.QOS_STREAM)
-        self.create_subscription(Odometry, "/odom", lambda m: self.on_input("odom", m), common.QOS_STREAM)
+        self.create_subscription(Imu, "/imu/data", lambda m: self.on_input("imu", m), common.QOS_STREAM)
         self.create_subscription(JointState, "/gait/state", lambda m: self.on_input("gait", m), common.QOS_STREAM)
+        self.create_subscription(Odometry, "/odom", lambda m: self.on_input("odom", m), common.QOS_STREAM)
         self.create_subscription(MultiDOFJointTrajectory, "/plan/reference", lambda m: self.on_input("plan", m),
                                  common.QOS_STREAM)
-        self.create_subscription(Clock, "/clock", self.on_clock, common.QOS_STREAM)
         self.create_timer(0.1, self.on_watchdog, clock=RclpyClock(clock_type=ClockType.STEADY_TIME))
 
     def on_input(self, name, msg):
@@ -78,61 +83,78 @@ class GrfControllerNode(Node):
             self.stalled = False
             self.get_logger().info("inputs again: watchdog cleared")
         ns = common.stamp_ns(msg.header.stamp)
-        fresh = True
-        if name == "joints":  # safe mode damps with the newest measured velocities
-            try:
-                self.last_qd = joint_state_arrays(msg)[1]
-            except MalformedMessage:
-                fresh = False  # malformed sensor data does not count as fresh; compute() says why
-        if fresh:
-            self.newest_ns[name] = max(ns, self.newest_ns[name] or ns)
-        tick = self.sync.put(name, msg)
-        if tick is not None:
-            self.compute(*tick)
+        try:
+            item = self.parse(name, msg)
+        except MalformedMessage as e:
+            # malformed data does not count as fresh: it is not filed, and the tick waits or goes safe
+            self.counts["rejected_inputs"] += 1
+            self.get_logger().warn(f"input rejected: /{name}: {e}", throttle_duration_sec=1.0)
+            item = None
+        if item is not None:
+            self.newest_ns[name] = max(ns, self.newest_ns[name] if self.newest_ns[name] is not None else ns)
+            tick = self.sync.put(name, item, ns)
+            if tick is not None and tick[0] > self.last_command_ns:
+                self.compute(*tick)
+        if name == "imu" and ns > self.last_command_ns:
+            self.check_stale(ns, msg)
+
+    @staticmethod
+    def parse(name, msg):
+        """The arrays of one input, parsed when it arrives (off the tick's critical path where it
+        comes early); MalformedMessage when it cannot be used."""
+        if name == "joints":
+            return joint_state_arrays(msg)
+        if name == "imu":
+            quat, gyro, _ = imu_arrays(msg)
+            return quat_to_rotation(quat), gyro
+        if name == "gait":
+            return gait_arrays(msg)
+        if name == "odom":
+            p_com, _, _, v_com, _ = odometry_arrays(msg)
+            arrays = (p_com, v_com)
+        else:
+            arrays = plan_arrays(msg)
+        if not all(np.all(np.isfinite(a)) for a in arrays):
+            raise MalformedMessage("not finite")
+        return arrays
 
     def compute(self, ns, m):
         t = ns * 1e-9
-        try:
-            q, qd = joint_state_arrays(m["joints"])
-            p_com, _, R, v_com, omega = odometry_arrays(m["odom"])
-            gait = gait_state_from_phases(t, *gait_arrays(m["gait"]))
-            p_com_d, v_com_d, yaw_d, yaw_rate_d, p_feet_d, v_feet_d = plan_arrays(m["plan"])
-            if not all(np.all(np.isfinite(a)) for a in (p_com, R, v_com, omega, p_com_d, v_com_d, p_feet_d, v_feet_d)):
-                raise MalformedMessage("odometry or plan is not finite")
-        except MalformedMessage as e:
-            self.counts["rejected_inputs"] += 1
-            self.get_logger().warn(f"input rejected: {e}", throttle_duration_sec=1.0)
-            return
+        q, qd = m["joints"]
+        self.last_qd = qd
+        R, gyro = m["imu"]
+        gait = gait_state_from_phases(t, *m["gait"])
+        (p_com, v_com), odom_ns = m["odom"]
+        (p_com_d, v_com_d, yaw_d, yaw_rate_d, p_feet_d, v_feet_d), plan_ns = m["plan"]
+        base = base_state_carried_forward(p_com, v_com, R, gyro, (ns - odom_ns) * 1e-9)
+        ref = Reference(p_com_d, v_com_d, yaw_d, yaw_rate_d, p_feet_d, v_feet_d).carried_forward((ns - plan_ns) * 1e-9)
         if self.safe_mode:
             self.get_logger().info("inputs fresh again: leaving safe mode")
             self.safe_mode = False
-        out = self.controller.compute(BaseState(p_com, v_com, R, omega), q, qd, gait.contact,
-                                      Reference(p_com_d, v_com_d, yaw_d, yaw_rate_d, p_feet_d, v_feet_d))
+        out = self.controller.compute(base, q, qd, gait.contact, ref)
         self.last_qp = out.qp
         self.counts["ticks"] += 1
         self.counts["qp_failures"] += not out.qp.ok
         self.counts["saturated_ticks"] += bool(out.saturated.any())
-        stamp = m["odom"].header.stamp
-        self.publish(stamp, ns, out.q_d, out.qd_d, out.tau)  # first: the simulator waits for it
-        self.publish_tick_data(stamp, out.f_world, out.tau_ff, out.tau_fb, out.tau, out.qp)
+        stamp = common.time_msg(ns)
+        self.publish(stamp, ns, (out.q_d, out.qd_d, out.tau_ff, out.kp, out.kd))  # first: the simulator waits for it
+        self.publish_tick_data(stamp, out.f_world, out.qp)
 
-    def on_clock(self, msg: Clock):
-        """Watchdog: at a control tick whose inputs have not all arrived, a stale input
-        (older than sensor_timeout_s) means safe mode for this tick."""
-        now_ns = common.stamp_ns(msg.clock)
-        if now_ns % self.tick_ns or now_ns == self.last_command_ns:
-            return
-        stale = [n for n, ns in self.newest_ns.items() if ns is None or now_ns - ns > self.timeout_ns]
-        if not stale or now_ns < self.timeout_ns:  # fresh, or still starting up
+    def check_stale(self, now_ns, imu_msg):
+        """At a tick (its /imu/data) that has not been commanded: a needed input older than
+        sensor_timeout_s means safe mode for this tick."""
+        needed = {"joints": now_ns, "imu": now_ns, "gait": now_ns,
+                  "odom": now_ns - self.tick_ns, "plan": now_ns - self.tick_ns}
+        stale = [n for n, ns in self.newest_ns.items() if ns is None or needed[n] - ns > self.timeout_ns]
+        if not stale or now_ns < self.timeout_ns:  # fresh (the tick waits for it), or still starting up
             return
         reason = "stale inputs: " + ", ".join(f"/{n}" for n in stale)
         if not self.safe_mode or reason != self.safe_reason:
             self.get_logger().error(f"SAFE MODE (joint damping only): {reason}")
         self.safe_mode, self.safe_reason = True, reason
         self.counts["safe_ticks"] += 1
-        tau = self.controller.safe_torque(self.last_qd)
-        self.publish(msg.clock, now_ns, None, None, tau)
-        self.publish_tick_data(msg.clock, np.zeros((len(LEG_NAMES), 3)), np.zeros(12), tau, tau, None)
+        self.publish(imu_msg.header.stamp, now_ns, self.controller.safe_command())
+        self.publish_tick_data(imu_msg.header.stamp, np.zeros((len(LEG_NAMES), 3)), None)
 
     def on_watchdog(self):
         if self.stalled or self.last_input_wall is None:
@@ -144,15 +166,14 @@ class GrfControllerNode(Node):
         self.counts["watchdog_trips"] += 1
         self.get_logger().error(f"WATCHDOG: no input for {silent_s:.2f} s of wall time (simulator stalled?): "
                                 "joint damping sent")
-        tau = self.controller.safe_torque(self.last_qd)
         # stamped with the last tick commanded: a lockstep simulator ignores it, a driver applies it
-        self.pub.publish(joint_state_msg(common.time_msg(self.last_command_ns or 0), None, None, tau))
+        self.pub.publish(joint_command_msg(common.time_msg(max(self.last_command_ns, 0)),
+                                           *self.controller.safe_command()))
         self.publish_diagnostics()
 
-    def publish_tick_data(self, stamp, f_world, tau_ff, tau_fb, tau, qp):
-        """The tick's forces, torques and (when a QP ran) its result, for metrics and bags."""
+    def publish_tick_data(self, stamp, f_world, qp):
+        """The tick's forces and (when a QP ran) its result, for metrics and bags."""
         self.forces_pub.publish(joint_state_msg(stamp, effort=np.asarray(f_world).reshape(-1), names=FORCE_NAMES))
-        self.torques_pub.publish(joint_state_msg(stamp, tau_ff, tau_fb, tau))
         if qp is None:
             return
         level = DiagnosticStatus.OK if qp.ok else DiagnosticStatus.WARN
@@ -163,10 +184,10 @@ class GrfControllerNode(Node):
         qp_msg.header.stamp = stamp
         self.qp_pub.publish(qp_msg)
 
-    def publish(self, stamp, ns, q_d, qd_d, tau):
+    def publish(self, stamp, ns, command):
         self.last_command_ns = ns
-        self.pub.publish(joint_state_msg(stamp, q_d, qd_d, tau))
-        if (ns // self.tick_ns) % 50 == 0:
+        self.pub.publish(joint_command_msg(stamp, *command))
+        if (ns // self.tick_ns) % DIAGNOSTICS_EVERY_TICKS == 0:
             self.publish_diagnostics()
 
     def publish_diagnostics(self):
