@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 import rclpy
-from sensor_msgs.msg import JointState
+from quad_stability_msgs.msg import JointCommand
 
 from quad_stability_sim import experiment
 from quad_stability_sim.monitor import CommandStep
@@ -41,10 +41,11 @@ def test_controller_killed_the_simulator_runs_on_with_damped_motors():
         stack.run(1.5, stop_on_fall=False)
         assert stack.monitor.sim_time_s >= 1.5  # nobody commands, the world goes on
         assert sim.damping and sim.deadline_misses > 0
-        # one more tick by hand: the motors apply -kd qd of the tick's start (no command involved)
+        # one more tick by hand, then one physics step: the drives apply -kd qd of the step's start
         stack.executor.remove_node(sim)
-        qd = sim.backend.ground_truth().qd
         sim.advance()
+        qd = sim.backend.ground_truth().qd
+        sim.backend.step()
         np.testing.assert_allclose(sim.backend.read_sensors().tau_applied, -sim.p["motor_damping_kd"] * qd, atol=1e-9)
         # the estimator and the planner keep going on the sensors alone
         assert estimator.published > odom_before + 100 and planner.ticks > plans_before + 100
@@ -87,7 +88,7 @@ def test_simulator_stall_trips_the_controller_watchdog_and_the_run_goes_on():
         controller = stack.nodes["grf_controller"]
         commands = []
         spy = rclpy.create_node("command_spy", context=stack.context)
-        spy.create_subscription(JointState, "/joint_commands", commands.append, 10)
+        spy.create_subscription(JointCommand, "/joint_commands", commands.append, 10)
         stack.executor.add_node(spy)
         sim = stack.nodes["pybullet_sim"]
         stack.executor.remove_node(sim)  # the simulator stops: no clock, no sensors
@@ -101,7 +102,9 @@ def test_simulator_stall_trips_the_controller_watchdog_and_the_run_goes_on():
             stack.executor.spin_once(timeout_sec=0.02)
         assert controller.stalled and controller.counts["watchdog_trips"] == 1
         assert len(commands) == 1, "the watchdog sends one damping command"
-        assert np.all(np.isfinite(commands[0].effort)) and not commands[0].position
+        damping = commands[0]
+        assert np.all(np.array(damping.kp) == 0.0) and np.all(np.array(damping.effort) == 0.0)
+        assert np.all(np.array(damping.kd) == controller.p["safe_mode_kd"])
         stack.executor.remove_node(spy)
         spy.destroy_node()
         stack.executor.add_node(sim)
@@ -111,15 +114,12 @@ def test_simulator_stall_trips_the_controller_watchdog_and_the_run_goes_on():
         assert summary["mean_velocity"]["vx"] == pytest.approx(0.2, rel=0.25)
 
 
-# 6 ms (5 ms rounded up to 3 control ticks) of joint-sensor latency destabilises the tuned
-# swing PD (100 N m/rad): it falls within 1-2 s. Softer swing gains keep it walking.
-LATE_SENSOR_GAINS = {"kp_swing": [30.0, 30.0, 30.0], "kd_swing": [1.0, 1.0, 0.5]}
-
-
-@pytest.mark.parametrize("schedule,vx,rel", [(WALK, 0.1, 0.25), (TROT, 0.2, 0.6)], ids=["walk", "trot"])
+@pytest.mark.parametrize("schedule,vx,rel", [(WALK, 0.1, 0.25), (TROT, 0.2, 0.25)], ids=["walk", "trot"])
 def test_lossy_and_late_joint_states_it_still_walks(schedule, vx, rel):
+    # 6 ms (5 ms rounded up to 3 control ticks) late: the drives close the PD on their own encoders,
+    # so only the controller's IK and feed-forward see the latency (Table 2's gains as they are)
     faults = {"joint_states_drop_fraction": 0.1, "joint_states_delay_s": 0.005}
-    overrides = {"pybullet_sim": faults, "grf_controller": LATE_SENSOR_GAINS}
+    overrides = {"pybullet_sim": faults}
     with InProcessStack(schedule=schedule, overrides=overrides) as stack:
         summary = stack.run(6.0)
         sim = stack.nodes["pybullet_sim"]
@@ -143,3 +143,21 @@ def test_five_times_the_sensor_noise_it_still_walks(schedule, vx):
     with InProcessStack(schedule=schedule, overrides={"pybullet_sim": dict(noise, seed=3)}) as stack:
         summary = stack.run(6.0)
     assert_walked(summary, vx)
+
+
+@pytest.mark.parametrize("faults", [{"joint_commands_drop_fraction": 0.05},
+                                    {"joint_commands_stall_at_s": 2.0, "joint_commands_stall_s": 0.05}],
+                         ids=["5 % of the commands lost", "controller stalled 50 ms"])
+def test_late_commands_cost_little_the_drives_hold_their_targets(faults):
+    """Lost commands (deterministic in lockstep: the simulator steps on at once): the drives hold the
+    last command, PD included, and the trot goes on."""
+    with InProcessStack(schedule=TROT, overrides={"pybullet_sim": faults}) as stack:
+        summary = stack.run(6.0)
+        sim = stack.nodes["pybullet_sim"]
+        lost = sim.commands_lost
+        assert not sim.damping and sim.deadline_misses == 0
+    if "joint_commands_drop_fraction" in faults:
+        assert 0.03 * 3000 < lost < 0.07 * 3000
+    else:
+        assert lost == 25  # 50 ms of 2 ms ticks
+    assert_walked(summary, 0.2, rel=0.1)
