@@ -56,7 +56,8 @@ from quad_stability.gait_scheduler import gait_state_from_phases
 from quad_stability.kinematics import feet_positions_in_world
 from quad_stability.legs import JOINT_NAMES, JOINT_SUFFIXES, LEG_NAMES, N_LEGS
 from quad_stability.nodes.common import stamp_ns
-from quad_stability.nodes.conversions import FORCE_NAMES, JOINT_COMMAND_FIELDS, quat_xyzw, vec, yaw_of
+from quad_stability.nodes.conversions import (FORCE_NAMES, JOINT_COMMAND_FIELDS, MalformedMessage, plan_arrays,
+                                              quat_xyzw, vec)
 from quad_stability.metrics import MINI_CHEETAH_MOTOR, MetricsAccumulator, stability_margin, \
     support_polygon_margin, total_power_W
 from quad_stability.rotations import quat_to_rotation, rotation_to_rpy, wrap_angle
@@ -162,14 +163,11 @@ def collect(messages) -> RunData:
                 np.array([[p.x, p.y, p.z] for p in tri.points[:3]]),
                 vec(target.pose.position) if target else np.full(3, np.nan))
         elif topic == T_PLAN:
-            if not msg.points or not msg.points[0].transforms:
+            try:
+                p_com_d, v_com_d, yaw_d, yaw_rate_d, _, _ = plan_arrays(msg)
+            except MalformedMessage:
                 continue
-            point = msg.points[0]
-            yaw = yaw_of(point.transforms[0].rotation)
-            vel = point.velocities[0] if point.velocities else None
-            per[topic][stamp_ns(msg.header.stamp)] = (
-                vec(point.transforms[0].translation), vec(vel.linear) if vel else np.full(3, np.nan), yaw,
-                vel.angular.z if vel else math.nan)
+            per[topic][stamp_ns(msg.header.stamp)] = (p_com_d, v_com_d, yaw_d, yaw_rate_d)
         elif topic == T_QP:
             for status in msg.status:
                 values = {kv.key: _parse_float(kv.value) for kv in status.values}

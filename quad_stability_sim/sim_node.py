@@ -41,8 +41,9 @@ from sensor_msgs.msg import Imu, JointState
 from std_srvs.srv import Trigger
 
 from quad_stability.nodes import common
-from quad_stability.nodes.conversions import (MalformedMessage, joint_command_arrays, joint_state_msg, odometry_msg,
-                                              to_quaternion, to_vector3, vec)
+from quad_stability.legs import JOINT_NAMES
+from quad_stability.nodes.conversions import (BASE_FRAME, MalformedMessage, joint_command_arrays, joint_state_msg,
+                                              odometry_msg, set_quaternion, set_vector3, vec)
 from quad_stability_msgs.msg import JointCommand
 from quad_stability_sim.pybullet_backend import DriveCommand, PybulletBackend, SimConfig
 
@@ -92,6 +93,15 @@ class PybulletSimNode(Node):
         self.imu_pub = self.create_publisher(Imu, "/imu/data", common.QOS_STREAM)
         self.truth_pub = self.create_publisher(Odometry, "/ground_truth/odom", common.QOS_STREAM)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
+        self.joint_msg = JointState(name=list(JOINT_NAMES))
+        self.imu_msg = Imu()
+        self.imu_msg.header.frame_id = "imu_link"  # coincides with base_link
+        cfg = self.backend.config
+        self.imu_msg.orientation_covariance = _covariance(cfg.orientation_noise_std)
+        self.imu_msg.angular_velocity_covariance = _covariance(cfg.gyro_noise_std)
+        self.imu_msg.linear_acceleration_covariance = _covariance(cfg.accel_noise_std)
+        self.clock_msg = Clock()
+        self.truth_msg = Odometry(child_frame_id=BASE_FRAME)
         self.create_subscription(JointCommand, "/joint_commands", self.on_command, common.QOS_STREAM)
         self.create_subscription(WrenchStamped, "/sim/push", self.on_push, common.QOS_COMMAND)
         self.create_service(Trigger, "/sim/reset", self.on_reset)
@@ -128,25 +138,23 @@ class PybulletSimNode(Node):
         self.publish_sensors()
 
     def publish_sensors(self, first_time=True):
-        """The sensors of this tick: the controller's inputs first, then /clock and ground truth."""
+        """The sensors of this tick: the controller's inputs first, then /clock and ground truth.
+        Each publisher fills its own message again (a delayed /joint_states sample gets a new one)."""
         stamp = self.stamp()
         s = self.backend.read_sensors()
-        self.publish_joint_states(joint_state_msg(stamp, s.q, s.qd, s.tau_applied_mean), first_time)
-        imu = Imu()
+        reuse = None if self.bus_delay_ticks else self.joint_msg
+        self.publish_joint_states(joint_state_msg(stamp, s.q, s.qd, s.tau_applied_mean, out=reuse), first_time)
+        imu = self.imu_msg
         imu.header.stamp = stamp
-        imu.header.frame_id = "imu_link"  # coincides with base_link
-        imu.orientation = to_quaternion(s.imu_quat_xyzw)
-        imu.angular_velocity = to_vector3(s.imu_gyro_in_base)
-        imu.linear_acceleration = to_vector3(s.imu_accel_in_base)
-        cfg = self.backend.config
-        imu.orientation_covariance = _covariance(cfg.orientation_noise_std)
-        imu.angular_velocity_covariance = _covariance(cfg.gyro_noise_std)
-        imu.linear_acceleration_covariance = _covariance(cfg.accel_noise_std)
+        set_quaternion(imu.orientation, s.imu_quat_xyzw)
+        set_vector3(imu.angular_velocity, s.imu_gyro_in_base)
+        set_vector3(imu.linear_acceleration, s.imu_accel_in_base)
         self.imu_pub.publish(imu)
-        self.clock_pub.publish(Clock(clock=stamp))
+        self.clock_msg.clock = stamp
+        self.clock_pub.publish(self.clock_msg)
         g = self.backend.ground_truth()
         self.truth_pub.publish(odometry_msg(stamp, g.p_base_in_world, g.quat_base_xyzw, g.v_base_in_world,
-                                            g.omega_base_in_base))
+                                            g.omega_base_in_base, out=self.truth_msg))
         self.last_publish_wall = time.monotonic()
         if first_time:
             self.tick_published_wall = self.last_publish_wall

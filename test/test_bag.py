@@ -31,7 +31,7 @@ from rclpy.parameter import Parameter
 from rosbags.highlevel import AnyReader
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
-from trajectory_msgs.msg import MultiDOFJointTrajectory
+from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from quad_stability.nodes import common
@@ -154,7 +154,7 @@ def project_messages():
         ("/odom", Odometry, S, odometry_msg(t, (0.1, 0.2, 0.31), quat, (0.2, 0.01, 0.0), (0.0, 0.0, 0.1))),
         ("/ground_truth/odom", Odometry, S, odometry_msg(t, (0.11, 0.19, 0.3), quat, (0.21, 0.0, 0.01), (0.01, 0, 0))),
         ("/cmd_vel", Twist, C, Twist(linear=Vector3(x=0.2, y=0.1), angular=Vector3(z=0.1))),
-        ("/plan/reference", MultiDOFJointTrajectory, S,
+        ("/plan/reference", JointTrajectory, S,
          plan_msg(t, (0.1, 0.0, 0.315), (0.2, 0, 0), (0, 0, 0), 0.05, 0.1, feet, feet * 0, feet * 0)),
         ("/plan/support_triangle", MarkerArray, S, triangle_markers(t, feet[:3, :2], (0.01, 0.02))),
         ("/diagnostics", DiagnosticArray, C, diag),

@@ -253,7 +253,9 @@ def test_controller_goes_to_safe_mode_when_sensor_data_is_older_than_50_ms(ctx):
 
 def test_realtime_simulator_counts_a_command_later_than_one_period_as_missed(ctx):
     # 50 Hz control so that a prompt answer in this executor is surely within the 20 ms period
-    params = [Parameter("mode", value="realtime"), Parameter("control_rate_hz", value=50.0)]
+    # (and 1 kHz physics: 20 steps a tick keep the simulator's own share of the period small)
+    params = [Parameter("mode", value="realtime"), Parameter("control_rate_hz", value=50.0),
+              Parameter("physics_rate_hz", value=1000.0)]
     sim = PybulletSimNode(context=ctx, parameter_overrides=params)
     driver = Driver(ctx)
     commands = driver.create_publisher(JointCommand, "/joint_commands", common.QOS_STREAM)

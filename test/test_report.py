@@ -186,7 +186,7 @@ def write_bag(bag_dir):
     from quad_stability_sim.bag.recorder import BagWriter
     types = {"Odometry": "nav_msgs/msg/Odometry", "JointState": "sensor_msgs/msg/JointState",
              "MarkerArray": "visualization_msgs/msg/MarkerArray",
-             "MultiDOFJointTrajectory": "trajectory_msgs/msg/MultiDOFJointTrajectory",
+             "JointTrajectory": "trajectory_msgs/msg/JointTrajectory",
              "DiagnosticArray": "diagnostic_msgs/msg/DiagnosticArray", "Twist": "geometry_msgs/msg/Twist",
              "JointCommand": "quad_stability_msgs/msg/JointCommand"}
     with BagWriter(bag_dir) as writer:

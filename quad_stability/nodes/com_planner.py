@@ -13,7 +13,7 @@ from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from trajectory_msgs.msg import MultiDOFJointTrajectory
+from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from quad_stability.command import CommandFilter
@@ -47,7 +47,9 @@ class ComPlannerNode(Node):
         self.marker_every_ticks = round(self.p["control_rate_hz"] / rate) if rate > 0 else 0
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])
         self.pulled_in = 0
-        self.pub = self.create_publisher(MultiDOFJointTrajectory, "/plan/reference", common.QOS_STREAM)
+        self.sim_clock = common.SimClockFromStamps(self)
+        self.pub = self.create_publisher(JointTrajectory, "/plan/reference", common.QOS_STREAM)
+        self.plan_msg = None  # the published message, filled again every tick
         self.triangle_pub = self.create_publisher(MarkerArray, "/plan/support_triangle", common.QOS_STREAM)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
         self.create_subscription(Odometry, "/odom", lambda m: self.on_input("odom", m), common.QOS_STREAM)
@@ -61,6 +63,7 @@ class ComPlannerNode(Node):
             self.get_logger().warn(f"/cmd_vel {note}", throttle_duration_sec=1.0)
 
     def on_input(self, name, msg):
+        self.sim_clock.advance(common.stamp_ns(msg.header.stamp))
         tick = self.sync.put(name, msg)
         if tick is None:
             return
@@ -82,8 +85,9 @@ class ComPlannerNode(Node):
         p_feet = feet_positions_in_world(p_com, R, q)  # Eq. 8
         plan = self.planner.update(t, p_com, v_com, rotation_to_rpy(R)[2], p_feet, v_cmd, gait=gait)
         stamp = m["odom"].header.stamp
-        self.pub.publish(plan_msg(stamp, plan.p_com_d, plan.v_com_d, plan.a_com_d, plan.yaw_d, plan.yaw_rate_d,
-                                  plan.p_feet_d, plan.v_feet_d, plan.a_feet_d))
+        self.plan_msg = plan_msg(stamp, plan.p_com_d, plan.v_com_d, plan.a_com_d, plan.yaw_d, plan.yaw_rate_d,
+                                  plan.p_feet_d, plan.v_feet_d, plan.a_feet_d, out=self.plan_msg)
+        self.pub.publish(self.plan_msg)
         if self.marker_every_ticks and (ns // self.tick_ns) % self.marker_every_ticks == 0:
             self.triangle_pub.publish(triangle_markers(stamp, plan.triangle, plan.com_target.p_xy))
         self.ticks += 1

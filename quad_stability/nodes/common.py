@@ -3,11 +3,13 @@ import math
 import sys
 
 import rclpy
-from builtin_interfaces.msg import Time
+from builtin_interfaces.msg import Time as TimeMsg
 from rclpy.experimental import EventsExecutor
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.clock_type import ClockType
 from rclpy.exceptions import ParameterException
+from rclpy.time import Time
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from quad_stability.params import NODE_PARAMS, ParameterError
@@ -54,8 +56,8 @@ def stamp_ns(stamp) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
-def time_msg(ns: int) -> Time:
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+def time_msg(ns: int) -> TimeMsg:
+    return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 def stamp_s(stamp) -> float:
@@ -138,6 +140,31 @@ class StampSync:
             inputs[name] = max(usable, key=lambda pair: pair[0])[1]
         self.last_tick_ns = ns
         return ns, inputs
+
+
+class SimClockFromStamps:
+    """use_sim_time without a /clock subscription: the node's clock is set from the stamps of
+    its tick inputs, which are the simulator's sim time (`advance(ns)` at each input).
+
+    A node with use_sim_time gets, from rclpy's TimeSource, one more subscription to /clock
+    at the control rate, which costs a take and a deserialisation every tick in each node;
+    the nodes whose work is driven by stamped inputs need no /clock of their own. The
+    clock is the newest input stamp seen (it never goes back).
+    """
+
+    def __init__(self, node):
+        self.clock = node.get_clock()
+        self.newest_ns = -1
+        source = node._time_source  # rclpy's: there is no public way to drop its /clock subscription
+        self.active = source.ros_time_is_active
+        if self.active and source._clock_sub is not None:
+            node.destroy_subscription(source._clock_sub)
+            source._clock_sub = None
+
+    def advance(self, ns: int) -> None:
+        if self.active and ns > self.newest_ns:
+            self.newest_ns = ns
+            self.clock.set_ros_time_override(Time(nanoseconds=ns, clock_type=ClockType.ROS_TIME))
 
 
 def diagnostic_status(name: str, hardware_id: str, level: int, message: str, values: dict) -> DiagnosticStatus:

@@ -5,19 +5,21 @@ The README's topic table documents the same meanings.
 from array import array
 
 import numpy as np
-from geometry_msgs.msg import Point, Quaternion, Transform, Twist, Vector3
+from geometry_msgs.msg import Point, Quaternion, Vector3
 from nav_msgs.msg import Odometry
 from quad_stability_msgs.msg import JointCommand
 from sensor_msgs.msg import Imu, JointState
-from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
 from quad_stability.legs import FOOT_NAMES, JOINT_NAMES, LEG_NAMES, N_LEGS
-from quad_stability.rotations import quat_to_rotation, rotation_to_rpy, rpy_to_quat
+from quad_stability.rotations import quat_to_rotation, rotation_to_rpy
 
 WORLD_FRAME = "odom"
 BASE_FRAME = "base_link"
-PLAN_NAMES = (BASE_FRAME,) + FOOT_NAMES
+# /plan/reference's coordinates: the CoM position and heading, then each foot's position
+PLAN_COORDINATES = tuple(f"{BASE_FRAME}/{c}" for c in ("x", "y", "z", "yaw")) + tuple(
+    f"{foot}/{c}" for foot in FOOT_NAMES for c in "xyz")
 # /grf_controller/forces: one "joint" per force component, leg-major (LF, RF, RH, LH; x, y, z).
 FORCE_NAMES = tuple(f"{leg}_f{axis}" for leg in LEG_NAMES for axis in "xyz")
 
@@ -64,23 +66,33 @@ def joint_command_arrays(msg):
     return arrays
 
 
-def joint_command_msg(stamp, q_d, qd_d, tau_ff, kp, kd, names=JOINT_NAMES):
-    msg = JointCommand()
+def joint_command_msg(stamp, q_d, qd_d, tau_ff, kp, kd, names=JOINT_NAMES, out=None) -> JointCommand:
+    """A quad_stability_msgs/JointCommand; `out`: a message to fill again (a publisher's own,
+    reused every tick: building nested messages costs more than sending them)."""
+    msg = out if out is not None else JointCommand(name=list(names))
     msg.header.stamp = stamp
-    msg.name = list(names)
     for field, values in zip(JOINT_COMMAND_FIELDS, (q_d, qd_d, tau_ff, kp, kd)):
-        setattr(msg, field, array("d", np.asarray(values, dtype=float).tobytes()))
+        setattr(msg, field, _flat(values))
     return msg
 
 
-def joint_state_msg(stamp, position=None, velocity=None, effort=None, names=JOINT_NAMES) -> JointState:
-    msg = JointState()
+def joint_state_msg(stamp, position=None, velocity=None, effort=None, names=JOINT_NAMES, out=None) -> JointState:
+    """A sensor_msgs/JointState (fields given as None stay empty); `out` as for joint_command_msg."""
+    msg = out if out is not None else JointState(name=list(names))
     msg.header.stamp = stamp
-    msg.name = list(names)
-    msg.position = [] if position is None else [float(v) for v in position]
-    msg.velocity = [] if velocity is None else [float(v) for v in velocity]
-    msg.effort = [] if effort is None else [float(v) for v in effort]
+    msg.position = _flat([] if position is None else position)
+    msg.velocity = _flat([] if velocity is None else velocity)
+    msg.effort = _flat([] if effort is None else effort)
     return msg
+
+
+def set_vector3(target, a) -> None:
+    """Fills a Vector3 or Point in place."""
+    target.x, target.y, target.z = float(a[0]), float(a[1]), float(a[2])
+
+
+def set_quaternion(target, q) -> None:
+    target.x, target.y, target.z, target.w = float(q[0]), float(q[1]), float(q[2]), float(q[3])
 
 
 def vec(v) -> np.ndarray:
@@ -119,17 +131,17 @@ def imu_arrays(msg: Imu):
     return quat / norm, gyro, accel
 
 
-def odometry_msg(stamp, p_in_world, quat, v_in_world, omega_in_base, child=BASE_FRAME) -> Odometry:
-    """nav_msgs/Odometry: pose in odom; twist in the child frame (base_link), as the message defines."""
-    msg = Odometry()
+def odometry_msg(stamp, p_in_world, quat, v_in_world, omega_in_base, child=BASE_FRAME, out=None) -> Odometry:
+    """nav_msgs/Odometry: pose in odom; twist in the child frame (base_link), as the message defines.
+    `out` as for joint_command_msg."""
+    msg = out if out is not None else Odometry(child_frame_id=child)
     msg.header.stamp = stamp
     msg.header.frame_id = WORLD_FRAME
-    msg.child_frame_id = child
-    msg.pose.pose.position = to_point(p_in_world)
-    msg.pose.pose.orientation = to_quaternion(quat)
+    set_vector3(msg.pose.pose.position, p_in_world)
+    set_quaternion(msg.pose.pose.orientation, quat)
     R = quat_to_rotation(quat)
-    msg.twist.twist.linear = to_vector3(R.T @ np.asarray(v_in_world))
-    msg.twist.twist.angular = to_vector3(omega_in_base)
+    set_vector3(msg.twist.twist.linear, R.T @ np.asarray(v_in_world))
+    set_vector3(msg.twist.twist.angular, omega_in_base)
     return msg
 
 
@@ -154,41 +166,37 @@ def gait_arrays(msg: JointState):
     return phase, period, duty
 
 
-def plan_msg(stamp, p_com, v_com, a_com, yaw, yaw_rate, p_feet, v_feet, a_feet) -> MultiDOFJointTrajectory:
-    """/plan/reference: one point; joint_names = [base_link, LF_FOOT, RF_FOOT, RH_FOOT, LH_FOOT].
-    base_link: desired CoM position and heading, velocity (linear, yaw rate), acceleration; feet:
-    desired foot positions, velocities, accelerations. All in odom."""
-    msg = MultiDOFJointTrajectory()
+def plan_msg(stamp, p_com, v_com, a_com, yaw, yaw_rate, p_feet, v_feet, a_feet, out=None) -> JointTrajectory:
+    """/plan/reference: one trajectory point over PLAN_COORDINATES, all in odom: the desired CoM
+    position x, y, z (m) and heading yaw (rad), then each foot's desired x, y, z (m); positions,
+    velocities (m/s, yaw rate rad/s) and accelerations (m/s^2, yaw 0). Flat arrays: a nested
+    per-point message costs several times more to build and to take. `out` as for joint_command_msg."""
+    msg = out if out is not None else JointTrajectory(joint_names=list(PLAN_COORDINATES),
+                                                      points=[JointTrajectoryPoint()])
     msg.header.stamp = stamp
     msg.header.frame_id = WORLD_FRAME
-    msg.joint_names = list(PLAN_NAMES)
-    point = MultiDOFJointTrajectoryPoint()
-    point.transforms.append(Transform(translation=to_vector3(p_com), rotation=to_quaternion(rpy_to_quat((0, 0, yaw)))))
-    point.velocities.append(Twist(linear=to_vector3(v_com), angular=Vector3(z=float(yaw_rate))))
-    point.accelerations.append(Twist(linear=to_vector3(a_com)))
-    identity = Quaternion(w=1.0)
-    for i in range(N_LEGS):
-        point.transforms.append(Transform(translation=to_vector3(p_feet[i]), rotation=identity))
-        point.velocities.append(Twist(linear=to_vector3(v_feet[i])))
-        point.accelerations.append(Twist(linear=to_vector3(a_feet[i])))
-    msg.points = [point]
+    point = msg.points[0]
+    point.positions = _flat(np.r_[p_com, yaw, np.ravel(p_feet)])
+    point.velocities = _flat(np.r_[v_com, yaw_rate, np.ravel(v_feet)])
+    point.accelerations = _flat(np.r_[a_com, 0.0, np.ravel(a_feet)])
     return msg
 
 
-def plan_arrays(msg: MultiDOFJointTrajectory):
+def plan_arrays(msg: JointTrajectory):
     """(p_com, v_com, yaw, yaw_rate, p_feet (4,3), v_feet (4,3)) from /plan/reference."""
-    if list(msg.joint_names) != list(PLAN_NAMES) or len(msg.points) != 1:
-        raise MalformedMessage(f"plan must name {list(PLAN_NAMES)} and hold one point")
+    if list(msg.joint_names) != list(PLAN_COORDINATES) or len(msg.points) != 1:
+        raise MalformedMessage(f"plan must name {len(PLAN_COORDINATES)} coordinates {PLAN_COORDINATES[:4]}... "
+                               "and hold one point")
     point = msg.points[0]
-    if len(point.transforms) != len(PLAN_NAMES) or len(point.velocities) != len(PLAN_NAMES):
-        raise MalformedMessage("plan point has the wrong number of transforms or velocities")
-    p_com = vec(point.transforms[0].translation)
-    yaw = yaw_of(point.transforms[0].rotation)
-    v_com = vec(point.velocities[0].linear)
-    yaw_rate = point.velocities[0].angular.z
-    p_feet = np.array([vec(t.translation) for t in point.transforms[1:]])
-    v_feet = np.array([vec(t.linear) for t in point.velocities[1:]])
-    return p_com, v_com, yaw, yaw_rate, p_feet, v_feet
+    n = len(PLAN_COORDINATES)
+    if len(point.positions) != n or len(point.velocities) != n:
+        raise MalformedMessage("plan point has the wrong number of positions or velocities")
+    p, v = np.frombuffer(point.positions, float), np.frombuffer(point.velocities, float)
+    return p[:3].copy(), v[:3].copy(), float(p[3]), float(v[3]), p[4:].reshape(N_LEGS, 3), v[4:].reshape(N_LEGS, 3)
+
+
+def _flat(a) -> array:
+    return array("d", np.asarray(a, dtype=float).tobytes())
 
 
 def triangle_markers(stamp, triangle_xy, target_xy, ground_z=0.0) -> MarkerArray:

@@ -25,6 +25,7 @@ class GaitSchedulerNode(Node):
         self.sent = []  # the last two states sent, offered again with a re-offered tick
         self.pub = self.create_publisher(JointState, "/gait/state", common.QOS_STREAM)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
+        self.sim_clock = common.SimClockFromStamps(self)  # its own /clock subscription sets the node's clock
         self.create_subscription(Clock, "/clock", self.on_clock, common.QOS_STREAM)
         self.create_subscription(Twist, "/cmd_vel", self.on_cmd, common.QOS_COMMAND)
         self.add_on_set_parameters_callback(self.on_set_parameters)
@@ -51,6 +52,7 @@ class GaitSchedulerNode(Node):
         the state is a function of time and the command, so it can be ready before the
         sensors of k+1, and the estimator need not wait for this node in the chain."""
         now_ns = common.stamp_ns(msg.clock)
+        self.sim_clock.advance(now_ns)
         if now_ns % self.tick_ns:
             return  # not a control tick
         if now_ns == self.last_clock_ns:  # the simulator offers a tick again (start-up): so do we

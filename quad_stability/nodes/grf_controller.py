@@ -28,11 +28,11 @@ from nav_msgs.msg import Odometry
 from rclpy.clock import Clock as RclpyClock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
-from trajectory_msgs.msg import MultiDOFJointTrajectory
+from trajectory_msgs.msg import JointTrajectory
 
 from quad_stability.controller import GrfController, Reference, base_state_carried_forward
 from quad_stability.gait_scheduler import gait_state_from_phases
-from quad_stability.legs import LEG_NAMES
+from quad_stability.legs import JOINT_NAMES, LEG_NAMES
 from quad_stability.nodes import common
 from quad_stability.nodes.conversions import (FORCE_NAMES, MalformedMessage, gait_arrays, imu_arrays,
                                               joint_command_msg, joint_state_arrays, joint_state_msg, odometry_arrays,
@@ -65,15 +65,19 @@ class GrfControllerNode(Node):
         self.last_input_wall = None
         self.stalled = False
         self.last_qp = None
+        self.sim_clock = common.SimClockFromStamps(self)
         self.pub = self.create_publisher(JointCommand, "/joint_commands", common.QOS_STREAM)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
         self.forces_pub = self.create_publisher(JointState, "/grf_controller/forces", common.QOS_STREAM)
         self.qp_pub = self.create_publisher(DiagnosticArray, "/grf_controller/qp", common.QOS_STREAM)
+        # the per-tick messages, filled again every tick
+        self.command_msg = JointCommand(name=list(JOINT_NAMES))
+        self.forces_msg = JointState(name=list(FORCE_NAMES))
         self.create_subscription(JointState, "/joint_states", lambda m: self.on_input("joints", m), common.QOS_STREAM)
         self.create_subscription(Imu, "/imu/data", lambda m: self.on_input("imu", m), common.QOS_STREAM)
         self.create_subscription(JointState, "/gait/state", lambda m: self.on_input("gait", m), common.QOS_STREAM)
         self.create_subscription(Odometry, "/odom", lambda m: self.on_input("odom", m), common.QOS_STREAM)
-        self.create_subscription(MultiDOFJointTrajectory, "/plan/reference", lambda m: self.on_input("plan", m),
+        self.create_subscription(JointTrajectory, "/plan/reference", lambda m: self.on_input("plan", m),
                                  common.QOS_STREAM)
         self.create_timer(0.1, self.on_watchdog, clock=RclpyClock(clock_type=ClockType.STEADY_TIME))
 
@@ -83,6 +87,7 @@ class GrfControllerNode(Node):
             self.stalled = False
             self.get_logger().info("inputs again: watchdog cleared")
         ns = common.stamp_ns(msg.header.stamp)
+        self.sim_clock.advance(ns)
         try:
             item = self.parse(name, msg)
         except MalformedMessage as e:
@@ -173,7 +178,7 @@ class GrfControllerNode(Node):
 
     def publish_tick_data(self, stamp, f_world, qp):
         """The tick's forces and (when a QP ran) its result, for metrics and bags."""
-        self.forces_pub.publish(joint_state_msg(stamp, effort=np.asarray(f_world).reshape(-1), names=FORCE_NAMES))
+        self.forces_pub.publish(joint_state_msg(stamp, effort=np.asarray(f_world).reshape(-1), out=self.forces_msg))
         if qp is None:
             return
         level = DiagnosticStatus.OK if qp.ok else DiagnosticStatus.WARN
@@ -186,7 +191,7 @@ class GrfControllerNode(Node):
 
     def publish(self, stamp, ns, command):
         self.last_command_ns = ns
-        self.pub.publish(joint_command_msg(stamp, *command))
+        self.pub.publish(joint_command_msg(stamp, *command, out=self.command_msg))
         if (ns // self.tick_ns) % DIAGNOSTICS_EVERY_TICKS == 0:
             self.publish_diagnostics()
 

@@ -7,7 +7,8 @@ from sensor_msgs.msg import Imu, JointState
 from quad_stability.estimator import LegOdometry
 from quad_stability.gait_scheduler import gait_state_from_phases
 from quad_stability.nodes import common
-from quad_stability.nodes.conversions import MalformedMessage, gait_arrays, imu_arrays, joint_state_arrays, odometry_msg
+from quad_stability.nodes.conversions import (BASE_FRAME, MalformedMessage, gait_arrays, imu_arrays, joint_state_arrays,
+                                              odometry_msg)
 
 
 class StateEstimatorNode(Node):
@@ -21,13 +22,16 @@ class StateEstimatorNode(Node):
         self.published = 0
         self.state = None
         self.last_joints_ns = None
+        self.sim_clock = common.SimClockFromStamps(self)
         self.pub = self.create_publisher(Odometry, "/odom", common.QOS_STREAM)
+        self.odom_msg = Odometry(child_frame_id=BASE_FRAME)  # filled again every tick
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
         self.create_subscription(JointState, "/joint_states", lambda m: self.on_input("joints", m), common.QOS_STREAM)
         self.create_subscription(Imu, "/imu/data", lambda m: self.on_input("imu", m), common.QOS_STREAM)
         self.create_subscription(JointState, "/gait/state", lambda m: self.on_input("gait", m), common.QOS_STREAM)
 
     def on_input(self, name, msg):
+        self.sim_clock.advance(common.stamp_ns(msg.header.stamp))
         tick = self.sync.put(name, msg)
         if tick is None:
             return
@@ -54,7 +58,8 @@ class StateEstimatorNode(Node):
         p_now = state.p_com_in_world + state.v_com_in_world * (ns - joints_ns) * 1e-9
         late = joints_ns != ns  # then the orientation and rate of this tick's IMU are the newer ones
         self.pub.publish(odometry_msg(m["imu"].header.stamp, p_now, quat_now if late else state.quat_xyzw,
-                                      state.v_com_in_world, gyro_now if late else state.omega_in_base))
+                                      state.v_com_in_world, gyro_now if late else state.omega_in_base,
+                                      out=self.odom_msg))
         self.published += 1
         if self.published % 50 == 1:
             level = DiagnosticStatus.OK if state.healthy else DiagnosticStatus.WARN
