@@ -529,6 +529,12 @@ class PybulletBackend:
     def _ground_contacts(self):
         return self.client.getContactPoints(bodyA=self.robot_id, bodyB=self.ground_id)
 
+    def base_truth(self):
+        """(p_base_in_world, quat_base_xyzw, v_base_in_world, omega_base_in_base) of the last step: the
+        part of ground_truth() that costs no contact or link query (copies)."""
+        return (self._p_base_in_world.copy(), self._quat_base_xyzw.copy(), self._v_base_in_world.copy(),
+                self._R_world_from_base.T @ self._omega_base_in_world)
+
     def ground_truth(self) -> GroundTruth:
         foot_normal_force = np.zeros(N_LEGS)
         for contact in self._ground_contacts():

@@ -152,9 +152,7 @@ class PybulletSimNode(Node):
         self.imu_pub.publish(imu)
         self.clock_msg.clock = stamp
         self.clock_pub.publish(self.clock_msg)
-        g = self.backend.ground_truth()
-        self.truth_pub.publish(odometry_msg(stamp, g.p_base_in_world, g.quat_base_xyzw, g.v_base_in_world,
-                                            g.omega_base_in_base, out=self.truth_msg))
+        self.truth_pub.publish(odometry_msg(stamp, *self.backend.base_truth(), out=self.truth_msg))
         self.last_publish_wall = time.monotonic()
         if first_time:
             self.tick_published_wall = self.last_publish_wall
