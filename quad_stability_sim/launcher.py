@@ -44,8 +44,9 @@ NODE_SETTLE_S = 0.5
 STALL_WARN_S = 30.0
 DEATH_GRACE_S = 3.0
 
-# node name -> module with main(); started in this order (the simulator last:
-# in lockstep it waits for the first command anyway).
+# node name -> module with main() ("module:function" for another entry point: the
+# benchmarks' pass-through nodes use that); started in this order (the simulator
+# last: in lockstep it waits for the first command anyway).
 NODE_MODULES = {
     "gait_scheduler": "quad_stability.nodes.gait_scheduler",
     "state_estimator": "quad_stability.nodes.state_estimator",
@@ -200,7 +201,9 @@ class Children:
 
 def child_argv(name: str, params_file: str, args) -> list:
     """This interpreter running the node's main() with its ROS arguments."""
-    code = f"import sys; from {NODE_MODULES[name]} import main; sys.exit(main())"
+    module, _, function = NODE_MODULES[name].partition(":")
+    function = function or "main"
+    code = f"import sys; from {module} import {function}; sys.exit({function}())"
     ros = ["--ros-args", "--params-file", params_file]
     if name == "pybullet_sim":
         ros += ["-p", "use_sim_time:=false", "-p", f"mode:={args.mode}"]
