@@ -14,10 +14,25 @@ REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 if REPO_ROOT not in sys.path:  # the scripts run as `python benchmarks/x.py` from anywhere
     sys.path.insert(0, REPO_ROOT)
 
-# Every ROS process of the suite gets a domain of its own from this range, so that
-# two measurements (or other people's runs) never see each other's topics.
-DOMAIN_IDS = {"node_timing": 91, "inprocess_rtf": 92, "multiprocess_lockstep": 93,
-              "multiprocess_realtime": 94, "bag_record": 95, "inprocess_realtime": 96}
+# Every ROS process of the suite gets a domain of its own, DOMAIN_BASE + an offset
+# per run, so that two measurements (or other people's runs) never see each other's
+# topics; run.py --domain-base moves the whole block.
+DOMAIN_BASE = 91
+DOMAIN_OFFSETS = {"node_timing": 0, "inprocess_rtf": 1, "multiprocess_lockstep": 2, "multiprocess_realtime": 3,
+                  "bag_record": 4, "inprocess_realtime": 5, "ceiling_multiprocess": 6, "ceiling_inprocess": 7,
+                  "realtime_soak": 8}
+MAX_DOMAIN_ID = 232  # ROS 2 on Linux
+
+
+def domain_ids(base: int = DOMAIN_BASE) -> dict:
+    """run name -> ROS_DOMAIN_ID, base .. base + 8."""
+    if not 0 <= base <= MAX_DOMAIN_ID - max(DOMAIN_OFFSETS.values()):
+        raise ValueError(f"domain base {base}: base .. base + {max(DOMAIN_OFFSETS.values())} must be in "
+                         f"[0, {MAX_DOMAIN_ID}]")
+    return {name: base + offset for name, offset in DOMAIN_OFFSETS.items()}
+
+
+DOMAIN_IDS = domain_ids()  # the default block, 91-99
 
 _T0 = time.monotonic()
 
@@ -67,6 +82,31 @@ def proc_pss_kb(pid: int):
 
 def own_peak_rss_mb() -> float:
     return proc_status_kb(os.getpid()).get("VmHWM", 0) / 1024.0
+
+
+# -- CPU time --
+
+CLOCK_TICKS_PER_S = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+def parse_proc_stat_cpu_s(line: str) -> float:
+    """utime + stime (s) of one /proc/<pid>/stat line: the process's CPU time so far, all its threads.
+
+    The second field (the command name, in parentheses) may itself hold spaces and
+    parentheses, so the fields are counted from the last ')': then the state is field
+    3, utime field 14 and stime field 15 (proc(5)), in clock ticks.
+    """
+    fields = line[line.rindex(")") + 1:].split()
+    return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS_PER_S
+
+
+def proc_cpu_s(pid: int):
+    """CPU time (s) of a running process, or None when it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return parse_proc_stat_cpu_s(f.read())
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 # -- machine --
@@ -178,56 +218,46 @@ def json_safe(o):
     return o
 
 
-# -- which command the simulator applied --
+# -- deadlines, judged by an observer --
 
-def effort_by_name(names, effort) -> np.ndarray:
-    """Effort in name order, so that two messages compare whatever their joint order."""
-    return np.array([e for _, e in sorted(zip(names, effort))], float)
+def arrival_order_check(states_at: dict, commands_at: dict, skip_ticks: int = 10) -> dict:
+    """Realtime deadlines judged from arrival times at one observer.
 
-
-def applied_command_check(applied_by_tick: dict, commands_by_tick: dict, skip_ticks: int = 10,
-                          search_ticks: int = 100, atol_nm: float = 1e-9) -> dict:
-    """Deadlines judged from what the simulator reports it applied, not from its counter.
-
-    applied_by_tick: tick k -> the effort of /joint_states stamped k, i.e. the torque applied
-    in the physics steps from tick k-1 to k (with the default motor model: the command it
-    held, clipped to the limits, and 0 on a joint past its velocity limit).
-    commands_by_tick: tick k -> [efforts of the /joint_commands stamped k] (the controller
-    may send two for a tick: its watchdog's safe command, then the real one).
-    Tick k's deadline was met when the effort reported at k+1 equals one of tick k's
-    commands, and missed otherwise: then the simulator held an older tick's command
-    (missed_held_older), or applied something else (missed_other: its motor damping after
-    command_timeout_s without commands, or a command this observer did not receive). An
-    applied 0 is not compared (the velocity cut). Counting starts skip_ticks after the
-    first command.
+    states_at: tick k -> when /joint_states stamped k arrived (or was published);
+    commands_at: tick k -> when the first /joint_commands stamped k arrived; the same clock.
+    Tick k met its deadline when its command came before the /joint_states of k+1 (the
+    simulator sends those when it steps on: it then applies whatever command it holds).
+    A command that came later is `late` (late_by_ticks: how many later sensor ticks came
+    first), one that never came (here) `missing`. Only the stamps matter, so this works
+    for any command message type. Ticks are judged from skip_ticks after the first command
+    to the last tick whose next /joint_states came; a tick without its next /joint_states
+    is not judged (`unjudged`).
     """
-    if not commands_by_tick:
-        return {"ticks_checked": 0, "on_time": 0, "missed_held_older": 0, "missed_other": 0, "miss_fraction": None}
-    first = min(commands_by_tick) + skip_ticks
-
-    def same(applied, commands):
-        compared = applied != 0.0
-        return any(c.shape == applied.shape and np.allclose(applied[compared], c[compared], atol=atol_nm)
-                   for c in commands or ())
-
-    on_time = held = other = 0
-    held_age = []
-    for k in sorted(applied_by_tick):
-        if k - 1 < first:
+    empty = {"ticks_checked": 0, "on_time": 0, "late": 0, "missing": 0, "unjudged": 0, "miss_fraction": None,
+             "late_by_ticks_p50": None, "late_by_ticks_max": None}
+    if not commands_at or not states_at:
+        return empty
+    first = min(commands_at) + skip_ticks
+    last = max(states_at) - 1
+    state_ticks = np.array(sorted(states_at))
+    state_times = np.array([states_at[k] for k in state_ticks])
+    on_time = late = missing = unjudged = 0
+    late_by = []
+    for k in range(first, last + 1):
+        if k + 1 not in states_at:
+            unjudged += 1
             continue
-        applied = applied_by_tick[k]
-        if same(applied, commands_by_tick.get(k - 1)):
+        t_cmd = commands_at.get(k)
+        if t_cmd is None:
+            missing += 1
+        elif t_cmd < states_at[k + 1]:
             on_time += 1
-            continue
-        for j in range(k - 2, k - 2 - search_ticks, -1):
-            if same(applied, commands_by_tick.get(j)):
-                held += 1
-                held_age.append(k - 1 - j)
-                break
         else:
-            other += 1
-    checked = on_time + held + other
-    return {"ticks_checked": checked, "on_time": on_time, "missed_held_older": held, "missed_other": other,
-            "miss_fraction": (held + other) / checked if checked else None,
-            "held_command_age_ticks_p50": float(np.percentile(held_age, 50)) if held_age else None,
-            "held_command_age_ticks_max": int(max(held_age)) if held_age else None}
+            late += 1
+            # sensor ticks after k that came before the command
+            late_by.append(int(np.count_nonzero((state_ticks > k) & (state_times <= t_cmd))))
+    checked = on_time + late + missing
+    return {"ticks_checked": checked, "on_time": on_time, "late": late, "missing": missing, "unjudged": unjudged,
+            "miss_fraction": (late + missing) / checked if checked else None,
+            "late_by_ticks_p50": float(np.percentile(late_by, 50)) if late_by else None,
+            "late_by_ticks_max": int(max(late_by)) if late_by else None}

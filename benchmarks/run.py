@@ -2,12 +2,13 @@
 OUT/benchmarks.json, then prints a table. benchmarks/README.md says what each
 figure means and how it is measured.
 
-    python benchmarks/run.py --out DIR [--quick]
+    python benchmarks/run.py --out DIR [--quick] [--domain-base N]
     python benchmarks/run.py --table DIR/benchmarks.json [--markdown]
 
---quick: shorter runs (a few minutes in all; the report's time is measured on a
-10 s bag and scaled to 60 s). Every ROS process runs with
-ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a domain of its own (91-96).
+--quick: shorter runs (a few minutes in all; the realtime soak is 20 s instead
+of 60, the report's time is measured on a 10 s bag and scaled to 60 s). Every
+ROS process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a domain of
+its own: --domain-base N .. N + 8 (default 91-99).
 """
 import argparse
 import datetime
@@ -18,21 +19,33 @@ import sys
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_common import (DOMAIN_IDS, REPO_ROOT, load_average, machine_info, progress, ros_env,  # noqa: E402
-                          run_child, tail, write_json)
+from bench_common import (DOMAIN_BASE, REPO_ROOT, domain_ids, load_average, machine_info, progress,  # noqa: E402
+                          ros_env, run_child, tail, write_json)
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 # sim seconds of each run
 DURATIONS = {
-    "full": {"qp_seconds_per_gait": 10.2, "node_timing": 20.0, "inprocess_rtf": 20.0, "multiprocess_lockstep": 20.0,
-             "multiprocess_realtime": 20.0, "inprocess_realtime": 10.0, "bag": 60.0},
-    "quick": {"qp_seconds_per_gait": 10.2, "node_timing": 4.0, "inprocess_rtf": 4.0, "multiprocess_lockstep": 4.0,
-              "multiprocess_realtime": 4.0, "inprocess_realtime": 4.0, "bag": 10.0},
+    "full": {"qp_seconds_per_gait": 10.2, "node_timing": 20.0, "inprocess_rtf": 20.0, "ceiling_inprocess": 20.0,
+             "multiprocess_lockstep": 20.0, "ceiling_multiprocess": 20.0, "multiprocess_realtime": 20.0,
+             "realtime_soak": 60.0, "inprocess_realtime": 10.0, "bag": 60.0},
+    "quick": {"qp_seconds_per_gait": 10.2, "node_timing": 4.0, "inprocess_rtf": 4.0, "ceiling_inprocess": 4.0,
+              "multiprocess_lockstep": 4.0, "ceiling_multiprocess": 4.0, "multiprocess_realtime": 4.0,
+              "realtime_soak": 20.0, "inprocess_realtime": 4.0, "bag": 10.0},
 }
-# the speed goals these figures feed (README of the benchmarks)
-GOALS = {"grf_tick_us_p99": ("<", 1000.0), "lockstep_rtf_multiprocess": (">=", 1.5),
-         "realtime_deadline_miss_fraction": ("<", 0.001), "stack_rss_mb": ("<", 1024.0)}
+# the speed goals these figures feed (README of the benchmarks): (level, key, op, limit).
+# floor and target: the real-time issue's; earlier: the first benchmark issue's, still checked
+GOALS = (("floor", "realtime_soak_miss_fraction", "<", 0.01),
+         ("floor", "realtime_soak_fell", "==", False),
+         ("floor", "lockstep_rtf_multiprocess", ">=", 1.0),
+         ("target", "lockstep_rtf_multiprocess", ">=", 1.5),
+         ("target", "lockstep_rtf_share_of_ceiling", ">=", 0.6),
+         ("target", "lockstep_rtf_inprocess", ">=", 2.0),
+         ("target", "realtime_soak_miss_fraction", "<", 0.001),
+         ("target", "grf_tick_cpu_us_p99", "<", 1000.0),
+         ("target", "cpu_us_per_tick_all_nodes", "<=", 1500.0),
+         ("earlier", "grf_tick_us_p99", "<", 1000.0),
+         ("earlier", "stack_rss_mb", "<", 1024.0))
 NODES = ("pybullet_sim", "gait_scheduler", "state_estimator", "com_planner", "grf_controller")
 
 
@@ -40,13 +53,13 @@ def child_timeout_s(sim_seconds: float) -> float:
     return 300.0 + 60.0 * sim_seconds  # generous: the machine may be shared
 
 
-def stack_worker(kind: str, sim_seconds: float, domain_key: str, out_dir: str, extra=()) -> dict:
+def stack_worker(kind: str, sim_seconds: float, domain_id: int, out_dir: str, extra=()) -> dict:
     """Runs benchmarks/stack_worker.py KIND in a child process; returns its result (+ its peak RSS)."""
     result_path = os.path.join(out_dir, f"{kind}.json")
     log_path = os.path.join(out_dir, "logs", f"{kind}.log")
     argv = [sys.executable, os.path.join(HERE, "stack_worker.py"), kind, "--duration", f"{sim_seconds:g}",
             "--out", result_path, *extra]
-    code, wall_s, peak_mb = run_child(argv, ros_env(DOMAIN_IDS[domain_key]), log_path, child_timeout_s(sim_seconds))
+    code, wall_s, peak_mb = run_child(argv, ros_env(domain_id), log_path, child_timeout_s(sim_seconds))
     if code != 0 or not os.path.isfile(result_path):
         progress(f"  {kind} FAILED (exit {code}); last lines of {log_path}:\n{tail(log_path)}")
         return {"error": f"exit code {code}, see {log_path}", "wall_s_total": wall_s}
@@ -56,35 +69,41 @@ def stack_worker(kind: str, sim_seconds: float, domain_key: str, out_dir: str, e
     return result
 
 
-def multiprocess(mode: str, sim_seconds: float, domain_key: str, out_dir: str, listen: bool) -> dict:
-    run_dir = os.path.join(out_dir, f"multiprocess_{mode}")
+def multiprocess(name: str, mode: str, sim_seconds: float, domain_id: int, out_dir: str, listen: bool,
+                 passthrough: bool = False, record: bool = False) -> dict:
+    """benchmarks/multiprocess_run.py into OUT/<name>/ (with record: its bag in OUT/<name>/bag)."""
+    run_dir = os.path.join(out_dir, name)
     shutil.rmtree(run_dir, ignore_errors=True)
-    log_path = os.path.join(out_dir, "logs", f"multiprocess_{mode}.log")
+    log_path = os.path.join(out_dir, "logs", f"{name}.log")
     argv = [sys.executable, os.path.join(HERE, "multiprocess_run.py"), "--mode", mode, "--duration",
-            f"{sim_seconds:g}", "--domain-id", str(DOMAIN_IDS[domain_key]), "--out", run_dir]
+            f"{sim_seconds:g}", "--domain-id", str(domain_id), "--out", run_dir]
     if listen:
         argv.append("--listen")
-    code, wall_s, _ = run_child(argv, ros_env(DOMAIN_IDS[domain_key]), log_path, child_timeout_s(sim_seconds) + 120)
+    if passthrough:
+        argv.append("--passthrough")
+    if record:
+        argv += ["--record", os.path.join(run_dir, "bag")]
+    code, wall_s, _ = run_child(argv, ros_env(domain_id), log_path, child_timeout_s(sim_seconds) + 120)
     result_path = os.path.join(run_dir, "result.json")
     if not os.path.isfile(result_path):
-        progress(f"  multi-process {mode} FAILED (exit {code}); last lines of {log_path}:\n{tail(log_path)}")
+        progress(f"  {name} FAILED (exit {code}); last lines of {log_path}:\n{tail(log_path)}")
         return {"error": f"exit code {code}, see {log_path}", "wall_s_total": wall_s}
     with open(result_path) as f:
         result = json.load(f)
     if result.get("stalled"):
-        progress(f"  multi-process {mode}: the stack STALLED (sim time stopped; see {result['launcher_log']})")
+        progress(f"  {name}: the stack STALLED (sim time stopped; see {result['launcher_log']})")
     result["log"] = log_path
     return result
 
 
-def run_report(bag_dir: str, out_dir: str) -> dict:
+def run_report(bag_dir: str, out_dir: str, domain_id: int) -> dict:
     """`quad-stability-report BAG --out DIR` as a user runs it; wall time and peak RSS."""
     report_dir = os.path.join(out_dir, "report")
     shutil.rmtree(report_dir, ignore_errors=True)
     tool = os.path.join(os.path.dirname(sys.executable), "quad-stability-report")
     argv = [tool] if os.path.isfile(tool) else [sys.executable, "-m", "quad_stability_sim.report"]
     log_path = os.path.join(out_dir, "logs", "report.log")
-    code, wall_s, peak_mb = run_child(argv + [bag_dir, "--out", report_dir], ros_env(DOMAIN_IDS["bag_record"]),
+    code, wall_s, peak_mb = run_child(argv + [bag_dir, "--out", report_dir], ros_env(domain_id),
                                       log_path, 1800.0)
     if code != 0:
         progress(f"  report FAILED (exit {code}); last lines of {log_path}:\n{tail(log_path)}")
@@ -100,25 +119,26 @@ def _get(d, *keys):
     return d
 
 
-def realtime_miss_fraction(result: dict, control_rate_hz: float):
-    """(fraction from the applied commands, the simulator's own count as a fraction).
+def _usable(result: dict) -> bool:
+    return bool(result) and not result.get("error") and not result.get("stalled")
 
-    The first: per tick, whether the simulator applied that tick's command or held an
-    older one (bench_common.applied_command_check on what the listener received). The
-    second: the simulator's deadline_misses from its last /diagnostics the listener got
-    (counts and sim time of the same moment), else from the launcher's summary.
-    """
-    if not result or result.get("error") or result.get("stalled"):
-        return None, None
-    applied = _get(result, "listener", "applied_command_check", "miss_fraction")
-    diag = _get(result, "listener", "last_sim_diagnostics")
-    s = result.get("summary") or {}
-    counted = None
-    if diag and diag["sim_time_s"] > 0:
-        counted = diag["deadline_misses"] / max(diag["sim_time_s"] * control_rate_hz - 1, 1)
-    elif s.get("sim_time_s"):
-        counted = s["deadline_misses"] / max(s["sim_time_s"] * control_rate_hz - 1, 1)
-    return applied, counted
+
+def _share(value, ceiling):
+    return value / ceiling if value is not None and ceiling else None
+
+
+def soak_schedule(summary: dict) -> list:
+    """The schedule the soak commanded and what the robot did: per segment of the launcher's
+    summary, the commanded velocity and the mean ground-truth velocity (after its first second)."""
+    return [{"gait": seg.get("gait"), "t_start_s": seg.get("t_start_s"), "t_end_s": seg.get("t_end_s"),
+             "commanded": seg.get("commanded_velocity"), "mean": seg.get("mean_velocity")}
+            for seg in (summary or {}).get("segments") or []]
+
+
+def goal_met(value, op: str, limit):
+    if value is None:
+        return None
+    return {"<": value < limit, "<=": value <= limit, ">=": value >= limit, "==": value == limit}[op]
 
 
 def collect(runs: dict, qp: dict) -> dict:
@@ -126,23 +146,62 @@ def collect(runs: dict, qp: dict) -> dict:
     nt, ip, mpl, mpr = runs["node_timing"], runs["inprocess_rtf"], runs["multiprocess_lockstep"], \
         runs["multiprocess_realtime"]
     ipr, bag, report = runs["inprocess_realtime"], runs["bag_record"], runs["report"]
+    cip, cmp_, soak = runs.get("ceiling_inprocess") or {}, runs.get("ceiling_multiprocess") or {}, \
+        runs.get("realtime_soak") or {}
     control_rate_hz = nt.get("control_rate_hz") or ip.get("control_rate_hz") or 500.0
     out = {"qp": qp}
+    # real-time factors, and the ceiling: the same processes and topics without computation
     out["lockstep_rtf_inprocess"] = ip.get("real_time_factor")
-    out["lockstep_rtf_multiprocess"] = _get(mpl, "summary", "real_time_factor") if not mpl.get("stalled") else None
-    fraction, counted = realtime_miss_fraction(mpr, control_rate_hz)
-    out["realtime_deadline_miss_fraction"] = fraction
-    out["realtime"] = {"multiprocess_applied_command_check": _get(mpr, "listener", "applied_command_check"),
-                       "multiprocess_miss_fraction_simulator_count": counted,
+    out["lockstep_rtf_multiprocess"] = _get(mpl, "summary", "real_time_factor") if _usable(mpl) else None
+    out["ceiling_rtf_multiprocess"] = _get(cmp_, "summary", "real_time_factor") if _usable(cmp_) else None
+    out["ceiling_rtf_inprocess"] = cip.get("real_time_factor")
+    out["lockstep_rtf_share_of_ceiling"] = _share(out["lockstep_rtf_multiprocess"], out["ceiling_rtf_multiprocess"])
+    out["lockstep_rtf_inprocess_share_of_ceiling"] = _share(out["lockstep_rtf_inprocess"], out["ceiling_rtf_inprocess"])
+    # CPU time per simulated tick, multi-process lockstep (steady window), and the same for the ceiling
+    cpu = mpl.get("cpu_per_tick") or {}
+    ccpu = cmp_.get("cpu_per_tick") or {}
+    out["cpu_us_per_tick_all_nodes"] = cpu.get("all_nodes_us")
+    out["cpu_us_per_tick"] = cpu.get("per_process_us")
+    out["cpu_per_tick_window"] = {k: v for k, v in cpu.items() if k not in ("all_nodes_us", "per_process_us")}
+    out["ceiling_cpu_us_per_tick_all_nodes"] = ccpu.get("all_nodes_us")
+    out["ceiling_cpu_us_per_tick"] = ccpu.get("per_process_us")
+    out["inprocess_cpu_us_per_tick"] = ip.get("cpu_us_per_tick")
+    out["ceiling_inprocess_cpu_us_per_tick"] = cip.get("cpu_us_per_tick")
+    # the realtime soak: one process per node, the recorder on, the demo's schedule
+    soak_count = soak.get("simulator_count") or {}
+    soak_summary = soak.get("summary") or {}
+    out["realtime_soak_miss_fraction"] = soak_count.get("miss_fraction") if _usable(soak) else None
+    out["realtime_soak_fell"] = soak_summary.get("fell") if _usable(soak) else None
+    out["realtime_soak_rtf"] = soak_summary.get("real_time_factor") if _usable(soak) else None
+    out["realtime_soak_duration_s"] = soak.get("duration_s")
+    out["realtime_soak"] = {
+        "duration_s": soak.get("duration_s"), "recorder": bool(soak.get("record_dir")), "bag": soak.get("record_dir"),
+        "sim_time_s": soak_summary.get("sim_time_s"), "stalled": soak.get("stalled"),
+        "simulator_count": soak_count,
+        "miss_fraction_arrival_order": _get(soak, "listener", "arrival_order_check", "miss_fraction"),
+        "arrival_order_check": _get(soak, "listener", "arrival_order_check"),
+        "command_topic_type": _get(soak, "listener", "topic_types", "/joint_commands"),
+        "latency_joint_states_to_commands_us": {k: _get(soak, "listener", f"latency_us_{k}") for k in ("p50", "p99")},
+        "schedule": soak_schedule(soak_summary),
+        "mean_velocity": soak_summary.get("mean_velocity"), "commanded_velocity": soak_summary.get("commanded_velocity"),
+        "cpu_us_per_tick_all_nodes": _get(soak, "cpu_per_tick", "all_nodes_us"),
+        "cpu_us_per_tick": _get(soak, "cpu_per_tick", "per_process_us")}
+    # realtime without the recorder (shorter), multi-process and in-process
+    mpr_count = mpr.get("simulator_count") or {}
+    out["realtime_deadline_miss_fraction"] = mpr_count.get("miss_fraction") if _usable(mpr) else None
+    out["realtime"] = {"multiprocess_simulator_count": mpr_count,
+                       "multiprocess_miss_fraction_arrival_order": _get(mpr, "listener", "arrival_order_check",
+                                                                        "miss_fraction"),
+                       "multiprocess_arrival_order_check": _get(mpr, "listener", "arrival_order_check"),
                        "multiprocess_stalled": mpr.get("stalled"),
                        "multiprocess_fell": _get(mpr, "summary", "fell"),
                        "multiprocess_deadline_misses_summary": _get(mpr, "summary", "deadline_misses"),
                        "multiprocess_sim_time_s": _get(mpr, "summary", "sim_time_s"),
                        "multiprocess_real_time_factor": _get(mpr, "summary", "real_time_factor"),
-                       "inprocess_miss_fraction": ipr.get("deadline_miss_fraction"),
-                       "inprocess_applied_command_check": ipr.get("applied_command_check"),
-                       "inprocess_miss_fraction_simulator_count": ipr.get("deadline_miss_fraction_simulator_count"),
-                       "lockstep_inprocess_applied_command_check": nt.get("applied_command_check"),
+                       "inprocess_miss_fraction": ipr.get("deadline_miss_fraction_simulator_count"),
+                       "inprocess_miss_fraction_arrival_order": _get(ipr, "arrival_order_check", "miss_fraction"),
+                       "inprocess_arrival_order_check": ipr.get("arrival_order_check"),
+                       "lockstep_inprocess_arrival_order_check": nt.get("arrival_order_check"),
                        "inprocess_fell": ipr.get("fell"), "inprocess_ticks": ipr.get("ticks"),
                        "inprocess_deadline_misses": ipr.get("deadline_misses"),
                        "physics_rate_hz": nt.get("physics_rate_hz"), "control_rate_hz": control_rate_hz}
@@ -155,7 +214,9 @@ def collect(runs: dict, qp: dict) -> dict:
     rss = mpl.get("peak_rss_mb") or {}
     out["nodes"] = {n: {"tick_us_p50": _get(per_tick, n, "wall_us_p50"), "tick_us_p99": _get(per_tick, n, "wall_us_p99"),
                         "tick_cpu_us_p50": _get(per_tick, n, "cpu_us_p50"),
-                        "tick_cpu_us_p99": _get(per_tick, n, "cpu_us_p99"), "peak_rss_mb": rss.get(n)}
+                        "tick_cpu_us_p99": _get(per_tick, n, "cpu_us_p99"), "peak_rss_mb": rss.get(n),
+                        "cpu_us_per_tick_multiprocess": (out["cpu_us_per_tick"] or {}).get(n),
+                        "ceiling_cpu_us_per_tick_multiprocess": (out["ceiling_cpu_us_per_tick"] or {}).get(n)}
                     for n in NODES}
     out["launcher_monitor_peak_rss_mb"] = rss.get("launcher (monitor)")
     out["callbacks"] = nt.get("callbacks")
@@ -176,10 +237,11 @@ def collect(runs: dict, qp: dict) -> dict:
     out["report_time_scaled"] = bool(bag_seconds and abs(bag_seconds - 60.0) > 1e-6)
     out["report_peak_rss_mb"] = report.get("peak_rss_mb")
     out["goals"] = {}
-    for key, (op, limit) in GOALS.items():
+    for level, key, op, limit in GOALS:
         value = out.get(key)
-        met = None if value is None else (value < limit if op == "<" else value >= limit)
-        out["goals"][key] = {"goal": f"{op} {limit:g}", "value": value, "met": met}
+        text = f"{op} {str(limit).lower() if isinstance(limit, bool) else format(limit, 'g')}"
+        out["goals"][f"{level}: {key} {text}"] = {"level": level, "key": key, "goal": text, "value": value,
+                                                   "met": goal_met(value, op, limit)}
     out["runs"] = runs
     return out
 
@@ -227,15 +289,26 @@ def table(b: dict, markdown: bool = False) -> str:
                                                           f"p50 {fmt(lm['p50'], '.0f')} us, p99 {fmt(lm['p99'], '.0f')} us"),
              ("lockstep RTF in-process / multi-process", f"{fmt(b['lockstep_rtf_inprocess'], '.3f')} / "
                                                          f"{fmt(b['lockstep_rtf_multiprocess'], '.3f')}"),
+             ("ceiling RTF (pass-through nodes) in-process / multi-process",
+              f"{fmt(b.get('ceiling_rtf_inprocess'), '.3f')} / {fmt(b.get('ceiling_rtf_multiprocess'), '.3f')}; "
+              f"the stack's share of it {fmt(b.get('lockstep_rtf_inprocess_share_of_ceiling'), '.2f')} / "
+              f"{fmt(b.get('lockstep_rtf_share_of_ceiling'), '.2f')}"),
+             ("CPU per tick, all nodes (multi-process lockstep)",
+              f"{fmt(b.get('cpu_us_per_tick_all_nodes'), '.0f')} us ("
+              + ", ".join(f"{n} {fmt(v, '.0f')}" for n, v in (b.get('cpu_us_per_tick') or {}).items())
+              + f"); pass-through {fmt(b.get('ceiling_cpu_us_per_tick_all_nodes'), '.0f')} us; in-process stack "
+              f"{fmt(b.get('inprocess_cpu_us_per_tick'), '.0f')} us (pass-through "
+              f"{fmt(b.get('ceiling_inprocess_cpu_us_per_tick'), '.0f')} us)"),
+             ("realtime soak (multi-process, recorder on)", soak_text(b)),
              ("realtime missed deadlines", f"multi-process {fmt(_pct(b['realtime_deadline_miss_fraction']), '.1f', ' %')} "
                                            f"{'(STALLED) ' if rt['multiprocess_stalled'] else ''}"
                                            f"(fell: {rt['multiprocess_fell']}), in-process "
-                                           f"{fmt(_pct(rt['inprocess_miss_fraction']), '.1f', ' %')} (fell: {rt['inprocess_fell']}); "
-                                           f"the simulator's own count says "
-                                           f"{fmt(_pct(rt['multiprocess_miss_fraction_simulator_count']), '.1f', ' %')} and "
-                                           f"{fmt(_pct(rt['inprocess_miss_fraction_simulator_count']), '.1f', ' %')}; "
+                                           f"{fmt(_pct(rt['inprocess_miss_fraction']), '.1f', ' %')} (fell: {rt['inprocess_fell']}), "
+                                           f"the simulator's count; by arrival order "
+                                           f"{fmt(_pct(rt.get('multiprocess_miss_fraction_arrival_order')), '.1f', ' %')} and "
+                                           f"{fmt(_pct(rt.get('inprocess_miss_fraction_arrival_order')), '.1f', ' %')}; "
                                            f"{fmt(rt['physics_rate_hz'], '.0f')} Hz physics, "
-                                           f"{fmt(rt['control_rate_hz'], '.0f')} Hz control"),
+                                           f"{fmt(rt['control_rate_hz'], '.0f')} Hz control, no recorder"),
              ("report on a 60 s bag", f"{fmt(b['report_seconds_per_60s_bag'])} s"
                                       + (f" (scaled from {fmt(b['report_seconds_measured'])} s on a "
                                          f"{fmt(b['report_bag_seconds'], '.0f')} s bag)" if b["report_time_scaled"] else "")
@@ -244,13 +317,29 @@ def table(b: dict, markdown: bool = False) -> str:
                                                 f"(sampled sum {fmt(b['stack_rss_mb_sampled_peak'], '.0f')} MB, PSS "
                                                 f"{fmt(b['stack_pss_mb_sampled_peak'], '.0f')} MB); in-process stack "
                                                 f"{fmt(b['inprocess_stack_rss_mb'], '.0f')} MB")]
-    for key, g in b["goals"].items():
+    for name, g in b["goals"].items():
         met = {True: "met", False: "NOT met", None: "not measured"}[g["met"]]
-        rows.append((f"goal {key} {g['goal']}", f"{met} ({fmt(g['value'], '.4g')})"))
+        value = g["value"] if isinstance(g["value"], bool) else fmt(g["value"], ".4g")
+        rows.append((f"goal {name}", f"{met} ({value})"))
     if markdown:
         return "\n".join(["| figure | value |", "|---|---|"] + [f"| {name} | {value} |" for name, value in rows])
     width = max(len(r[0]) for r in rows)
     return "\n".join(f"  {name.ljust(width)}  {value}" for name, value in rows)
+
+
+def soak_text(b: dict) -> str:
+    soak = b.get("realtime_soak") or {}
+    if soak.get("duration_s") is None:
+        return "n/a"
+    parts = [f"{fmt(soak['duration_s'], 'g')} s of sim time, RTF {fmt(b.get('realtime_soak_rtf'), '.2f')}: missed "
+             f"{fmt(_pct(b.get('realtime_soak_miss_fraction')), '.2f', ' %')} (simulator's count; arrival order "
+             f"{fmt(_pct(soak.get('miss_fraction_arrival_order')), '.2f', ' %')}), fell: {b.get('realtime_soak_fell')}"]
+    for seg in soak.get("schedule") or []:
+        c, m = seg.get("commanded") or {}, seg.get("mean") or {}
+        parts.append(f"{seg.get('gait') or ''} commanded {', '.join(fmt(c.get(k), '.2f') for k in ('vx', 'vy', 'wz'))}"
+                     f" mean {', '.join(fmt(m.get(k), '.2f') for k in ('vx', 'vy', 'wz'))}")
+    parts.append(f"CPU per tick {fmt(soak.get('cpu_us_per_tick_all_nodes'), '.0f')} us")
+    return "; ".join(parts)
 
 
 def _pct(fraction):
@@ -263,6 +352,8 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true", help="shorter runs: a few minutes in all")
     parser.add_argument("--table", metavar="JSON", help="only print the table of an existing benchmarks.json")
     parser.add_argument("--markdown", action="store_true", help="with --table: as a Markdown table (the README's)")
+    parser.add_argument("--domain-base", type=int, default=DOMAIN_BASE,
+                        help=f"ROS domains of the runs: N .. N + 8 (default {DOMAIN_BASE})")
     args = parser.parse_args(argv)
     if args.table:
         with open(args.table) as f:
@@ -270,6 +361,10 @@ def main(argv=None):
         return 0
     if not args.out:
         parser.error("--out DIR is needed (or --table JSON)")
+    try:
+        domains = domain_ids(args.domain_base)
+    except ValueError as e:
+        parser.error(str(e))
     out_dir = os.path.abspath(args.out)
     os.makedirs(os.path.join(out_dir, "logs"), exist_ok=True)
     d = DURATIONS["quick" if args.quick else "full"]
@@ -299,32 +394,49 @@ def main(argv=None):
     # 2. per-node callbacks and latency: in-process stack, lockstep, callbacks wrapped
     runs["node_timing"] = step("node_timing", f"in-process stack, lockstep, {d['node_timing']:g} s of sim time with "
                                               "every node's callbacks timed (walk, then trot)",
-                               lambda: stack_worker("node_timing", d["node_timing"], "node_timing", out_dir))
-    # 3. real-time factors and deadlines
+                               lambda: stack_worker("node_timing", d["node_timing"], domains["node_timing"], out_dir))
+    # 3. real-time factors, each beside its ceiling (the same nodes with no computation), and deadlines
     runs["inprocess_rtf"] = step("inprocess_rtf", f"in-process stack, lockstep, {d['inprocess_rtf']:g} s of sim "
                                                   "time, nothing wrapped: real-time factor and peak RSS",
-                                 lambda: stack_worker("rtf", d["inprocess_rtf"], "inprocess_rtf", out_dir))
+                                 lambda: stack_worker("rtf", d["inprocess_rtf"], domains["inprocess_rtf"], out_dir))
+    runs["ceiling_inprocess"] = step(
+        "ceiling_inprocess", f"in-process stack of pass-through nodes (core computation cached), lockstep, "
+                             f"{d['ceiling_inprocess']:g} s of sim time: the in-process ceiling",
+        lambda: stack_worker("ceiling", d["ceiling_inprocess"], domains["ceiling_inprocess"], out_dir))
     runs["multiprocess_lockstep"] = step(
         "multiprocess_lockstep", f"multi-process stack (quad-stability-launch), lockstep, {d['multiprocess_lockstep']:g} s "
-                                 "of sim time: real-time factor and each process's peak RSS (start-up ~8 s, then "
-                                 "about 7 s of wall per sim second at the README's RTF 0.14)",
-        lambda: multiprocess("lockstep", d["multiprocess_lockstep"], "multiprocess_lockstep", out_dir, listen=False))
+                                 "of sim time: real-time factor, CPU per tick and each process's peak RSS (start-up "
+                                 "~8 s, then about 4 s of wall per sim second at the README's RTF 0.23)",
+        lambda: multiprocess("multiprocess_lockstep", "lockstep", d["multiprocess_lockstep"],
+                             domains["multiprocess_lockstep"], out_dir, listen=False))
+    runs["ceiling_multiprocess"] = step(
+        "ceiling_multiprocess", f"multi-process stack of pass-through nodes, lockstep, {d['ceiling_multiprocess']:g} s "
+                                "of sim time: the multi-process ceiling and its CPU per tick",
+        lambda: multiprocess("ceiling_multiprocess", "lockstep", d["ceiling_multiprocess"],
+                             domains["ceiling_multiprocess"], out_dir, listen=False, passthrough=True))
     runs["multiprocess_realtime"] = step(
         "multiprocess_realtime", f"multi-process stack, --mode realtime, {d['multiprocess_realtime']:g} s of sim time: "
                                  "missed deadlines and /joint_states -> /joint_commands latency (listener)",
-        lambda: multiprocess("realtime", d["multiprocess_realtime"], "multiprocess_realtime", out_dir, listen=True))
+        lambda: multiprocess("multiprocess_realtime", "realtime", d["multiprocess_realtime"],
+                             domains["multiprocess_realtime"], out_dir, listen=True))
+    runs["realtime_soak"] = step(
+        "realtime_soak", f"realtime soak{' (--quick: shortened)' if args.quick else ''}: multi-process, --mode "
+                         f"realtime, the recorder on, {d['realtime_soak']:g} s of sim time, walk then trot",
+        lambda: multiprocess("realtime_soak", "realtime", d["realtime_soak"], domains["realtime_soak"], out_dir,
+                             listen=True, record=True))
     runs["inprocess_realtime"] = step(
         "inprocess_realtime", f"in-process stack, realtime, {d['inprocess_realtime']:g} s of sim time: missed deadlines",
-        lambda: stack_worker("realtime", d["inprocess_realtime"], "inprocess_realtime", out_dir))
+        lambda: stack_worker("realtime", d["inprocess_realtime"], domains["inprocess_realtime"], out_dir))
     # 4. the report tool on a recorded bag
     bag_dir = os.path.join(out_dir, "bag")
     shutil.rmtree(bag_dir, ignore_errors=True)
     runs["bag_record"] = step("bag_record", f"recording a {d['bag']:g} s bag (in-process stack with the recorder, "
                                             "lockstep, walk then trot)",
-                              lambda: stack_worker("record", d["bag"], "bag_record", out_dir, ("--bag", bag_dir)))
+                              lambda: stack_worker("record", d["bag"], domains["bag_record"], out_dir,
+                                                   ("--bag", bag_dir)))
     if os.path.isdir(bag_dir) and not runs["bag_record"].get("error"):
         runs["report"] = step("report", f"quad-stability-report on the {d['bag']:g} s bag (metrics, plots, snapshots, GIF)",
-                              lambda: run_report(bag_dir, out_dir))
+                              lambda: run_report(bag_dir, out_dir, domains["bag_record"]))
     else:
         runs["report"] = {"error": "no bag"}
 
@@ -335,9 +447,9 @@ def main(argv=None):
         [v["load_average_after"][0] for v in step_load.values() if v["load_average_after"]]
     # other processes competing for the cores: wall-time figures then include preemption
     machine["loaded"] = bool(loads) and max(loads) > 0.5 * (machine["cpu_cores"] or 1)
-    bench["suite"] = {"quick": args.quick, "started_utc": started, "total_wall_s": time.monotonic() - t0,
+    bench["suite"] = {"quick": args.quick, "domain_base": args.domain_base, "started_utc": started, "total_wall_s": time.monotonic() - t0,
                       "sim_seconds": d, "steps": step_load, "load_average_at_end": end_load,
-                      "ros_domain_ids": DOMAIN_IDS, "command": " ".join([os.path.relpath(sys.argv[0], REPO_ROOT)]
+                      "ros_domain_ids": domains, "command": " ".join([os.path.relpath(sys.argv[0], REPO_ROOT)]
                                                                         + (argv if argv is not None else sys.argv[1:]))}
     path = os.path.join(out_dir, "benchmarks.json")
     write_json(path, bench)

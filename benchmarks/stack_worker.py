@@ -10,11 +10,14 @@ KIND:
                (GrfControllerNode.compute: conversions, core, publishing) and its
                parts, and the latency from the simulator publishing /joint_states
                of tick k to it receiving /joint_commands stamped k
-  rtf          lockstep, nothing wrapped: the real-time factor
+  rtf          lockstep, nothing wrapped: the real-time factor, and the process's
+               CPU time per tick
+  ceiling      the same with every node's core computation answered from a cache
+               (benchmarks/passthrough.py): the in-process ceiling of rtf
   realtime     --mode realtime (wall timer at the control rate): missed deadlines,
-               judged from which command the simulator applied (/joint_states
-               effort of tick k+1 against the /joint_commands of tick k), and the
-               simulator's own count beside it
+               the simulator's own count, and beside it a check from the order of
+               events in the simulator: the /joint_commands stamped k reached its
+               callback before it published the /joint_states of k+1
   record       lockstep with the bag recorder on the same executor, into --bag
 
 The command schedule is the demo's: walk with the paper's Eq. 27 command for the
@@ -27,10 +30,9 @@ import time
 from collections import defaultdict
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_common import (applied_command_check, effort_by_name, own_peak_rss_mb, percentiles_us,  # noqa: E402
-                          write_json)
+from bench_common import arrival_order_check, own_peak_rss_mb, percentiles_us, write_json  # noqa: E402
 
-KINDS = ("node_timing", "rtf", "realtime", "record")
+KINDS = ("node_timing", "rtf", "ceiling", "realtime", "record")
 CONTROLLER_NODES = ("pybullet_sim", "gait_scheduler", "state_estimator", "com_planner", "grf_controller")
 
 
@@ -103,6 +105,11 @@ class CallbackTimer:
         return out
 
 
+GRF_TICK = "grf_controller tick (compute: conversions, core, publishing)"
+GRF_CORE = "grf_controller core (GrfController.compute)"
+GRF_QP = "grf_controller GrfQp.solve (matrices and proxsuite)"
+
+
 def subscription_label(sub) -> str:
     callback = sub.callback
     owner = getattr(callback, "__self__", None)
@@ -111,19 +118,16 @@ def subscription_label(sub) -> str:
     return sub.topic_name
 
 
-def watch_simulator(stack, latency: dict, efforts: dict) -> None:
+def watch_simulator(stack, latency: dict) -> None:
     """Stamps /joint_states publishing and /joint_commands arrival in the simulator (wall
-    time) and keeps both messages' efforts per tick (what was applied, what was commanded)."""
+    time, first of each tick). Only the header stamps are read: any command type works."""
     sim = stack.nodes["pybullet_sim"]
     tick_ns = sim.tick_ns
     published, received = latency["joint_states_published"], latency["joint_commands_received"]
-    applied, commanded = efforts["applied"], efforts["commanded"]
     publish = sim.joint_pub.publish
 
     def stamped_publish(msg):
-        tick = message_tick(msg, tick_ns)
-        published[tick] = time.perf_counter()  # the last offer of a tick counts
-        applied[tick] = (msg.name, msg.effort)  # put in name order after the run
+        published.setdefault(message_tick(msg, tick_ns), time.perf_counter())
         publish(msg)
     sim.joint_pub.publish = stamped_publish
 
@@ -135,7 +139,6 @@ def watch_simulator(stack, latency: dict, efforts: dict) -> None:
                 tick = message_tick(msg, tick_ns)
                 if tick is not None:
                     received.setdefault(tick, time.perf_counter())  # the first arrival of a tick
-                    commanded.setdefault(tick, []).append((msg.name, msg.effort))
                 inner(msg)
             sub.callback = stamped_command
 
@@ -148,11 +151,14 @@ def instrument(stack, timer: CallbackTimer) -> None:
             sub.callback = timer.callback(name, subscription_label(sub), sub.callback)
     grf = stack.nodes["grf_controller"]
     # instance attributes shadow the methods: the node calls self.compute(ns),
-    # self.controller.compute(...) and self.qp.solve(...) through them
-    grf.compute = timer.function("grf_controller tick (compute: conversions, core, publishing)", grf.compute)
-    grf.controller.compute = timer.function("grf_controller core (GrfController.compute)", grf.controller.compute)
-    grf.controller.qp.solve = timer.function("grf_controller GrfQp.solve (matrices and proxsuite)",
-                                             grf.controller.qp.solve)
+    # self.controller.compute(...) and self.qp.solve(...) through them. One the node no
+    # longer has is left out (its figure is then missing, see instrumented_but_never_called)
+    for owner, name, label in ((grf, "compute", GRF_TICK), (grf.controller, "compute", GRF_CORE),
+                               (getattr(grf.controller, "qp", None), "solve", GRF_QP)):
+        if callable(getattr(owner, name, None)):
+            setattr(owner, name, timer.function(label, getattr(owner, name)))
+        else:
+            timer.samples[label] = []
 
 
 def latency_figures(latency: dict, skip_ticks: int) -> dict:
@@ -172,32 +178,42 @@ def run(kind: str, duration_s: float, bag_dir=None) -> dict:
         sim = stack.nodes["pybullet_sim"]
         timer = CallbackTimer(sim.tick_ns)
         latency = {"joint_states_published": {}, "joint_commands_received": {}}
-        efforts = {"applied": {}, "commanded": {}}
+        if kind == "ceiling":
+            import passthrough
+            for name, node in stack.nodes.items():
+                passthrough.apply(name, node)
         if kind == "node_timing":
             instrument(stack, timer)
         if kind in ("node_timing", "realtime"):
-            watch_simulator(stack, latency, efforts)  # after the timers: its own work is not timed
+            watch_simulator(stack, latency)  # after the timers: its own work is not timed
         # start-up (discovery, the first command) is left out of the wall time
         stack.spin_until(lambda: stack.monitor.sim_time_s > 0, 120.0)
         startup_wall_s = time.monotonic() - t_build
-        sim_start_s, wall_start = stack.monitor.sim_time_s, time.monotonic()
+        sim_start_s, tick_start = stack.monitor.sim_time_s, sim.tick
+        wall_start, cpu_start = time.monotonic(), time.process_time()
         summary = stack.run(duration_s, stop_on_fall=False)
-        wall_s = time.monotonic() - wall_start
+        wall_s, cpu_s = time.monotonic() - wall_start, time.process_time() - cpu_start
         sim_s = stack.monitor.sim_time_s - sim_start_s
+        ticks = sim.tick - tick_start
         out = {"kind": kind, "mode": mode, "duration_s": duration_s, "sim_time_s": stack.monitor.sim_time_s,
                "wall_time_s": wall_s, "real_time_factor": sim_s / wall_s if wall_s > 0 else None,
+               "cpu_s": cpu_s, "cpu_us_per_tick": cpu_s * 1e6 / ticks if ticks > 0 else None,
                "startup_wall_s": startup_wall_s, "fell": summary["fell"], "fell_at_s": summary["fell_at_s"],
                "ticks": sim.tick, "deadline_misses": sim.deadline_misses,
                "physics_rate_hz": sim.p["physics_rate_hz"], "control_rate_hz": sim.p["control_rate_hz"],
                "commands_received": sim.commands_received}
-        # the simulator's own count (realtime: at each tick k > 0 it checks for the command of k - 1)
-        out["deadline_miss_fraction_simulator_count"] = sim.deadline_misses / max(sim.tick - 1, 1)
+        # the simulator's own count (realtime: at each tick after the first command came it
+        # checks for that tick's command): as a share of the ticks since that first command
+        first = min(latency["joint_commands_received"], default=None)
+        judged = sim.tick - first if first is not None and first < sim.tick else max(sim.tick - 1, 1)
+        out["deadline_miss_fraction_simulator_count"] = sim.deadline_misses / judged
         if kind in ("node_timing", "realtime"):
-            # which command was applied in each tick, from the efforts (in lockstep: all on time)
-            applied = {k: effort_by_name(*v) for k, v in efforts["applied"].items() if k is not None}
-            commanded = {k: [effort_by_name(*v) for v in msgs] for k, msgs in efforts["commanded"].items()}
-            out["applied_command_check"] = applied_command_check(applied, commanded)
-            out["deadline_miss_fraction"] = out["applied_command_check"]["miss_fraction"]
+            # the cross-check from the order of events (in lockstep: all on time)
+            published = {k: t for k, t in latency["joint_states_published"].items() if k is not None}
+            out["arrival_order_check"] = arrival_order_check(published, latency["joint_commands_received"])
+        if kind == "ceiling":
+            out["passthrough_calls"] = {f"{name} {path}": stub.calls for name, node in stack.nodes.items()
+                                        for path, stub in node.passthrough.items()}
         grf = stack.nodes["grf_controller"]
         out["grf_counts"] = dict(grf.counts)
         if kind == "node_timing":
