@@ -61,7 +61,7 @@ def _owner(node, path: str):
     owner = node
     *parents, name = path.split(".")
     for part in parents:
-        owner = getattr(owner, part)
+        owner = getattr(owner, part, None)
     if not callable(getattr(owner, name, None)):
         raise AttributeError(f"{type(node).__name__}: no method {path} to replace (passthrough.CORES is out of date)")
     return owner, name
