@@ -174,8 +174,11 @@ def collect(runs: dict, qp: dict) -> dict:
     out["realtime_soak_fell"] = soak_summary.get("fell") if _usable(soak) else None
     out["realtime_soak_rtf"] = soak_summary.get("real_time_factor") if _usable(soak) else None
     out["realtime_soak_duration_s"] = soak.get("duration_s")
+    full_soak_s = DURATIONS["full"]["realtime_soak"]
     out["realtime_soak"] = {
-        "duration_s": soak.get("duration_s"), "recorder": bool(soak.get("record_dir")), "bag": soak.get("record_dir"),
+        "duration_s": soak.get("duration_s"), "full_duration_s": full_soak_s,
+        "shortened_by_quick": soak.get("duration_s") is not None and soak["duration_s"] < full_soak_s,
+        "recorder": bool(soak.get("record_dir")), "bag": soak.get("record_dir"),
         "sim_time_s": soak_summary.get("sim_time_s"), "stalled": soak.get("stalled"),
         "simulator_count": soak_count,
         "miss_fraction_arrival_order": _get(soak, "listener", "arrival_order_check", "miss_fraction"),
@@ -331,7 +334,7 @@ def soak_text(b: dict) -> str:
     soak = b.get("realtime_soak") or {}
     if soak.get("duration_s") is None:
         return "n/a"
-    parts = [f"{fmt(soak['duration_s'], 'g')} s of sim time, RTF {fmt(b.get('realtime_soak_rtf'), '.2f')}: missed "
+    parts = [f"{fmt(soak['duration_s'], 'g')} s of sim time{' (--quick)' if soak.get('shortened_by_quick') else ''}, RTF {fmt(b.get('realtime_soak_rtf'), '.2f')}: missed "
              f"{fmt(_pct(b.get('realtime_soak_miss_fraction')), '.2f', ' %')} (simulator's count; arrival order "
              f"{fmt(_pct(soak.get('miss_fraction_arrival_order')), '.2f', ' %')}), fell: {b.get('realtime_soak_fell')}"]
     for seg in soak.get("schedule") or []:

@@ -103,6 +103,7 @@ def test_the_new_figures_come_from_their_runs():
     assert bench["nodes"]["grf_controller"]["cpu_us_per_tick_multiprocess"] == 1500.0
     assert bench["realtime_soak_miss_fraction"] == 0.005 and bench["realtime_soak_fell"] is False
     assert bench["realtime_soak"]["schedule"][0]["commanded"]["vx"] == 0.2
+    assert bench["realtime_soak"]["shortened_by_quick"] is True  # 20 s, not 60
     goals = bench["goals"]
     assert goals["floor: realtime_soak_miss_fraction < 0.01"]["met"] is True
     assert goals["target: realtime_soak_miss_fraction < 0.001"]["met"] is False
