@@ -121,14 +121,14 @@ def test_robot_starts_resting_on_the_ground(ground):
     assert np.all(truth.foot_normal_force > 0.15 * TOTAL_MASS_KG * G)
 
 
-def sag_under_joint_pd(sim, steps=500):
-    """Hold the start posture with a joint PD: how far the base went down (m), the ground truth, fell."""
+def sag_under_joint_pd(sim, seconds=0.5):
+    """Hold the start posture with the drives' joint PD for `seconds`: how far the base went down
+    (m), the ground truth, fell."""
     z0_m = sim.ground_truth().p_base_in_world[2]
     q0 = sim.read_sensors().q
-    for _ in range(steps):
-        reading = sim.read_sensors()
-        sim.set_torque_command(80.0 * (q0 - reading.q) - 2.0 * reading.qd)
-        sim.step()
+    zeros = np.zeros_like(q0)
+    sim.set_joint_command(q0, zeros, zeros, np.full_like(q0, 80.0), np.full_like(q0, 2.0))
+    sim.step(round(seconds / sim.dt))
     truth = sim.ground_truth()
     return z0_m - truth.p_base_in_world[2], truth, sim.fell()
 
