@@ -16,7 +16,6 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 from rclpy.node import Node
-from rosgraph_msgs.msg import Clock
 
 from quad_stability.nodes import common
 from quad_stability.nodes.conversions import quat_xyzw, vec
@@ -56,7 +55,8 @@ class Monitor(Node):
         self.cmd_period_ns = round(1e9 / cmd_rate_hz)
         self.cmd_pub = self.create_publisher(Twist, "/cmd_vel", common.QOS_COMMAND)
         self.gait_client = self.create_client(SetParameters, "/gait_scheduler/set_parameters")
-        self.create_subscription(Clock, "/clock", self.on_clock, common.QOS_STREAM)
+        # sim time from ground truth's stamps (the simulator sends it every tick): no /clock subscription
+        self.sim_clock = common.SimClockFromStamps(self)
         self.create_subscription(Odometry, "/ground_truth/odom", self.on_truth, common.QOS_STREAM)
         self.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, common.QOS_DIAGNOSTICS)
         self.sim_time_s = 0.0
@@ -74,8 +74,9 @@ class Monitor(Node):
                 current = step
         return current
 
-    def on_clock(self, msg: Clock):
-        now_ns = common.stamp_ns(msg.clock)
+    def on_tick(self, now_ns: int):
+        """The command schedule at sim time now_ns."""
+        self.sim_clock.advance(now_ns)
         self.sim_time_s = now_ns * 1e-9
         step = self.step_at(self.sim_time_s)
         if step is None:
@@ -96,6 +97,7 @@ class Monitor(Node):
         self.get_logger().info(f"t = {self.sim_time_s:.2f} s: gait -> {gait}")
 
     def on_truth(self, msg: Odometry):
+        self.on_tick(common.stamp_ns(msg.header.stamp))
         t = common.stamp_s(msg.header.stamp)
         R = quat_to_rotation(quat_xyzw(msg.pose.pose.orientation))
         p = vec(msg.pose.pose.position)

@@ -88,7 +88,8 @@ class ComPlannerNode(Node):
         self.plan_msg = plan_msg(stamp, plan.p_com_d, plan.v_com_d, plan.a_com_d, plan.yaw_d, plan.yaw_rate_d,
                                   plan.p_feet_d, plan.v_feet_d, plan.a_feet_d, out=self.plan_msg)
         self.pub.publish(self.plan_msg)
-        if self.marker_every_ticks and (ns // self.tick_ns) % self.marker_every_ticks == 0:
+        if (self.marker_every_ticks and (ns // self.tick_ns) % self.marker_every_ticks == 0
+                and self.triangle_pub.get_subscription_count()):
             self.triangle_pub.publish(triangle_markers(stamp, plan.triangle, plan.com_target.p_xy))
         self.ticks += 1
         self.pulled_in += "target pulled in" in plan.events

@@ -169,10 +169,11 @@ class SimClockFromStamps:
 
 def diagnostic_status(name: str, hardware_id: str, level: int, message: str, values: dict) -> DiagnosticStatus:
     return DiagnosticStatus(level=level, name=name, hardware_id=hardware_id, message=message,
-                            values=[KeyValue(key=k, value=_fmt(v)) for k, v in values.items()])
+                            values=[KeyValue(key=k, value=format_value(v)) for k, v in values.items()])
 
 
-def _fmt(v) -> str:
+def format_value(v) -> str:
+    """A diagnostic value as text: floats to 6 significant digits."""
     if isinstance(v, float):
         return "nan" if math.isnan(v) else f"{v:.6g}"
     return str(v)

@@ -73,6 +73,9 @@ class GrfControllerNode(Node):
         # the per-tick messages, filled again every tick
         self.command_msg = JointCommand(name=list(JOINT_NAMES))
         self.forces_msg = JointState(name=list(FORCE_NAMES))
+        self.qp_msg = DiagnosticArray(status=[common.diagnostic_status(
+            "grf_controller/qp", "quad_stability", DiagnosticStatus.OK, "",
+            dict.fromkeys(("ok", "fallback", "iterations", "solve_time_us", "eco"), 0))])
         self.create_subscription(JointState, "/joint_states", lambda m: self.on_input("joints", m), common.QOS_STREAM)
         self.create_subscription(Imu, "/imu/data", lambda m: self.on_input("imu", m), common.QOS_STREAM)
         self.create_subscription(JointState, "/gait/state", lambda m: self.on_input("gait", m), common.QOS_STREAM)
@@ -177,17 +180,21 @@ class GrfControllerNode(Node):
         self.publish_diagnostics()
 
     def publish_tick_data(self, stamp, f_world, qp):
-        """The tick's forces and (when a QP ran) its result, for metrics and bags."""
-        self.forces_pub.publish(joint_state_msg(stamp, effort=np.asarray(f_world).reshape(-1), out=self.forces_msg))
-        if qp is None:
+        """The tick's forces and (when a QP ran) its result, for metrics and bags: built and sent
+        only while someone listens (a recorder, a viewer), as they cost CPU every tick."""
+        if self.forces_pub.get_subscription_count():
+            self.forces_pub.publish(joint_state_msg(stamp, effort=np.asarray(f_world).reshape(-1),
+                                                    out=self.forces_msg))
+        if qp is None or not self.qp_pub.get_subscription_count():
             return
-        level = DiagnosticStatus.OK if qp.ok else DiagnosticStatus.WARN
-        status = common.diagnostic_status("grf_controller/qp", "quad_stability", level, qp.status, {
-            "ok": int(qp.ok), "fallback": int(qp.fallback), "iterations": qp.iterations,
-            "solve_time_us": float(qp.solve_time_us), "eco": int(self.p["eco"])})
-        qp_msg = DiagnosticArray(status=[status])
-        qp_msg.header.stamp = stamp
-        self.qp_pub.publish(qp_msg)
+        status = self.qp_msg.status[0]
+        status.level = DiagnosticStatus.OK if qp.ok else DiagnosticStatus.WARN
+        status.message = qp.status
+        for kv, value in zip(status.values, (int(qp.ok), int(qp.fallback), qp.iterations, float(qp.solve_time_us),
+                                             int(self.p["eco"]))):
+            kv.value = common.format_value(value)
+        self.qp_msg.header.stamp = stamp
+        self.qp_pub.publish(self.qp_msg)
 
     def publish(self, stamp, ns, command):
         self.last_command_ns = ns
