@@ -16,11 +16,20 @@ behaviour: the controller to damping, the simulator's motors to damping; a
 recording keeps it) and exits with code 1. Children are stopped with SIGINT to
 their process group, then SIGKILL after 5 s.
 
+Stopping: SIGINT and SIGTERM only set a flag (quad_stability/nodes/stopping.py),
+here and in every child, and each spin loop looks at it between callbacks, so a
+tick in progress finishes and nothing prints a traceback; a requested stop is exit
+code 0. The children start with both signals blocked until their handler is in
+place, so a stop that comes while one is still starting is neither lost nor a
+KeyboardInterrupt.
+
 --in-process: the same nodes in this one process on one executor (InProcessStack).
 
 ROS traffic stays on this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST)
 unless --allow-remote; ROS_DOMAIN_ID is --domain-id (default: $ROS_DOMAIN_ID, else 42).
 """
+from __future__ import annotations
+
 import argparse
 import atexit
 import json
@@ -31,10 +40,16 @@ import subprocess
 import sys
 import tempfile
 import time
-
+from typing import TYPE_CHECKING
 
 import quad_stability_sim
-from quad_stability_sim.monitor import CommandStep, Monitor, format_summary
+from quad_stability.nodes import stopping
+
+if TYPE_CHECKING:
+    from quad_stability_sim.monitor import Monitor
+
+# rclpy and the monitor are imported when needed: main() puts the signal handler in
+# place first, so that a stop during those imports is a flag too
 
 DEFAULT_DOMAIN_ID = 42
 STOP_TIMEOUT_S = 5.0  # SIGINT, then SIGKILL after this long
@@ -54,11 +69,7 @@ NODE_MODULES = {
     "pybullet_sim": "quad_stability_sim.sim_node",
 }
 
-_stop_signal = []  # the signal that asked us to stop, if any
-
-
-def _on_signal(signum, frame):
-    _stop_signal.append(signum)
+_stop = stopping.STOP  # set by SIGINT / SIGTERM once main() has installed the handler
 
 
 def log(text: str) -> None:
@@ -77,7 +88,8 @@ def _positive_float(text: str) -> float:
     return value
 
 
-def _command_step(text: str) -> CommandStep:
+def _command_step(text: str):
+    from quad_stability_sim.monitor import CommandStep
     try:
         step = CommandStep.parse(text)
     except ValueError as e:
@@ -142,9 +154,10 @@ class Children:
 
     def start(self, name: str, argv: list, env: dict) -> None:
         path = os.path.join(self.log_dir, f"{name}.log")
-        with open(path, "wb") as out:
+        with open(path, "wb") as out, stopping.blocked():
             # own session = own process group: a terminal's Ctrl-C reaches only the
-            # launcher, which then stops the children itself
+            # launcher, which then stops the children itself. Signals blocked: the child
+            # lets them in once its handler is installed (stopping.run_main)
             proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
                                     env=env, cwd=self.log_dir, start_new_session=True)
         self.procs[name] = proc
@@ -200,7 +213,7 @@ class Children:
 
 def child_argv(name: str, params_file: str, args) -> list:
     """This interpreter running the node's main() with its ROS arguments."""
-    code = f"import sys; from {NODE_MODULES[name]} import main; sys.exit(main())"
+    code = f"import sys; from quad_stability.nodes.stopping import run_main; sys.exit(run_main({NODE_MODULES[name]!r}))"
     ros = ["--ros-args", "--params-file", params_file]
     if name == "pybullet_sim":
         ros += ["-p", "use_sim_time:=false", "-p", f"mode:={args.mode}"]
@@ -215,7 +228,9 @@ def child_argv(name: str, params_file: str, args) -> list:
 
 def recorder_argv(bag_dir: str) -> list:
     """The bag recorder (quad-stability-bag record) as one more child, on sim time."""
-    code = "import sys; from quad_stability_sim.bag.cli import main; sys.exit(main())"
+    # raising=False: a stop is only ever the flag, so the recorder always finishes its file
+    code = ("import sys; from quad_stability.nodes.stopping import run_main; "
+            "sys.exit(run_main('quad_stability_sim.bag.cli', raising=False))")
     return [sys.executable, "-c", code, "record", "-o", os.path.abspath(bag_dir), "--use-sim-time"]
 
 
@@ -233,6 +248,7 @@ def child_env(log_dir: str) -> dict:
 # -- summary --
 
 def finish(monitor: Monitor, summary: dict, out_dir) -> None:
+    from quad_stability_sim.monitor import format_summary
     if out_dir:
         path = os.path.join(out_dir, "summary.json")
         monitor.write_summary(path, summary)
@@ -293,13 +309,13 @@ def wait_for_nodes(monitor: Monitor, executor, children: Children, names, timeou
             executor.spin_once(timeout_sec=max(0.0, min(0.05, end - time.monotonic())))
 
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline and not _stop_signal and not children.dead():
+    while time.monotonic() < deadline and not _stop and not children.dead():
         up = set(monitor.get_node_names())
         if all(n in up and subscribed(n) for n in names):
             spin_for(NODE_SETTLE_S)  # time for them to match each other, too
             return
         spin_for(0.1)
-    if not _stop_signal and not children.dead():
+    if not _stop and not children.dead():
         log(f"warning: not all of {', '.join(names)} visible after {timeout_s:.0f} s; starting the simulator anyway")
 
 
@@ -313,6 +329,8 @@ def run_multi_process(args, params_file: str) -> int:
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
+
+    from quad_stability_sim.monitor import Monitor
 
     if args.log_dir:
         log_dir = os.path.abspath(args.log_dir)
@@ -341,7 +359,7 @@ def run_multi_process(args, params_file: str) -> int:
         for name in NODE_MODULES:
             if name == "pybullet_sim":
                 wait_for_nodes(monitor, executor, children, [n for n in NODE_MODULES if n != name])
-            if _stop_signal or children.dead():
+            if _stop or children.dead():
                 break  # the main loop below reports it
             children.start(name, child_argv(name, params_file, args), env)
         children.write_pids()
@@ -353,8 +371,8 @@ def run_multi_process(args, params_file: str) -> int:
             executor.spin_once(timeout_sec=0.05)
             clock.update()
             stall.update()
-            if _stop_signal:
-                reason = f"stopped by {signal.Signals(_stop_signal[0]).name}"
+            if _stop:
+                reason = f"stopped by {_stop.name}"
                 break
             if _done(monitor, args.duration):
                 break
@@ -367,7 +385,7 @@ def run_multi_process(args, params_file: str) -> int:
                 print(children.tail(name), end="", file=sys.stderr, flush=True)
                 log(f"the other nodes go on for {args.grace:g} s (safe behaviour), then stop")
                 end = time.monotonic() + max(0.0, args.grace)
-                while time.monotonic() < end and not _stop_signal:
+                while time.monotonic() < end and not _stop:
                     executor.spin_once(timeout_sec=0.05)
                 dead_node = name
                 break
@@ -405,8 +423,8 @@ def run_in_process(args, params_file: str) -> int:
         while not _done(stack.monitor, args.duration):
             stack.executor.spin_once(timeout_sec=0.05)
             clock.update()
-            if _stop_signal:
-                reason = f"stopped by {signal.Signals(_stop_signal[0]).name}"
+            if _stop:
+                reason = f"stopped by {_stop.name}"
                 break
         summary = stack.monitor.summary()
         summary.update(stop_reason=reason, mode=args.mode, params_file=params_file,
@@ -417,6 +435,7 @@ def run_in_process(args, params_file: str) -> int:
 
 
 def main(argv=None) -> int:
+    stopping.install()  # first: from here on SIGINT / SIGTERM only set the flag
     args = parse_args(sys.argv[1:] if argv is None else argv)
     if args.params:
         params_file = os.path.abspath(args.params)
@@ -430,8 +449,6 @@ def main(argv=None) -> int:
         os.makedirs(args.out, exist_ok=True)
     log(f"params {params_file}, mode {args.mode}" + (f", gait {args.gait}" if args.gait else ""))
     configure_ros_env(args.domain_id, args.allow_remote)
-    signal.signal(signal.SIGINT, _on_signal)
-    signal.signal(signal.SIGTERM, _on_signal)
     if args.in_process:
         return run_in_process(args, params_file)
     return run_multi_process(args, params_file)

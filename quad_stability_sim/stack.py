@@ -1,6 +1,14 @@
 """The whole stack in one process on one executor: the simulator, the four
 controller nodes and the monitor, each its own rclpy node. The path the tests
-and `quad-stability-launch --in-process` use."""
+and `quad-stability-launch --in-process` use.
+
+Signals: while the stack spins (spin_until, run) and while it closes, SIGINT and
+SIGTERM are deferred (nodes/stopping.deferred): the spin stops between callbacks,
+then the signal goes to the handler the caller had (KeyboardInterrupt by default,
+the launcher's flag under the launcher). A callback is never cut in half, so
+there is no "[FATAL] Exception in ... callback" and a recording bag is closed
+complete.
+"""
 import time
 
 from rclpy.context import Context
@@ -12,6 +20,7 @@ from quad_stability.nodes.com_planner import ComPlannerNode
 from quad_stability.nodes.gait_scheduler import GaitSchedulerNode
 from quad_stability.nodes.grf_controller import GrfControllerNode
 from quad_stability.nodes.state_estimator import StateEstimatorNode
+from quad_stability.nodes import stopping
 from quad_stability.paths import share_path
 from quad_stability_sim.monitor import Monitor
 from quad_stability_sim.sim_node import PybulletSimNode
@@ -71,12 +80,14 @@ class InProcessStack:
         return list(self.nodes.values()) + [n for n in extra if n is not None]
 
     def spin_until(self, condition, wall_timeout_s: float) -> bool:
-        """Spins until condition() or the wall-clock deadline; True if the condition held."""
+        """Spins until condition() or the wall-clock deadline; True if the condition held.
+        A stop signal ends the spin between two callbacks and is then handed on."""
         deadline = time.monotonic() + wall_timeout_s
-        while time.monotonic() < deadline:
-            if condition():
-                return True
-            self.executor.spin_once(timeout_sec=0.05)
+        with stopping.deferred() as stop:
+            while time.monotonic() < deadline and not stop:
+                if condition():
+                    return True
+                self.executor.spin_once(timeout_sec=0.05)
         return condition()
 
     def run(self, duration_s: float, wall_timeout_s: float | None = None, stop_on_fall=True) -> dict:
@@ -87,14 +98,15 @@ class InProcessStack:
         return self.monitor.summary()
 
     def close(self):
-        if getattr(self, "recorder", None) is not None:
-            self.recorder.close()  # a complete bag, summary and metadata.yaml
-        for node in self._all_nodes():
-            node.destroy_node()
-        if hasattr(self, "executor"):
-            self.executor.shutdown()
-        if self.context.ok():
-            self.context.shutdown()
+        with stopping.deferred():  # a stop signal now waits until the bag is complete
+            if getattr(self, "recorder", None) is not None:
+                self.recorder.close()  # a complete bag, summary and metadata.yaml
+            for node in self._all_nodes():
+                node.destroy_node()
+            if hasattr(self, "executor"):
+                self.executor.shutdown()
+            if self.context.ok():
+                self.context.shutdown()
 
     def __enter__(self):
         return self

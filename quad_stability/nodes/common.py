@@ -9,7 +9,9 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.exceptions import ParameterException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
+from quad_stability.nodes import stopping
 from quad_stability.params import NODE_PARAMS, ParameterError
 
 # Sensor streams and per-tick plans: reliable, keep the last few. Reliable so that
@@ -142,27 +144,56 @@ def publish_diagnostics(node, publisher, statuses) -> None:
 
 
 def run(node_class, args=None) -> int:
-    """main() of every node executable: one node, spun until Ctrl-C; a bad parameter exits 2."""
-    rclpy.init(args=args if args is not None else sys.argv)
-    node = None
+    """main() of every node executable: one node, spun until SIGINT or SIGTERM (exit 0);
+    a bad parameter exits 2.
+
+    The stop is a flag (nodes/stopping.py), looked at between callbacks: a tick in
+    progress finishes, then the node, the executor and rclpy shut down in that order.
+    rclpy's own signal handlers are not installed (they raise KeyboardInterrupt inside
+    the callback and shut the context down under it). Before the node spins (rclpy
+    start-up, node construction) a stop ends it at once, also with exit code 0.
+    """
+    state = {}
     try:
-        node = node_class()
-        # EventsExecutor: its wait-set-free dispatch is what makes a 500 Hz chain of
-        # processes possible here (SingleThreadedExecutor rebuilds the wait set each spin)
-        executor = EventsExecutor()
-        executor.add_node(node)
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+        try:
+            stop = stopping.install(raising=True)
+            return _spin(node_class, args, stop, state)
+        finally:
+            stopping.STOP.raising = False
+            _close(state)
+    except (stopping.StopRequested, KeyboardInterrupt):  # KeyboardInterrupt: a SIGINT just before install()
+        _close(state)  # in case it came before the finally's first line
+        return 0
+
+
+def _spin(node_class, args, stop, state) -> int:
+    rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    state["rclpy"] = True
+    try:
+        state["node"] = node = node_class()
     except ParameterError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        pass
+    # EventsExecutor: its wait-set-free dispatch is what makes a 500 Hz chain of
+    # processes possible here (SingleThreadedExecutor rebuilds the wait set each spin)
+    state["executor"] = executor = EventsExecutor()
+    executor.add_node(node)
+    stop.raising = False  # from here on callbacks run: the signal only sets the flag
+    try:
+        while not stop and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
     except rclpy.executors.ExternalShutdownException:
         pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
     return 0
+
+
+def _close(state) -> None:
+    """Executor, node, rclpy: each once, whatever of them exists."""
+    executor = state.pop("executor", None)
+    if executor is not None:
+        executor.shutdown()
+    node = state.pop("node", None)
+    if node is not None:
+        node.destroy_node()
+    if state.pop("rclpy", False) and rclpy.ok():
+        rclpy.shutdown()

@@ -14,10 +14,10 @@ Bad input (a missing, empty, truncated, corrupt or non-ROS 2 bag, a bad option) 
 """
 import argparse
 import os
-import signal
 import sys
 import time
 
+from quad_stability.nodes import stopping
 from quad_stability_sim.bag.reader import BagError, BagReader, UnknownTypeError, get_message_class
 
 
@@ -116,18 +116,21 @@ def _ros_environment(allow_remote: bool):
 
 
 class _Stop:
-    """SIGINT / SIGTERM set a flag (and call `on_stop`); the main loop then closes cleanly."""
+    """SIGINT / SIGTERM set a flag (and call `on_stop`); the main loop then closes cleanly.
+
+    The process's one flag (nodes/stopping.py): a stop that came before, while this
+    process was starting (the launcher's recorder child installs it first), counts."""
 
     def __init__(self, on_stop=None):
-        self.requested = None
-        self.on_stop = on_stop
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, self._handler)
+        self._flag = stopping.install()
+        if on_stop:
+            self._flag.listeners.append(lambda signum: on_stop())
+            if self._flag:
+                on_stop()
 
-    def _handler(self, signum, frame):
-        self.requested = signum
-        if self.on_stop:
-            self.on_stop()
+    @property
+    def requested(self):
+        return self._flag.signum
 
 
 def _context():
