@@ -70,6 +70,21 @@ def test_every_config_file_loads_with_params_file(ctx, path, node_name):
         node.destroy_node()
 
 
+def test_stamp_sync_never_completes_a_tick_older_than_the_last_but_the_same_one_again():
+    def msg(t_s):
+        m = JointState()
+        m.header.stamp = stamp_of(t_s)
+        return m
+
+    sync = common.StampSync(["odom", "gait"])
+    assert sync.put("gait", msg(0.0)) is None and sync.put("gait", msg(0.002)) is None  # a tick ahead
+    assert sync.put("odom", msg(0.0))[0] == 0
+    assert sync.put("odom", msg(0.0))[0] == 0  # a start-up re-offer of the same tick
+    assert sync.put("odom", msg(0.002))[0] == 2_000_000
+    assert sync.put("gait", msg(0.0)) is None  # the gait scheduler's re-offer of tick 0, late
+    assert sync.put("gait", msg(0.004)) is None and sync.put("odom", msg(0.004))[0] == 4_000_000
+
+
 @pytest.mark.parametrize("override,needle", [
     (Parameter("walk_duty", value=2.0), "'walk_duty' = 2.0 is invalid: allowed in [0.5, 0.95]"),
     (Parameter("gait", value="gallop"), "allowed one of walk, trot, stand"),

@@ -70,7 +70,8 @@ class StampSync:
     Lockstep ticks are chains (sim -> estimator -> planner -> controller -> sim):
     a node computes tick k only from inputs of tick k, so a run does not depend
     on the order in which an executor happens to deliver messages. `put` files
-    a message and returns (k, {name: msg}) when that completes tick k, else None.
+    a message and returns (k, {name: msg}) when that completes tick k, else None;
+    never a tick older than the last one completed.
 
     synced inputs must carry stamp k; the last `depth` stamps of each are kept
     (one node may run a tick ahead of another). held inputs are sampled: the
@@ -114,6 +115,11 @@ class StampSync:
 
     def _complete(self, ns):
         if any(ns not in box for box in self.synced.values()):
+            return None
+        if self.last_tick_ns is not None and ns < self.last_tick_ns:
+            # late: e.g. the gait scheduler's re-offer of tick 0 at start-up arriving after
+            # tick 1 completed (the planner would see time go backwards). The same tick
+            # again is fine: start-up re-offers rely on it.
             return None
         inputs = {name: box[ns] for name, box in self.synced.items()}
         for name, box in self.held.items():
