@@ -1,11 +1,14 @@
-"""The main job: the whole stack, one process per node, headless, in lockstep, with
-the paper's omnidirectional commands (Eq. 27): walk [0.2, 0.1, 0.1] for 10 s, then
-trot [0.4, 0.2, 0.2] for 10 s (vx m/s, vy m/s, wz rad/s). Records every topic into
-an MCAP bag and writes the report of that bag (metrics.json, plots, snapshots, a
-GIF); prints the summary and leaves it, the bag, the report and every node's log
-in out/demo/ (or --out DIR; an earlier run there is replaced).
+"""The main job: the whole stack, one process per node, headless, in real time (the
+simulator steps on a wall timer; --lockstep for the deterministic run), with the
+paper's omnidirectional commands (Eq. 27): walk [0.2, 0.1, 0.1] for 10 s, then
+trot [0.4, 0.2, 0.2] for 10 s (vx m/s, vy m/s, wz rad/s). Records every topic
+into an MCAP bag and writes the report of that bag (metrics.json, plots,
+snapshots, a GIF); prints the summary with the share of control ticks whose
+command missed its deadline, and leaves it, the bag, the report and every node's
+log in out/demo/ (or --out DIR; an earlier run there is replaced).
 """
 import argparse
+import json
 import os
 import shutil
 import sys
@@ -15,30 +18,62 @@ from quad_stability_sim import launcher, report
 SEGMENT_S = 10.0
 
 
-def main(argv=None):
+def control_rate_hz(params_file: str) -> float:
+    """The simulator's control rate in that params file (or the default)."""
+    from quad_stability.params import NODE_PARAMS, load_yaml
+    default = next(p.default for p in NODE_PARAMS["pybullet_sim"] if p.name == "control_rate_hz")
+    return float(load_yaml(params_file, "pybullet_sim").get("control_rate_hz", default))
+
+
+def format_deadline_misses(summary: dict, rate_hz: float) -> str:
+    """'deadline misses: M of N control ticks (x %)': the simulator's count over sim time x rate."""
+    ticks = round(summary["sim_time_s"] * rate_hz)
+    misses = summary["deadline_misses"]
+    share = f"{100.0 * misses / ticks:.1f} %" if ticks else "n/a"
+    return f"deadline misses: {misses} of {ticks} control ticks ({share})"
+
+
+def parse_args(argv):
     parser = argparse.ArgumentParser(prog="quad-stability-demo", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", default=os.path.join("out", "demo"), help="output directory (default out/demo)")
     parser.add_argument("--segment", type=float, default=SEGMENT_S, help="sim seconds per gait (default 10)")
+    parser.add_argument("--lockstep", action="store_true",
+                        help="lockstep instead of real time: deterministic, slower than real time here")
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: the launcher's)")
     parser.add_argument("--in-process", action="store_true", help="all nodes in one process")
     parser.add_argument("--no-record", action="store_true", help="do not record a bag")
-    args = parser.parse_args(argv)
+    return parser.parse_args(argv)
+
+
+def launch_args(args) -> list:
+    bag_dir = os.path.join(args.out, "bag")
+    out = ["--mode", "lockstep" if args.lockstep else "realtime", "--duration", str(2 * args.segment),
+           "--out", args.out, "--cmd", "0:0.2,0.1,0.1,walk", "--cmd", f"{args.segment:g}:0.4,0.2,0.2,trot"]
+    if args.domain_id is not None:
+        out += ["--domain-id", str(args.domain_id)]
+    if args.in_process:
+        out.append("--in-process")
+    if not args.no_record:
+        out += ["--record", bag_dir]
+    return out
+
+
+def main(argv=None):
+    args = parse_args(argv)
     bag_dir = os.path.join(args.out, "bag")
     if os.path.isdir(bag_dir):
         shutil.rmtree(bag_dir)  # the recorder wants a new directory
-    launch_args = ["--duration", str(2 * args.segment), "--out", args.out,
-                   "--cmd", "0:0.2,0.1,0.1,walk", "--cmd", f"{args.segment:g}:0.4,0.2,0.2,trot"]
-    if args.domain_id is not None:
-        launch_args += ["--domain-id", str(args.domain_id)]
-    if args.in_process:
-        launch_args.append("--in-process")
-    if not args.no_record:
-        launch_args += ["--record", bag_dir]
+    mode = "lockstep" if args.lockstep else "real time"
     print("quad_stability demo: Eq. 27 omnidirectional walk, then trot "
-          f"({args.segment:g} s each, lockstep, headless)", flush=True)
-    code = launcher.main(launch_args)
-    print(f"summary: {os.path.join(args.out, 'summary.json')}")
+          f"({args.segment:g} s each, {mode}, headless)", flush=True)
+    code = launcher.main(launch_args(args))
+    summary_path = os.path.join(args.out, "summary.json")
+    if os.path.isfile(summary_path):
+        with open(summary_path) as f:
+            summary = json.load(f)
+        print(format_deadline_misses(summary, control_rate_hz(summary["params_file"])))
+    print(f"summary: {summary_path}")
     if args.no_record or code != 0:
         return code
     print(f"bag: {bag_dir} (quad-stability-bag info {bag_dir})")
