@@ -6,6 +6,10 @@ into an MCAP bag and writes the report of that bag (metrics.json, plots,
 snapshots, a GIF); prints the summary with the share of control ticks whose
 command missed its deadline, and leaves it, the bag, the report and every node's
 log in out/demo/ (or --out DIR; an earlier run there is replaced).
+
+Ctrl-C or SIGTERM stop it at any moment with exit code 0: during the run the
+nodes stop and the bag is closed complete (no report then); during the report
+it stops there.
 """
 import argparse
 import json
@@ -13,7 +17,8 @@ import os
 import shutil
 import sys
 
-from quad_stability_sim import launcher, report
+from quad_stability.nodes import stopping
+from quad_stability_sim import launcher
 
 SEGMENT_S = 10.0
 
@@ -60,6 +65,7 @@ def launch_args(args) -> list:
 
 
 def main(argv=None):
+    stop = stopping.install()  # SIGINT / SIGTERM: a flag (the launcher's too)
     args = parse_args(argv)
     bag_dir = os.path.join(args.out, "bag")
     if os.path.isdir(bag_dir):
@@ -74,12 +80,21 @@ def main(argv=None):
             summary = json.load(f)
         print(format_deadline_misses(summary, control_rate_hz(summary["params_file"])))
     print(f"summary: {summary_path}")
+    if stop:
+        print(f"stopped by {stop.name}: no report" + ("" if args.no_record else f" (the bag {bag_dir} is complete)"))
+        return 0
     if args.no_record or code != 0:
         return code
     print(f"bag: {bag_dir} (quad-stability-bag info {bag_dir})")
     report_dir = os.path.join(args.out, "report")
     print("writing the report of the bag ...", flush=True)
-    code = report.main([bag_dir, "--out", report_dir])
+    try:
+        with stopping.raising():  # no callbacks here: a stop ends the report where it is
+            from quad_stability_sim import report
+            code = report.main([bag_dir, "--out", report_dir])
+    except stopping.StopRequested:
+        print(f"stopped by {stop.name}: the report in {report_dir} is incomplete")
+        return 0
     print(f"report: {report_dir} (metrics.json, fig*.png, snapshots.png, robot.gif)")
     return code
 

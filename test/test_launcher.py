@@ -273,3 +273,66 @@ def test_cmd_vel_rejects_non_finite_numbers(args):
     assert result.returncode == 2, result.stdout + result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "finite" in lines[0], result.stderr
+
+
+# -- (f) the demo: its mode, the deadline misses, a stop --
+
+@pytest.fixture
+def own_signal_handlers():
+    """The demo installs the stop handler in this process: put pytest's back after."""
+    from quad_stability.nodes import stopping
+    saved = {sig: signal.getsignal(sig) for sig in stopping.SIGNALS}
+    stopping.STOP.clear()
+    yield stopping
+    for sig, handler in saved.items():
+        signal.signal(sig, handler)
+    stopping.STOP.clear()
+
+
+def test_demo_runs_in_real_time_unless_lockstep_and_prints_the_deadline_miss_share():
+    from quad_stability_sim import demo
+    assert demo.launch_args(demo.parse_args([]))[:2] == ["--mode", "realtime"]
+    assert demo.launch_args(demo.parse_args(["--lockstep"]))[:2] == ["--mode", "lockstep"]
+    assert demo.control_rate_hz(str(REPO / "config" / "tuned.yaml")) == 500.0
+    line = demo.format_deadline_misses({"sim_time_s": 20.0, "deadline_misses": 250}, 500.0)
+    assert line == "deadline misses: 250 of 10000 control ticks (2.5 %)"
+    assert "(n/a)" in demo.format_deadline_misses({"sim_time_s": 0.0, "deadline_misses": 0}, 500.0)
+
+
+def fake_launcher(stop_signal=None):
+    """launcher.main's part the demo sees: summary.json, exit code 0; the stop handler called
+    as a signal would call it."""
+    def main(argv):
+        out = argv[argv.index("--out") + 1]
+        with open(os.path.join(out, "summary.json"), "w") as f:
+            json.dump({"sim_time_s": 1.0, "deadline_misses": 0, "params_file": str(REPO / "config" / "tuned.yaml")}, f)
+        if stop_signal is not None:
+            signal.raise_signal(stop_signal)
+        return 0
+    return main
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=lambda s: s.name)
+def test_demo_stopped_during_the_run_exits_0_without_a_report(own_signal_handlers, monkeypatch, tmp_path, capsys, sig):
+    from quad_stability_sim import demo, report
+    monkeypatch.setattr(demo.launcher, "main", fake_launcher(sig))
+    monkeypatch.setattr(report, "main", lambda argv: pytest.fail("the report was started"))
+    assert demo.main(["--out", str(tmp_path)]) == 0
+    assert f"stopped by {sig.name}: no report" in capsys.readouterr().out
+
+
+def test_demo_stopped_during_the_report_exits_0(own_signal_handlers, monkeypatch, tmp_path, capsys):
+    from quad_stability_sim import demo, report
+    monkeypatch.setattr(demo.launcher, "main", fake_launcher())
+    steps = []
+
+    def slow_report(argv):
+        steps.append("started")
+        signal.raise_signal(signal.SIGINT)  # the handler raises StopRequested right here
+        steps.append("went on")
+        return 0
+
+    monkeypatch.setattr(report, "main", slow_report)
+    assert demo.main(["--out", str(tmp_path)]) == 0
+    assert steps == ["started"]
+    assert "stopped by SIGINT: the report" in capsys.readouterr().out
