@@ -3,8 +3,8 @@ simulator steps on a wall timer; --lockstep for the deterministic run), with the
 paper's omnidirectional commands (Eq. 27): walk [0.2, 0.1, 0.1] for 10 s, then
 trot [0.4, 0.2, 0.2] for 10 s (vx m/s, vy m/s, wz rad/s). Records every topic
 into an MCAP bag and writes the report of that bag (metrics.json, plots,
-snapshots, a GIF); prints the summary with the share of control ticks whose
-command missed its deadline, and leaves it, the bag, the report and every node's
+snapshots, a GIF); prints a progress line every few seconds, then the summary
+with the share of control ticks whose command missed its deadline, and leaves it, the bag, the report and every node's
 log in out/demo/ (or --out DIR; an earlier run there is replaced).
 
 Ctrl-C or SIGTERM stop it at any moment with exit code 0: during the run the
@@ -48,13 +48,16 @@ def parse_args(argv):
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: the launcher's)")
     parser.add_argument("--in-process", action="store_true", help="all nodes in one process")
     parser.add_argument("--no-record", action="store_true", help="do not record a bag")
+    parser.add_argument("--progress", type=float, default=launcher.PROGRESS_S, metavar="S",
+                        help=f"a progress line every S s of wall time (default {launcher.PROGRESS_S:g}; 0: none)")
     return parser.parse_args(argv)
 
 
 def launch_args(args) -> list:
     bag_dir = os.path.join(args.out, "bag")
     out = ["--mode", "lockstep" if args.lockstep else "realtime", "--duration", str(2 * args.segment),
-           "--out", args.out, "--cmd", "0:0.2,0.1,0.1,walk", "--cmd", f"{args.segment:g}:0.4,0.2,0.2,trot"]
+           "--out", args.out, "--cmd", "0:0.2,0.1,0.1,walk", "--cmd", f"{args.segment:g}:0.4,0.2,0.2,trot",
+           "--progress", f"{args.progress:g}"]
     if args.domain_id is not None:
         out += ["--domain-id", str(args.domain_id)]
     if args.in_process:

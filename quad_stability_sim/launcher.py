@@ -3,6 +3,7 @@
     quad-stability-launch [--params FILE] [--gait walk|trot|stand] [--mode lockstep|realtime]
                           [--in-process] [--domain-id N] [--allow-remote] [--duration S]
                           [--out DIR] [--cmd T:VX,VY,WZ[,GAIT] ...] [--log-dir DIR] [--gui]
+                          [--progress S]
 
 Multi-process (default): every node runs in a child process of its own
 (`python -c "from <module> import main; ..."` with this interpreter, so a venv
@@ -24,6 +25,12 @@ place, so a stop that comes while one is still starting is neither lost nor a
 KeyboardInterrupt.
 
 --in-process: the same nodes in this one process on one executor (InProcessStack).
+
+Progress: every --progress seconds of wall time (5 by default, 0: never) a line
+such as `launcher: t_sim 12.0 s, wall 10.1 s, RTF 1.19, misses 3`: sim time,
+wall time and real-time factor since the first simulated step, and the
+simulator's deadline misses so far (its last /diagnostics). A run shorter than
+the interval prints none.
 
 ROS traffic stays on this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST)
 unless --allow-remote; ROS_DOMAIN_ID is --domain-id (default: $ROS_DOMAIN_ID, else 42).
@@ -58,6 +65,7 @@ NODE_WAIT_S = 60.0  # bounded wait for the controller nodes before the simulator
 NODE_SETTLE_S = 0.5
 STALL_WARN_S = 30.0
 DEATH_GRACE_S = 3.0
+PROGRESS_S = 5.0
 
 # node name -> module with main(); started in this order (the simulator last:
 # in lockstep it waits for the first command anyway).
@@ -85,6 +93,16 @@ def _positive_float(text: str) -> float:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
     if not math.isfinite(value) or value <= 0:
         raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return value
+
+
+def _non_negative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
     return value
 
 
@@ -128,6 +146,8 @@ def parse_args(argv):
     p.add_argument("--gui", action="store_true", help="open the pybullet GUI")
     p.add_argument("--grace", type=float, default=DEATH_GRACE_S, metavar="S",
                    help=f"when a node dies, keep the others running this long (wall s, default {DEATH_GRACE_S:g})")
+    p.add_argument("--progress", type=_non_negative_float, default=PROGRESS_S, metavar="S",
+                   help=f"a progress line every S s of wall time (default {PROGRESS_S:g}; 0: none)")
     return p.parse_args(argv)
 
 
@@ -272,6 +292,42 @@ class _RunClock:
             log(f"sim time advancing (start-up took {self.startup_wall_s:.1f} s wall)")
 
 
+def format_progress(sim_s: float, wall_s: float, misses: int) -> str:
+    rtf = sim_s / wall_s if wall_s > 0 else 0.0
+    return f"t_sim {sim_s:.1f} s, wall {wall_s:.1f} s, RTF {rtf:.2f}, misses {misses}"
+
+
+class Progress:
+    """The progress line's timing: one when wall time since the run's start has passed
+    the next multiple of interval_s (intervals that a slow spin skipped are not made
+    up), none before the first, none at all with interval_s 0."""
+
+    def __init__(self, interval_s: float):
+        self.interval_s = interval_s
+        self.next_s = interval_s
+
+    def line(self, sim_s: float, wall_s: float, misses: int) -> str | None:
+        if self.interval_s <= 0 or wall_s < self.next_s:
+            return None
+        self.next_s = (math.floor(wall_s / self.interval_s) + 1) * self.interval_s
+        return format_progress(sim_s, wall_s, misses)
+
+
+class _ProgressLog:
+    """Progress of a run from its monitor, logged; quiet until the first simulated step."""
+
+    def __init__(self, monitor: Monitor, clock: _RunClock, interval_s: float):
+        self.monitor, self.clock, self.progress = monitor, clock, Progress(interval_s)
+
+    def update(self) -> None:
+        if self.clock.startup_wall_s is None:
+            return
+        misses = int(self.monitor.diagnostics.get("pybullet_sim", {}).get("deadline_misses", 0))
+        text = self.progress.line(self.monitor.sim_time_s, time.monotonic() - self.monitor.wall_start, misses)
+        if text:
+            log(text)
+
+
 class _StallWatch:
     """Warns once when sim time has not moved for STALL_WARN_S of wall time."""
 
@@ -365,12 +421,13 @@ def run_multi_process(args, params_file: str) -> int:
         children.write_pids()
         log(f"pids in {os.path.join(log_dir, 'pids.json')}; "
             + (f"running {args.duration:g} s of sim time" if args.duration else "running until Ctrl-C"))
-        next_progress_s = 10.0
         stall = _StallWatch(monitor)
+        progress = _ProgressLog(monitor, clock, args.progress)
         while True:
             executor.spin_once(timeout_sec=0.05)
             clock.update()
             stall.update()
+            progress.update()
             if _stop:
                 reason = f"stopped by {_stop.name}"
                 break
@@ -389,9 +446,6 @@ def run_multi_process(args, params_file: str) -> int:
                     executor.spin_once(timeout_sec=0.05)
                 dead_node = name
                 break
-            if monitor.sim_time_s >= next_progress_s:
-                log(f"sim time {monitor.sim_time_s:.0f} s")
-                next_progress_s += 10.0
         summary = monitor.summary()  # before the stop, so the wall time is the run's
         log(f"{reason}: stopping the nodes")
         children.stop()
@@ -417,12 +471,14 @@ def run_in_process(args, params_file: str) -> int:
         if args.record:
             log(f"recording every topic into {os.path.abspath(args.record)}")
         clock = _RunClock(stack.monitor)
+        progress = _ProgressLog(stack.monitor, clock, args.progress)
         log("all nodes in this process; " + (f"running {args.duration:g} s of sim time" if args.duration
                                              else "running until Ctrl-C"))
         reason = "duration reached"
         while not _done(stack.monitor, args.duration):
             stack.executor.spin_once(timeout_sec=0.05)
             clock.update()
+            progress.update()
             if _stop:
                 reason = f"stopped by {_stop.name}"
                 break

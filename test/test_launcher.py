@@ -10,6 +10,7 @@ import ast
 import importlib.metadata
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -121,7 +122,7 @@ def test_launcher_separate_processes_short_run(tmp_path):
     start = time.monotonic()
     bag = tmp_path / "bag"
     result = subprocess.run(launcher_argv("--duration", "2", "--out", str(out), "--cmd", "0:0.1,0,0,walk",
-                                          "--domain-id", str(domain_id(1)), "--record", str(bag)),
+                                          "--domain-id", str(domain_id(1)), "--record", str(bag), "--progress", "0.2"),
                             env=ros_env(domain_id(1)), cwd=REPO, capture_output=True, text=True, timeout=240)
     wall = time.monotonic() - start
     assert result.returncode == 0, result.stdout + result.stderr
@@ -133,6 +134,11 @@ def test_launcher_separate_processes_short_run(tmp_path):
     assert set(summary["mean_velocity"]) == {"vx", "vy", "wz"}
     assert summary["commanded_velocity"] == {"vx": 0.1, "vy": 0.0, "wz": 0.0}
     assert (out / "logs" / "pybullet_sim.log").exists()
+    # --progress 0.2: progress lines, their sim time rising
+    progress = re.findall(r"^launcher: t_sim (\d+\.\d) s, wall (\d+\.\d) s, RTF \d+\.\d\d, misses (\d+)$",
+                          result.stdout, re.M)
+    assert progress, result.stdout
+    assert [float(t) for t, _, _ in progress] == sorted(float(t) for t, _, _ in progress)
     # --record: a complete bag of the run, sim-time stamped
     from quad_stability_sim.bag.reader import BagReader
     reader = BagReader(str(bag))
@@ -336,3 +342,26 @@ def test_demo_stopped_during_the_report_exits_0(own_signal_handlers, monkeypatch
     assert demo.main(["--out", str(tmp_path)]) == 0
     assert steps == ["started"]
     assert "stopped by SIGINT: the report" in capsys.readouterr().out
+
+
+# -- (g) the progress line --
+
+def test_progress_line_format_and_timing():
+    from quad_stability_sim.launcher import Progress, format_progress
+    assert format_progress(12.0, 10.1, 3) == "t_sim 12.0 s, wall 10.1 s, RTF 1.19, misses 3"
+    assert format_progress(0.0, 0.0, 0) == "t_sim 0.0 s, wall 0.0 s, RTF 0.00, misses 0"
+    p = Progress(5.0)
+    assert p.line(1.0, 4.99, 0) is None  # a run shorter than the interval prints none
+    assert p.line(2.0, 5.0, 0) == "t_sim 2.0 s, wall 5.0 s, RTF 0.40, misses 0"
+    assert p.line(2.1, 5.2, 0) is None and p.line(3.0, 9.9, 0) is None
+    assert p.line(7.0, 17.5, 1) is not None  # a slow spin: the skipped lines are not made up
+    assert p.line(7.5, 19.0, 1) is None and p.line(8.0, 20.0, 1) is not None
+    assert all(Progress(0.0).line(1.0, wall, 0) is None for wall in (0.0, 5.0, 1e6))  # 0: never
+
+
+def test_progress_option():
+    from quad_stability_sim.launcher import PROGRESS_S, parse_args
+    assert parse_args([]).progress == PROGRESS_S
+    assert parse_args(["--progress", "0"]).progress == 0.0
+    with pytest.raises(SystemExit):
+        parse_args(["--progress", "-1"])
