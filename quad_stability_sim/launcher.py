@@ -3,6 +3,7 @@
     quad-stability-launch [--params FILE] [--gait walk|trot|stand] [--mode lockstep|realtime]
                           [--in-process] [--domain-id N] [--allow-remote] [--duration S]
                           [--out DIR] [--cmd T:VX,VY,WZ[,GAIT] ...] [--log-dir DIR] [--gui]
+                          [--progress S]
 
 Multi-process (default): every node runs in a child process of its own
 (`python -c "from <module> import main; ..."` with this interpreter, so a venv
@@ -16,11 +17,26 @@ behaviour: the controller to damping, the simulator's motors to damping; a
 recording keeps it) and exits with code 1. Children are stopped with SIGINT to
 their process group, then SIGKILL after 5 s.
 
+Stopping: SIGINT and SIGTERM only set a flag (quad_stability/nodes/stopping.py),
+here and in every child, and each spin loop looks at it between callbacks, so a
+tick in progress finishes and nothing prints a traceback; a requested stop is exit
+code 0. The children start with both signals blocked until their handler is in
+place, so a stop that comes while one is still starting is neither lost nor a
+KeyboardInterrupt.
+
 --in-process: the same nodes in this one process on one executor (InProcessStack).
+
+Progress: every --progress seconds of wall time (5 by default, 0: never) a line
+such as `launcher: t_sim 12.0 s, wall 10.1 s, RTF 1.19, misses 3`: sim time,
+wall time and real-time factor since the first simulated step, and the
+simulator's deadline misses so far (its last /diagnostics). A run shorter than
+the interval prints none.
 
 ROS traffic stays on this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST)
 unless --allow-remote; ROS_DOMAIN_ID is --domain-id (default: $ROS_DOMAIN_ID, else 42).
 """
+from __future__ import annotations
+
 import argparse
 import atexit
 import json
@@ -31,10 +47,16 @@ import subprocess
 import sys
 import tempfile
 import time
-
+from typing import TYPE_CHECKING
 
 import quad_stability_sim
-from quad_stability_sim.monitor import CommandStep, Monitor, format_summary
+from quad_stability.nodes import stopping
+
+if TYPE_CHECKING:
+    from quad_stability_sim.monitor import Monitor
+
+# rclpy and the monitor are imported when needed: main() puts the signal handler in
+# place first, so that a stop during those imports is a flag too
 
 DEFAULT_DOMAIN_ID = 42
 STOP_TIMEOUT_S = 5.0  # SIGINT, then SIGKILL after this long
@@ -43,6 +65,7 @@ NODE_WAIT_S = 60.0  # bounded wait for the controller nodes before the simulator
 NODE_SETTLE_S = 0.5
 STALL_WARN_S = 30.0
 DEATH_GRACE_S = 3.0
+PROGRESS_S = 5.0
 
 # node name -> module with main() ("module:function" for another entry point: the
 # benchmarks' pass-through nodes use that); started in this order (the simulator
@@ -55,11 +78,7 @@ NODE_MODULES = {
     "pybullet_sim": "quad_stability_sim.sim_node",
 }
 
-_stop_signal = []  # the signal that asked us to stop, if any
-
-
-def _on_signal(signum, frame):
-    _stop_signal.append(signum)
+_stop = stopping.STOP  # set by SIGINT / SIGTERM once main() has installed the handler
 
 
 def log(text: str) -> None:
@@ -78,7 +97,18 @@ def _positive_float(text: str) -> float:
     return value
 
 
-def _command_step(text: str) -> CommandStep:
+def _non_negative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
+    return value
+
+
+def _command_step(text: str):
+    from quad_stability_sim.monitor import CommandStep
     try:
         step = CommandStep.parse(text)
     except ValueError as e:
@@ -117,6 +147,8 @@ def parse_args(argv):
     p.add_argument("--gui", action="store_true", help="open the pybullet GUI")
     p.add_argument("--grace", type=float, default=DEATH_GRACE_S, metavar="S",
                    help=f"when a node dies, keep the others running this long (wall s, default {DEATH_GRACE_S:g})")
+    p.add_argument("--progress", type=_non_negative_float, default=PROGRESS_S, metavar="S",
+                   help=f"a progress line every S s of wall time (default {PROGRESS_S:g}; 0: none)")
     return p.parse_args(argv)
 
 
@@ -143,9 +175,10 @@ class Children:
 
     def start(self, name: str, argv: list, env: dict) -> None:
         path = os.path.join(self.log_dir, f"{name}.log")
-        with open(path, "wb") as out:
+        with open(path, "wb") as out, stopping.blocked():
             # own session = own process group: a terminal's Ctrl-C reaches only the
-            # launcher, which then stops the children itself
+            # launcher, which then stops the children itself. Signals blocked: the child
+            # lets them in once its handler is installed (stopping.run_main)
             proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
                                     env=env, cwd=self.log_dir, start_new_session=True)
         self.procs[name] = proc
@@ -201,9 +234,7 @@ class Children:
 
 def child_argv(name: str, params_file: str, args) -> list:
     """This interpreter running the node's main() with its ROS arguments."""
-    module, _, function = NODE_MODULES[name].partition(":")
-    function = function or "main"
-    code = f"import sys; from {module} import {function}; sys.exit({function}())"
+    code = f"import sys; from quad_stability.nodes.stopping import run_main; sys.exit(run_main({NODE_MODULES[name]!r}))"
     ros = ["--ros-args", "--params-file", params_file]
     if name == "pybullet_sim":
         ros += ["-p", "use_sim_time:=false", "-p", f"mode:={args.mode}"]
@@ -218,7 +249,9 @@ def child_argv(name: str, params_file: str, args) -> list:
 
 def recorder_argv(bag_dir: str) -> list:
     """The bag recorder (quad-stability-bag record) as one more child, on sim time."""
-    code = "import sys; from quad_stability_sim.bag.cli import main; sys.exit(main())"
+    # raising=False: a stop is only ever the flag, so the recorder always finishes its file
+    code = ("import sys; from quad_stability.nodes.stopping import run_main; "
+            "sys.exit(run_main('quad_stability_sim.bag.cli', raising=False))")
     return [sys.executable, "-c", code, "record", "-o", os.path.abspath(bag_dir), "--use-sim-time"]
 
 
@@ -236,6 +269,7 @@ def child_env(log_dir: str) -> dict:
 # -- summary --
 
 def finish(monitor: Monitor, summary: dict, out_dir) -> None:
+    from quad_stability_sim.monitor import format_summary
     if out_dir:
         path = os.path.join(out_dir, "summary.json")
         monitor.write_summary(path, summary)
@@ -257,6 +291,42 @@ class _RunClock:
             self.monitor.wall_start = time.monotonic()
             self.startup_wall_s = self.monitor.wall_start - self.t0
             log(f"sim time advancing (start-up took {self.startup_wall_s:.1f} s wall)")
+
+
+def format_progress(sim_s: float, wall_s: float, misses: int) -> str:
+    rtf = sim_s / wall_s if wall_s > 0 else 0.0
+    return f"t_sim {sim_s:.1f} s, wall {wall_s:.1f} s, RTF {rtf:.2f}, misses {misses}"
+
+
+class Progress:
+    """The progress line's timing: one when wall time since the run's start has passed
+    the next multiple of interval_s (intervals that a slow spin skipped are not made
+    up), none before the first, none at all with interval_s 0."""
+
+    def __init__(self, interval_s: float):
+        self.interval_s = interval_s
+        self.next_s = interval_s
+
+    def line(self, sim_s: float, wall_s: float, misses: int) -> str | None:
+        if self.interval_s <= 0 or wall_s < self.next_s:
+            return None
+        self.next_s = (math.floor(wall_s / self.interval_s) + 1) * self.interval_s
+        return format_progress(sim_s, wall_s, misses)
+
+
+class _ProgressLog:
+    """Progress of a run from its monitor, logged; quiet until the first simulated step."""
+
+    def __init__(self, monitor: Monitor, clock: _RunClock, interval_s: float):
+        self.monitor, self.clock, self.progress = monitor, clock, Progress(interval_s)
+
+    def update(self) -> None:
+        if self.clock.startup_wall_s is None:
+            return
+        misses = int(self.monitor.diagnostics.get("pybullet_sim", {}).get("deadline_misses", 0))
+        text = self.progress.line(self.monitor.sim_time_s, time.monotonic() - self.monitor.wall_start, misses)
+        if text:
+            log(text)
 
 
 class _StallWatch:
@@ -296,13 +366,13 @@ def wait_for_nodes(monitor: Monitor, executor, children: Children, names, timeou
             executor.spin_once(timeout_sec=max(0.0, min(0.05, end - time.monotonic())))
 
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline and not _stop_signal and not children.dead():
+    while time.monotonic() < deadline and not _stop and not children.dead():
         up = set(monitor.get_node_names())
         if all(n in up and subscribed(n) for n in names):
             spin_for(NODE_SETTLE_S)  # time for them to match each other, too
             return
         spin_for(0.1)
-    if not _stop_signal and not children.dead():
+    if not _stop and not children.dead():
         log(f"warning: not all of {', '.join(names)} visible after {timeout_s:.0f} s; starting the simulator anyway")
 
 
@@ -316,6 +386,8 @@ def run_multi_process(args, params_file: str) -> int:
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
+
+    from quad_stability_sim.monitor import Monitor
 
     if args.log_dir:
         log_dir = os.path.abspath(args.log_dir)
@@ -344,20 +416,21 @@ def run_multi_process(args, params_file: str) -> int:
         for name in NODE_MODULES:
             if name == "pybullet_sim":
                 wait_for_nodes(monitor, executor, children, [n for n in NODE_MODULES if n != name])
-            if _stop_signal or children.dead():
+            if _stop or children.dead():
                 break  # the main loop below reports it
             children.start(name, child_argv(name, params_file, args), env)
         children.write_pids()
         log(f"pids in {os.path.join(log_dir, 'pids.json')}; "
             + (f"running {args.duration:g} s of sim time" if args.duration else "running until Ctrl-C"))
-        next_progress_s = 10.0
         stall = _StallWatch(monitor)
+        progress = _ProgressLog(monitor, clock, args.progress)
         while True:
             executor.spin_once(timeout_sec=0.05)
             clock.update()
             stall.update()
-            if _stop_signal:
-                reason = f"stopped by {signal.Signals(_stop_signal[0]).name}"
+            progress.update()
+            if _stop:
+                reason = f"stopped by {_stop.name}"
                 break
             if _done(monitor, args.duration):
                 break
@@ -370,13 +443,10 @@ def run_multi_process(args, params_file: str) -> int:
                 print(children.tail(name), end="", file=sys.stderr, flush=True)
                 log(f"the other nodes go on for {args.grace:g} s (safe behaviour), then stop")
                 end = time.monotonic() + max(0.0, args.grace)
-                while time.monotonic() < end and not _stop_signal:
+                while time.monotonic() < end and not _stop:
                     executor.spin_once(timeout_sec=0.05)
                 dead_node = name
                 break
-            if monitor.sim_time_s >= next_progress_s:
-                log(f"sim time {monitor.sim_time_s:.0f} s")
-                next_progress_s += 10.0
         summary = monitor.summary()  # before the stop, so the wall time is the run's
         log(f"{reason}: stopping the nodes")
         children.stop()
@@ -402,14 +472,16 @@ def run_in_process(args, params_file: str) -> int:
         if args.record:
             log(f"recording every topic into {os.path.abspath(args.record)}")
         clock = _RunClock(stack.monitor)
+        progress = _ProgressLog(stack.monitor, clock, args.progress)
         log("all nodes in this process; " + (f"running {args.duration:g} s of sim time" if args.duration
                                              else "running until Ctrl-C"))
         reason = "duration reached"
         while not _done(stack.monitor, args.duration):
             stack.executor.spin_once(timeout_sec=0.05)
             clock.update()
-            if _stop_signal:
-                reason = f"stopped by {signal.Signals(_stop_signal[0]).name}"
+            progress.update()
+            if _stop:
+                reason = f"stopped by {_stop.name}"
                 break
         summary = stack.monitor.summary()
         summary.update(stop_reason=reason, mode=args.mode, params_file=params_file,
@@ -420,6 +492,7 @@ def run_in_process(args, params_file: str) -> int:
 
 
 def main(argv=None) -> int:
+    stopping.install()  # first: from here on SIGINT / SIGTERM only set the flag
     args = parse_args(sys.argv[1:] if argv is None else argv)
     if args.params:
         params_file = os.path.abspath(args.params)
@@ -433,8 +506,6 @@ def main(argv=None) -> int:
         os.makedirs(args.out, exist_ok=True)
     log(f"params {params_file}, mode {args.mode}" + (f", gait {args.gait}" if args.gait else ""))
     configure_ros_env(args.domain_id, args.allow_remote)
-    signal.signal(signal.SIGINT, _on_signal)
-    signal.signal(signal.SIGTERM, _on_signal)
     if args.in_process:
         return run_in_process(args, params_file)
     return run_multi_process(args, params_file)

@@ -2,12 +2,15 @@
 a child dying, Ctrl-C) and quad-stability-cmd-vel.
 
 Every ROS process here keeps discovery on this host and gets a domain id of its
-own (120-139, offset by the pid so that two test runs do not meet).
+own (120-139, offset by the pid so that two test runs do not meet; or taken in
+turn from $QUAD_STABILITY_TEST_DOMAINS, e.g. "230,231,232": the tests run one
+after another, so fewer than five can be shared).
 """
 import ast
 import importlib.metadata
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -24,6 +27,10 @@ REQUIRED_SUMMARY_KEYS = ("fell", "distance_m", "mean_velocity", "commanded_veloc
 
 def domain_id(k: int) -> int:
     """A domain of its own for test k (0-4)."""
+    ids = os.environ.get("QUAD_STABILITY_TEST_DOMAINS")
+    if ids:
+        ids = [int(v) for v in ids.split(",")]
+        return ids[k % len(ids)]
     return 120 + (os.getpid() % 4) * 5 + k
 
 
@@ -115,7 +122,7 @@ def test_launcher_separate_processes_short_run(tmp_path):
     start = time.monotonic()
     bag = tmp_path / "bag"
     result = subprocess.run(launcher_argv("--duration", "2", "--out", str(out), "--cmd", "0:0.1,0,0,walk",
-                                          "--domain-id", str(domain_id(1)), "--record", str(bag)),
+                                          "--domain-id", str(domain_id(1)), "--record", str(bag), "--progress", "0.2"),
                             env=ros_env(domain_id(1)), cwd=REPO, capture_output=True, text=True, timeout=240)
     wall = time.monotonic() - start
     assert result.returncode == 0, result.stdout + result.stderr
@@ -127,6 +134,11 @@ def test_launcher_separate_processes_short_run(tmp_path):
     assert set(summary["mean_velocity"]) == {"vx", "vy", "wz"}
     assert summary["commanded_velocity"] == {"vx": 0.1, "vy": 0.0, "wz": 0.0}
     assert (out / "logs" / "pybullet_sim.log").exists()
+    # --progress 0.2: progress lines, their sim time rising
+    progress = re.findall(r"^launcher: t_sim (\d+\.\d) s, wall (\d+\.\d) s, RTF \d+\.\d\d, misses (\d+)$",
+                          result.stdout, re.M)
+    assert progress, result.stdout
+    assert [float(t) for t, _, _ in progress] == sorted(float(t) for t, _, _ in progress)
     # --record: a complete bag of the run, sim-time stamped
     from quad_stability_sim.bag.reader import BagReader
     reader = BagReader(str(bag))
@@ -267,3 +279,89 @@ def test_cmd_vel_rejects_non_finite_numbers(args):
     assert result.returncode == 2, result.stdout + result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "finite" in lines[0], result.stderr
+
+
+# -- (f) the demo: its mode, the deadline misses, a stop --
+
+@pytest.fixture
+def own_signal_handlers():
+    """The demo installs the stop handler in this process: put pytest's back after."""
+    from quad_stability.nodes import stopping
+    saved = {sig: signal.getsignal(sig) for sig in stopping.SIGNALS}
+    stopping.STOP.clear()
+    yield stopping
+    for sig, handler in saved.items():
+        signal.signal(sig, handler)
+    stopping.STOP.clear()
+
+
+def test_demo_runs_in_real_time_unless_lockstep_and_prints_the_deadline_miss_share():
+    from quad_stability_sim import demo
+    assert demo.launch_args(demo.parse_args([]))[:2] == ["--mode", "realtime"]
+    assert demo.launch_args(demo.parse_args(["--lockstep"]))[:2] == ["--mode", "lockstep"]
+    assert demo.control_rate_hz(str(REPO / "config" / "tuned.yaml")) == 500.0
+    line = demo.format_deadline_misses({"sim_time_s": 20.0, "deadline_misses": 250}, 500.0)
+    assert line == "deadline misses: 250 of 10000 control ticks (2.5 %)"
+    assert "(n/a)" in demo.format_deadline_misses({"sim_time_s": 0.0, "deadline_misses": 0}, 500.0)
+
+
+def fake_launcher(stop_signal=None):
+    """launcher.main's part the demo sees: summary.json, exit code 0; the stop handler called
+    as a signal would call it."""
+    def main(argv):
+        out = argv[argv.index("--out") + 1]
+        with open(os.path.join(out, "summary.json"), "w") as f:
+            json.dump({"sim_time_s": 1.0, "deadline_misses": 0, "params_file": str(REPO / "config" / "tuned.yaml")}, f)
+        if stop_signal is not None:
+            signal.raise_signal(stop_signal)
+        return 0
+    return main
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=lambda s: s.name)
+def test_demo_stopped_during_the_run_exits_0_without_a_report(own_signal_handlers, monkeypatch, tmp_path, capsys, sig):
+    from quad_stability_sim import demo, report
+    monkeypatch.setattr(demo.launcher, "main", fake_launcher(sig))
+    monkeypatch.setattr(report, "main", lambda argv: pytest.fail("the report was started"))
+    assert demo.main(["--out", str(tmp_path)]) == 0
+    assert f"stopped by {sig.name}: no report" in capsys.readouterr().out
+
+
+def test_demo_stopped_during_the_report_exits_0(own_signal_handlers, monkeypatch, tmp_path, capsys):
+    from quad_stability_sim import demo, report
+    monkeypatch.setattr(demo.launcher, "main", fake_launcher())
+    steps = []
+
+    def slow_report(argv):
+        steps.append("started")
+        signal.raise_signal(signal.SIGINT)  # the handler raises StopRequested right here
+        steps.append("went on")
+        return 0
+
+    monkeypatch.setattr(report, "main", slow_report)
+    assert demo.main(["--out", str(tmp_path)]) == 0
+    assert steps == ["started"]
+    assert "stopped by SIGINT: the report" in capsys.readouterr().out
+
+
+# -- (g) the progress line --
+
+def test_progress_line_format_and_timing():
+    from quad_stability_sim.launcher import Progress, format_progress
+    assert format_progress(12.0, 10.1, 3) == "t_sim 12.0 s, wall 10.1 s, RTF 1.19, misses 3"
+    assert format_progress(0.0, 0.0, 0) == "t_sim 0.0 s, wall 0.0 s, RTF 0.00, misses 0"
+    p = Progress(5.0)
+    assert p.line(1.0, 4.99, 0) is None  # a run shorter than the interval prints none
+    assert p.line(2.0, 5.0, 0) == "t_sim 2.0 s, wall 5.0 s, RTF 0.40, misses 0"
+    assert p.line(2.1, 5.2, 0) is None and p.line(3.0, 9.9, 0) is None
+    assert p.line(7.0, 17.5, 1) is not None  # a slow spin: the skipped lines are not made up
+    assert p.line(7.5, 19.0, 1) is None and p.line(8.0, 20.0, 1) is not None
+    assert all(Progress(0.0).line(1.0, wall, 0) is None for wall in (0.0, 5.0, 1e6))  # 0: never
+
+
+def test_progress_option():
+    from quad_stability_sim.launcher import PROGRESS_S, parse_args
+    assert parse_args([]).progress == PROGRESS_S
+    assert parse_args(["--progress", "0"]).progress == 0.0
+    with pytest.raises(SystemExit):
+        parse_args(["--progress", "-1"])
