@@ -28,7 +28,7 @@ if os.path.dirname(HERE) not in sys.path:
 # node name -> the core computations replaced: (attribute path on the node, "cached" | "noop")
 CORES = {
     "pybullet_sim": (("backend.step", "noop"), ("backend.read_sensors", "cached"),
-                     ("backend.ground_truth", "cached"), ("backend.base_truth", "cached"), ("backend.fell", "cached")),
+                     ("backend.base_truth", "cached"), ("backend.fell", "cached")),
     "gait_scheduler": (("scheduler.update", "cached"),),
     "state_estimator": (("odometry.update", "cached"),),
     "com_planner": (("planner.update", "cached"),),
