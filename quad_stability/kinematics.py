@@ -8,9 +8,12 @@ Sign variables: the printed Eq. 10 swaps alpha and beta for the leg order
 LF, RF, RH, LH (see legs.py). Here alpha = SIGN_X (front/hind, on L2) and
 beta = SIGN_Y (left/right, on L1 and L3), which agrees with the URDF.
 """
+import functools
+from types import SimpleNamespace
+
 import numpy as np
 
-from quad_stability.legs import FOOT_RADIUS, N_LEGS, SIGN_X, SIGN_Y, LegGeometry, leg_slice
+from quad_stability.legs import FOOT_RADIUS, N_LEGS, SIGN_X, SIGN_Y, LegGeometry
 
 DEFAULT_GEOMETRY = LegGeometry()
 
@@ -99,25 +102,113 @@ def leg_inverse_kinematics(p_foot_in_base, leg, geom=DEFAULT_GEOMETRY):
     return np.array([q1, q2, q3]), reachable
 
 
+# -- all four legs at once: the per-leg expressions above on (4,) arrays, one row per leg.
+# numpy's elementwise sin, cos, arctan2, hypot, sqrt give the scalar results bit for bit;
+# `x ** 2` does not quite (an array is squared exactly, a scalar goes through pow()), so
+# the batched IK's q3 may differ from leg_inverse_kinematics' in the last bit.
+
+@functools.lru_cache(maxsize=8)
+def _leg_constants(geom):
+    """Per-leg constants (4,) of `geom`, built once: sign products in the per-leg order of operations."""
+    return SimpleNamespace(
+        hip_in_base=np.array([geom.hip_in_base(i) for i in range(N_LEGS)]),  # (4, 3) m
+        sx_l2=SIGN_X * geom.l2,
+        sy_l3=SIGN_Y * geom.l3,
+        minus_sy_l3=-SIGN_Y * geom.l3,
+    )
+
+
+def _leg_terms(q12, geom):
+    """Per leg (4,): sin q1, cos q1, sin(q2 + q3), cos(q2 + q3), and the extension forward and
+    down in the HFE sagittal plane (m), from a leg-major (12,) joint vector."""
+    angles = np.asarray(q12, dtype=float).reshape(N_LEGS, 3).T.copy()  # (3, 4): q1, q2, q3 rows
+    angles[2] += angles[1]  # q2 + q3
+    (s1, s2, s23), (c1, c2, c23) = np.sin(angles), np.cos(angles)
+    forward = geom.l4 * s2 + geom.l5 * s23
+    down = geom.l4 * c2 + geom.l5 * c23
+    return s1, c1, s23, c23, forward, down
+
+
+def _feet_positions(terms, geom):
+    s1, c1, _, _, forward, down = terms
+    k = _leg_constants(geom)
+    p_feet_in_base = np.empty((N_LEGS, 3))
+    p_feet_in_base[:, 0] = forward + k.sx_l2                                # Eq. 9, x
+    p_feet_in_base[:, 1] = SIGN_Y * (geom.l3 * c1 + geom.l1) + s1 * down    # Eq. 9, y
+    p_feet_in_base[:, 2] = k.sy_l3 * s1 - c1 * down                         # Eq. 9, z
+    return p_feet_in_base
+
+
+def _feet_jacobians(terms, geom):
+    s1, c1, s23, c23, forward, down = terms
+    k = _leg_constants(geom)
+    J = np.empty((N_LEGS, 3, 3))  # Eq. 12, with foot_jacobian_in_base's J[1,1]
+    J[:, 0, 0] = 0.0
+    J[:, 0, 1] = down
+    J[:, 0, 2] = geom.l5 * c23
+    J[:, 1, 0] = k.minus_sy_l3 * s1 + c1 * down
+    J[:, 1, 1] = -s1 * forward
+    J[:, 1, 2] = -geom.l5 * s1 * s23
+    J[:, 2, 0] = k.sy_l3 * c1 + s1 * down
+    J[:, 2, 1] = c1 * forward
+    J[:, 2, 2] = geom.l5 * c1 * s23
+    return J
+
+
 def feet_positions_in_base(q12, geom=DEFAULT_GEOMETRY):
-    """All four feet in the base frame (4, 3), rows in LEG_NAMES order."""
-    q12 = np.asarray(q12, dtype=float)
-    return np.array([foot_position_in_base(q12[leg_slice(i)], i, geom) for i in range(N_LEGS)])
+    """All four feet in the base frame (4, 3) m, rows in LEG_NAMES order (Eq. 9 per leg)."""
+    return _feet_positions(_leg_terms(q12, geom), geom)
 
 
 def feet_jacobians_in_base(q12, geom=DEFAULT_GEOMETRY):
-    """Per-leg blocks d p_foot_i / d q_leg_i (4, 3, 3)."""
-    q12 = np.asarray(q12, dtype=float)
-    return np.array([foot_jacobian_in_base(q12[leg_slice(i)], i, geom) for i in range(N_LEGS)])
+    """Per-leg blocks d p_foot_i / d q_leg_i (4, 3, 3) m/rad (Eq. 12 per leg)."""
+    return _feet_jacobians(_leg_terms(q12, geom), geom)
+
+
+def feet_positions_and_jacobians_in_base(q12, geom=DEFAULT_GEOMETRY):
+    """(feet_positions_in_base, feet_jacobians_in_base) of q12, the trigonometry computed once."""
+    terms = _leg_terms(q12, geom)
+    return _feet_positions(terms, geom), _feet_jacobians(terms, geom)
 
 
 def inverse_kinematics(p_feet_in_base, geom=DEFAULT_GEOMETRY):
-    """IK of all four feet (4, 3): returns (q12, reachable (4,) bool)."""
-    q12 = np.zeros(3 * N_LEGS)
-    reachable = np.zeros(N_LEGS, dtype=bool)
-    for i in range(N_LEGS):
-        q12[leg_slice(i)], reachable[i] = leg_inverse_kinematics(p_feet_in_base[i], i, geom)
-    return q12, reachable
+    """IK of all four feet (4, 3) m in the base frame: returns (q12 (12,) rad, reachable (4,) bool).
+
+    leg_inverse_kinematics on each row, the same branch and the same clamping of
+    unreachable targets. A non-finite target gives NaN joints (as per leg).
+    """
+    k = _leg_constants(geom)
+    p_foot_in_hip = np.asarray(p_feet_in_base, dtype=float).reshape(N_LEGS, 3) - k.hip_in_base
+    x, y, z = p_foot_in_hip.T
+
+    # HAA: (y, z) = Rx(q1) (sy L3, -down), from Eq. 9's y and z rows.
+    down_sq = (y * y + z * z) - geom.l3 ** 2
+    inside = down_sq < 0.0  # target inside the cylinder the HFE axis sweeps
+    down = np.sqrt(np.maximum(down_sq, 0.0))  # (NaN stays NaN)
+    q1 = _wrap_angle(np.arctan2(z, y) - np.arctan2(-down, k.sy_l3))
+
+    # KFE: |(forward, down)|^2 = L4^2 + L5^2 + 2 L4 L5 c3 (law of cosines on Eq. 9).
+    forward = x
+    leg_length = np.hypot(forward, down)
+    length_min, length_max = abs(geom.l4 - geom.l5), geom.l4 + geom.l5
+    out_of_range = (leg_length > length_max) | (leg_length < length_min)
+    if out_of_range.any():  # nearest reachable point along the same direction
+        clamped = np.clip(leg_length, length_min, length_max)
+        positive = leg_length > 0.0
+        divisor = np.where(positive, leg_length, 1.0)
+        forward = np.where(out_of_range, np.where(positive, forward * clamped / divisor, 0.0), forward)
+        down = np.where(out_of_range, np.where(positive, down * clamped / divisor, clamped), down)
+        leg_length = np.where(out_of_range, clamped, leg_length)
+    c3 = (leg_length ** 2 - geom.l4 ** 2 - geom.l5 ** 2) / (2.0 * geom.l4 * geom.l5)
+    q3 = np.arccos(np.clip(c3, -1.0, 1.0))
+
+    # HFE: forward = k1 s2 + k2 c2, down = k1 c2 - k2 s2 with k1 = L4 + L5 c3, k2 = L5 s3.
+    k1 = geom.l4 + geom.l5 * np.cos(q3)
+    k2 = geom.l5 * np.sin(q3)
+    q2 = _wrap_angle(np.arctan2(forward, down) - np.arctan2(k2, k1))
+    q12 = np.empty((N_LEGS, 3))
+    q12[:, 0], q12[:, 1], q12[:, 2] = q1, q2, q3
+    return q12.reshape(3 * N_LEGS), ~(inside | out_of_range)
 
 
 def nominal_joint_positions(height=0.315, geom=DEFAULT_GEOMETRY):

@@ -186,3 +186,71 @@ def test_world_frame_jacobian_and_inverse_kinematics(robot):
                 J_fd[:, k] = (kin.feet_positions_in_world(p_base, R, q12 + dq)[leg]
                               - kin.feet_positions_in_world(p_base, R, q12 - dq)[leg]) / 2e-6
             np.testing.assert_allclose(J_world[leg], J_fd, atol=1e-6)
+
+
+# -- the four-leg (batched) forms against the per-leg functions and pinocchio --
+
+def per_leg_positions_and_jacobians(q12):
+    p = np.array([kin.foot_position_in_base(q12[leg_slice(i)], i) for i in range(N_LEGS)])
+    J = np.array([kin.foot_jacobian_in_base(q12[leg_slice(i)], i) for i in range(N_LEGS)])
+    return p, J
+
+
+def test_batched_positions_and_jacobians_equal_per_leg_and_pinocchio(robot):
+    """Within the joint limits and far outside them (any angle): the same numbers bit for bit."""
+    rng = np.random.default_rng(11)
+    q_samples = np.vstack([random_q12(robot, rng), rng.uniform(-7.0, 7.0, size=(N_SAMPLES, 12))])
+    for q12 in q_samples:
+        p_leg, J_leg = per_leg_positions_and_jacobians(q12)
+        p, J = kin.feet_positions_and_jacobians_in_base(q12)
+        assert p.shape == (N_LEGS, 3) and J.shape == (N_LEGS, 3, 3)
+        np.testing.assert_array_equal(p, p_leg)
+        np.testing.assert_array_equal(J, J_leg)
+        np.testing.assert_array_equal(kin.feet_positions_in_base(q12), p_leg)
+        np.testing.assert_array_equal(kin.feet_jacobians_in_base(q12), J_leg)
+        np.testing.assert_allclose(p, robot.feet_positions_in_base(q12), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(J, robot.feet_jacobians_in_base(q12), rtol=0, atol=1e-9)
+
+
+def per_leg_inverse_kinematics(p_feet_in_base):
+    out = [kin.leg_inverse_kinematics(p_feet_in_base[i], i) for i in range(N_LEGS)]
+    return np.concatenate([q for q, _ in out]), np.array([r for _, r in out])
+
+
+def assert_batched_ik_equals_per_leg(p_feet_in_base):
+    q_leg, reachable_leg = per_leg_inverse_kinematics(p_feet_in_base)
+    q12, reachable = kin.inverse_kinematics(p_feet_in_base)
+    assert q12.shape == (12,) and reachable.dtype == bool
+    np.testing.assert_array_equal(reachable, reachable_leg)
+    # q3 may differ in the last bit: numpy squares an array exactly, a scalar through pow()
+    np.testing.assert_allclose(q12, q_leg, rtol=0, atol=1e-14)  # NaN where the per-leg IK has NaN
+    return q12, reachable
+
+
+def test_batched_ik_equals_per_leg_and_inverts_pinocchio(robot):
+    rng = np.random.default_rng(12)
+    for q12 in random_q12(robot, rng):
+        p_feet_in_base = robot.feet_positions_in_base(q12)
+        q12_ik, reachable = assert_batched_ik_equals_per_leg(p_feet_in_base)
+        assert reachable.all()
+        np.testing.assert_allclose(robot.feet_positions_in_base(q12_ik), p_feet_in_base, rtol=0, atol=1e-9)
+
+
+def test_batched_ik_of_unreachable_and_non_finite_targets_is_as_per_leg():
+    """Each leg on its own case, mixed in one call: the clamping, the flags and the NaNs of
+    leg_inverse_kinematics (a NaN target gives NaN joints and, as per leg, reachable True;
+    the controller catches those)."""
+    rng = np.random.default_rng(13)
+    with np.errstate(all="ignore"):  # overflowing squares warn, per leg as batched
+        for _ in range(300):
+            p = rng.normal(scale=rng.choice([0.01, 0.1, 0.3, 1.0, 1e3]), size=(N_LEGS, 3))
+            for leg in rng.choice(N_LEGS, size=rng.integers(0, 3), replace=False):
+                hip = G.hip_in_base(leg)
+                p[leg] = rng.choice([
+                    hip,                                      # on the HAA axis: leg length 0
+                    hip + [0.0, 0.0, -1e-9],                  # inside the HAA cylinder
+                    G.nominal_foot_in_base(leg, 0.8),         # too far below
+                    G.nominal_foot_in_base(leg, 0.005),       # too close to the hip
+                    [np.nan, 0.0, -0.3], [0.0, np.inf, -0.3], [1e200, 0.0, -0.3], [0.0, 0.0, -np.inf],
+                ])
+            assert_batched_ik_equals_per_leg(p)
