@@ -10,7 +10,7 @@ import numpy as np
 
 from quad_stability import kinematics
 from quad_stability.grf_qp import GrfQp, QpResult, desired_accelerations, desired_wrench
-from quad_stability.legs import N_LEGS, leg_slice
+from quad_stability.legs import N_LEGS
 from quad_stability.rotations import rotation_to_rpy, yaw_rotation
 from quad_stability.torque import joint_pd_torque, stance_feedforward_torque, stance_swing_gains, total_torque
 
@@ -96,28 +96,23 @@ class GrfController:
         """
         R = base.R_world_from_base
         R_d = yaw_rotation(ref.yaw)  # level, at the desired heading
-        p_targets = np.empty((N_LEGS, 3))
-        v_targets = np.empty((N_LEGS, 3))
-        for i in range(N_LEGS):
-            if contact[i]:
-                p_targets[i] = R_d.T @ (ref.p_feet_in_world[i] - ref.p_com_in_world)
-                v_targets[i] = R_d.T @ (-ref.v_com_in_world)
-            else:
-                p_targets[i] = R.T @ (ref.p_feet_in_world[i] - base.p_com_in_world)
-                v_targets[i] = R.T @ (ref.v_feet_in_world[i] - base.v_com_in_world)
+        stance = np.asarray(contact, bool).reshape(N_LEGS, 1)
+        p_feet_d = np.asarray(ref.p_feet_in_world, float)
+        p_targets = np.where(stance, _rotate_rows(R_d.T, p_feet_d - ref.p_com_in_world),
+                             _rotate_rows(R.T, p_feet_d - base.p_com_in_world))
+        v_targets = np.where(stance, R_d.T @ -np.asarray(ref.v_com_in_world, float),
+                             _rotate_rows(R.T, np.asarray(ref.v_feet_in_world, float) - base.v_com_in_world))
         q_d, reachable = kinematics.inverse_kinematics(p_targets)
         # A target the IK cannot resolve (a NaN, or a finite but absurd estimate or reference
-        # whose squares overflow) gives NaN joints, and lstsq raises on their NaN Jacobian:
-        # such a leg holds its measured joints (its PD then only damps) instead of the tick failing.
-        for i in range(N_LEGS):
-            if not np.all(np.isfinite(q_d[leg_slice(i)])):
-                q_d[leg_slice(i)] = q[leg_slice(i)]
-                reachable[i] = False
+        # whose squares overflow) gives NaN joints and so a NaN Jacobian: such a leg holds its
+        # measured joints (its PD then only damps) instead of the tick failing.
+        q_d_legs = q_d.reshape(N_LEGS, 3)
+        unresolved = ~np.isfinite(q_d_legs).all(axis=1)
+        if unresolved.any():
+            q_d_legs[unresolved] = np.asarray(q, float).reshape(N_LEGS, 3)[unresolved]
+            reachable[unresolved] = False
         J_d = kinematics.feet_jacobians_in_base(q_d)
-        qd_d = np.zeros(12)
-        for i in range(N_LEGS):
-            if np.all(np.isfinite(J_d[i])) and np.all(np.isfinite(v_targets[i])):
-                qd_d[leg_slice(i)] = np.linalg.lstsq(J_d[i], v_targets[i], rcond=1e-6)[0]
+        qd_d = _least_squares_joint_rates(J_d, v_targets)
         return q_d, qd_d, reachable
 
     def safe_torque(self, qd: np.ndarray) -> np.ndarray:
@@ -125,3 +120,34 @@ class GrfController:
         qd = np.nan_to_num(np.asarray(qd, float))
         return np.clip(-self.safe_mode_kd * qd, -self.effort_limit, self.effort_limit)
 
+
+def _rotate_rows(M, rows):
+    """M @ row for each row of `rows` (n, 3): (n, 3)."""
+    return (M @ np.asarray(rows, float)[:, :, None])[:, :, 0]
+
+
+# Legs whose Jacobian has |det J| > this * |J|_F^3 have s_min / s_max >= this (s_min =
+# det / (s_max s_mid) >= det / s_max^2 and s_max <= |J|_F), i.e. condition number <= 1e4:
+# there lstsq's pseudo-inverse (rcond 1e-6) is the plain inverse, and LU gives the same
+# result to ~1e-12 relative.
+_WELL_CONDITIONED = 1e-4
+
+
+def _least_squares_joint_rates(J_feet, v_feet, rcond=1e-6):
+    """qd (12,) with J_i qd_i = v_i in the least-squares sense per leg (Eq. 11 inverted), as
+    np.linalg.lstsq(J_i, v_i, rcond) per leg: the four 3 x 3 systems solved in one batched
+    call; a leg near a singular Jacobian (straight knee, foot on the HAA axis) goes through
+    lstsq itself (its rcond cut-off). A leg whose J or v is not finite gets zero rates.
+    """
+    J_feet = np.asarray(J_feet, float).reshape(N_LEGS, 3, 3)
+    v_feet = np.asarray(v_feet, float).reshape(N_LEGS, 3)
+    finite = np.isfinite(J_feet).all(axis=(1, 2)) & np.isfinite(v_feet).all(axis=1)
+    J_finite = np.where(finite[:, None, None], J_feet, 0.0)
+    frobenius = np.sqrt((J_finite * J_finite).sum(axis=(1, 2)))
+    well = np.abs(np.linalg.det(J_finite)) > _WELL_CONDITIONED * frobenius ** 3  # False where J = 0
+    # LU on the well-conditioned legs (the others solve I qd = 0 here), lstsq on the rest.
+    qd = np.linalg.solve(np.where(well[:, None, None], J_finite, np.eye(3)),
+                         np.where(well[:, None], v_feet, 0.0)[:, :, None])[:, :, 0]
+    for leg in np.flatnonzero(finite & ~well):
+        qd[leg] = np.linalg.lstsq(J_feet[leg], v_feet[leg], rcond=rcond)[0]
+    return qd.reshape(3 * N_LEGS)
