@@ -11,7 +11,7 @@ import numpy as np
 from proxsuite import proxqp
 
 from quad_stability.legs import N_LEGS
-from quad_stability.rotations import skew, wrap_angle
+from quad_stability.rotations import wrap_angle
 
 
 def desired_accelerations(p_com_d, p_com, v_com_d, v_com, rpy_d, rpy, omega_d, omega,
@@ -43,12 +43,20 @@ def desired_wrench(mass, a_com_d, omega_dot_d, inertia_in_base, R_world_from_bas
     return np.concatenate([force_n, torque_nm])
 
 
+def _set_moment_rows(A, r_feet_in_world):
+    """A[3:6] = [r1x r2x r3x r4x] of Eq. 16 in place, skew(r) = [[0, -z, y], [z, 0, -x], [-y, x, 0]]
+    in each leg's three columns (column 3 i + k, k = 0, 1, 2); the zero diagonal is not written."""
+    x, y, z = np.asarray(r_feet_in_world, float).reshape(N_LEGS, 3).T
+    A[3, 1::3], A[3, 2::3] = -z, y
+    A[4, 0::3], A[4, 2::3] = z, -x
+    A[5, 0::3], A[5, 1::3] = -y, x
+
+
 def wrench_matrix(r_feet_in_world):
     """Eq. 16: A = [[I I I I], [r1x r2x r3x r4x]] (6, 12), r_i = CoM -> foot i."""
     A = np.zeros((6, 3 * N_LEGS))
-    for leg in range(N_LEGS):
-        A[0:3, 3 * leg:3 * leg + 3] = np.eye(3)
-        A[3:6, 3 * leg:3 * leg + 3] = skew(r_feet_in_world[leg])
+    A[0:3] = np.tile(np.eye(3), N_LEGS)
+    _set_moment_rows(A, r_feet_in_world)
     return A
 
 
@@ -119,6 +127,23 @@ class GrfQp:
         self._C_lower = np.tile([-np.inf, 0.0, -np.inf, 0.0], N_LEGS)
         self._C_upper = np.tile([0.0, np.inf, 0.0, np.inf], N_LEGS)
 
+        # The constant parts of Eq. 19-23, and the buffers qp_matrices() fills in place each tick.
+        fxy_max = self.mu * self.fz_max
+        self._l_box_stance = np.tile([-fxy_max, -fxy_max, self.fz_min], N_LEGS)  # Eq. 21 (stance)
+        self._u_box_stance = np.tile([fxy_max, fxy_max, self.fz_max], N_LEGS)
+        self._I_blocks = np.tile(np.eye(3), N_LEGS)  # A's force rows, all legs in stance
+        if self.eco:
+            self._H_constant = 2.0 * self.delta * np.diag(self.W_diag)  # Eq. 20, energy (ECO) term
+        else:
+            self._H_constant = self.regularization * np.eye(self.N_VAR)  # keeps H strictly convex without ECO
+        self._A = np.zeros((6, self.N_VAR))
+        self._ATS2 = np.empty((6, self.N_VAR)).T  # 2 A^T S, laid out as A.T * S is (the same BLAS path)
+        self._H_raw = np.empty((self.N_VAR, self.N_VAR))
+        self._H = np.empty((self.N_VAR, self.N_VAR))
+        self._g = np.empty(self.N_VAR)
+        self._l_box = np.empty(self.N_VAR)
+        self._u_box = np.empty(self.N_VAR)
+
     @property
     def solver_settings(self):
         """ProxQP settings object (eps_abs, max_iter, ...), live."""
@@ -128,25 +153,25 @@ class GrfQp:
         """(H, g, C, l, u, l_box, u_box) of Eq. 19-23 for this tick.
 
         Swing legs' columns of A are zeroed (they cannot act on the body), and
-        their box bounds are l = u = 0.
+        their box bounds are l = u = 0. The arrays are this object's own buffers,
+        overwritten by the next call: copy them to keep them.
         """
         contact = np.asarray(contact, bool).reshape(N_LEGS)
         stance_var = np.repeat(contact, 3)
-        r = np.where(contact[:, None], np.asarray(r_feet_in_world, float).reshape(N_LEGS, 3), 0.0)
-        A = wrench_matrix(r) * stance_var[None, :]
+        A = self._A
+        np.multiply(self._I_blocks, stance_var, out=A[0:3])
+        _set_moment_rows(A, np.where(contact[:, None], np.asarray(r_feet_in_world, float).reshape(N_LEGS, 3), 0.0))
         b = np.asarray(b, float).reshape(6)
-        ATS = A.T * self.S_diag[None, :]
-        H = 2.0 * ATS @ A  # Eq. 20
-        if self.eco:
-            H += 2.0 * self.delta * np.diag(self.W_diag)  # Eq. 20, energy (ECO) term
-        else:
-            H += self.regularization * np.eye(self.N_VAR)  # keeps H strictly convex without ECO
-        H = 0.5 * (H + H.T)
-        g = -2.0 * ATS @ b  # Eq. 20
-
-        fxy_max = self.mu * self.fz_max
-        l_box = np.tile([-fxy_max, -fxy_max, self.fz_min], N_LEGS) * stance_var  # Eq. 21, 23
-        u_box = np.tile([fxy_max, fxy_max, self.fz_max], N_LEGS) * stance_var
+        ATS2 = np.multiply(A.T, self.S_diag, out=self._ATS2)
+        ATS2 *= 2.0
+        H_raw = np.matmul(ATS2, A, out=self._H_raw)  # Eq. 20
+        H_raw += self._H_constant
+        H = np.add(H_raw, H_raw.T, out=self._H)
+        H *= 0.5
+        g = np.matmul(ATS2, b, out=self._g)
+        g *= -1.0  # g = -2 A^T S b, Eq. 20
+        l_box = np.multiply(self._l_box_stance, stance_var, out=self._l_box)  # Eq. 21, 23
+        u_box = np.multiply(self._u_box_stance, stance_var, out=self._u_box)
         return H, g, self._C, self._C_lower, self._C_upper, l_box, u_box
 
     def fallback_forces(self, contact, b):
@@ -174,7 +199,7 @@ class GrfQp:
             self._last_weight_n = float(b[2])
         if not contact.any():
             return self._fail(contact, b, "NO_STANCE_LEG")
-        if not (np.all(np.isfinite(b)) and np.all(np.isfinite(r[contact]))):
+        if not (np.isfinite(b).all() and np.isfinite(r[contact]).all()):
             return self._fail(contact, b, "NON_FINITE_INPUT")
 
         H, g, C, l, u, l_box, u_box = self.qp_matrices(r, contact, b)
@@ -201,7 +226,7 @@ class GrfQp:
         status = info.status.name
         iterations = int(info.iter)
         x = np.array(qp.results.x, dtype=float)
-        if info.status != proxqp.QPSolverOutput.PROXQP_SOLVED or not np.all(np.isfinite(x)):
+        if info.status != proxqp.QPSolverOutput.PROXQP_SOLVED or not np.isfinite(x).all():
             return self._fail(contact, b, status, iterations, solve_time_us)
         self._reset_warm_start = False
         f_world = x.reshape(N_LEGS, 3)

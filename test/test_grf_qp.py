@@ -298,3 +298,49 @@ def test_bad_bounds_rejected():
     with pytest.raises(ValueError):
         make_qp(fz_min=-1.0)
 
+
+
+# --- the matrices built in place -------------------------------------------
+
+def reference_qp_matrices(qp, r_feet_in_world, contact, b):
+    """GrfQp.qp_matrices as it was before the preallocated buffers (commit 6eb34e5)."""
+    from quad_stability.rotations import skew
+    contact = np.asarray(contact, bool)
+    stance_var = np.repeat(contact, 3)
+    r = np.where(contact[:, None], np.asarray(r_feet_in_world, float), 0.0)
+    A = np.zeros((6, 12))
+    for leg in range(4):
+        A[0:3, 3 * leg:3 * leg + 3] = np.eye(3)
+        A[3:6, 3 * leg:3 * leg + 3] = skew(r[leg])
+    A = A * stance_var[None, :]
+    ATS = A.T * qp.S_diag[None, :]
+    H = 2.0 * ATS @ A
+    H += 2.0 * qp.delta * np.diag(qp.W_diag) if qp.eco else qp.regularization * np.eye(12)
+    H = 0.5 * (H + H.T)
+    g = -2.0 * ATS @ b
+    fxy_max = qp.mu * qp.fz_max
+    l_box = np.tile([-fxy_max, -fxy_max, qp.fz_min], 4) * stance_var
+    u_box = np.tile([fxy_max, fxy_max, qp.fz_max], 4) * stance_var
+    return H, g, l_box, u_box
+
+
+@pytest.mark.parametrize("eco", [True, False])
+def test_qp_matrices_in_place_equal_the_per_leg_construction(eco):
+    """A sequence of ticks with random contact sets: nothing of an earlier tick stays in the buffers."""
+    rng = np.random.default_rng(31)
+    qp = make_qp(eco=eco, fz_min=2.0)
+    for _ in range(300):
+        contact = rng.random(4) < 0.6
+        r = R_NOMINAL + rng.normal(scale=0.05, size=(4, 3))
+        b = rng.normal(scale=[20, 20, 100, 5, 5, 5])
+        H, g, C, l, u, l_box, u_box = qp.qp_matrices(r, contact, b)
+        H_ref, g_ref, l_box_ref, u_box_ref = reference_qp_matrices(qp, r, contact, b)
+        np.testing.assert_array_equal(H, H_ref)
+        np.testing.assert_array_equal(g, g_ref)
+        np.testing.assert_array_equal(l_box, l_box_ref)
+        np.testing.assert_array_equal(u_box, u_box_ref)
+        np.testing.assert_array_equal(H, H.T)
+    A = wrench_matrix(r)
+    for leg in range(4):
+        np.testing.assert_array_equal(A[0:3, 3 * leg:3 * leg + 3], np.eye(3))
+        np.testing.assert_allclose(A[3:6, 3 * leg:3 * leg + 3] @ [1.0, 2.0, 3.0], np.cross(r[leg], [1.0, 2.0, 3.0]))
