@@ -180,12 +180,13 @@ def inverse_kinematics(p_feet_in_base, geom=DEFAULT_GEOMETRY):
     k = _leg_constants(geom)
     p_foot_in_hip = np.asarray(p_feet_in_base, dtype=float).reshape(N_LEGS, 3) - k.hip_in_base
     x, y, z = p_foot_in_hip.T
+    q = np.empty((3, N_LEGS))  # rows q1, q2, q3 (rad)
 
     # HAA: (y, z) = Rx(q1) (sy L3, -down), from Eq. 9's y and z rows.
     down_sq = (y * y + z * z) - geom.l3 ** 2
     inside = down_sq < 0.0  # target inside the cylinder the HFE axis sweeps
     down = np.sqrt(np.maximum(down_sq, 0.0))  # (NaN stays NaN)
-    q1 = _wrap_angle(np.arctan2(z, y) - np.arctan2(-down, k.sy_l3))
+    q[0] = np.arctan2(z, y) - np.arctan2(-down, k.sy_l3)
 
     # KFE: |(forward, down)|^2 = L4^2 + L5^2 + 2 L4 L5 c3 (law of cosines on Eq. 9).
     forward = x
@@ -200,15 +201,14 @@ def inverse_kinematics(p_feet_in_base, geom=DEFAULT_GEOMETRY):
         down = np.where(out_of_range, np.where(positive, down * clamped / divisor, clamped), down)
         leg_length = np.where(out_of_range, clamped, leg_length)
     c3 = (leg_length ** 2 - geom.l4 ** 2 - geom.l5 ** 2) / (2.0 * geom.l4 * geom.l5)
-    q3 = np.arccos(np.clip(c3, -1.0, 1.0))
+    q[2] = np.arccos(np.minimum(np.maximum(c3, -1.0), 1.0))
 
     # HFE: forward = k1 s2 + k2 c2, down = k1 c2 - k2 s2 with k1 = L4 + L5 c3, k2 = L5 s3.
-    k1 = geom.l4 + geom.l5 * np.cos(q3)
-    k2 = geom.l5 * np.sin(q3)
-    q2 = _wrap_angle(np.arctan2(forward, down) - np.arctan2(k2, k1))
-    q12 = np.empty((N_LEGS, 3))
-    q12[:, 0], q12[:, 1], q12[:, 2] = q1, q2, q3
-    return q12.reshape(3 * N_LEGS), ~(inside | out_of_range)
+    k1 = geom.l4 + geom.l5 * np.cos(q[2])
+    k2 = geom.l5 * np.sin(q[2])
+    q[1] = np.arctan2(forward, down) - np.arctan2(k2, k1)
+    q[:2] = _wrap_angle(q[:2])
+    return q.T.reshape(3 * N_LEGS), ~(inside | out_of_range)
 
 
 def nominal_joint_positions(height=0.315, geom=DEFAULT_GEOMETRY):
