@@ -98,10 +98,10 @@ class GrfController:
         R_d = yaw_rotation(ref.yaw)  # level, at the desired heading
         stance = np.asarray(contact, bool).reshape(N_LEGS, 1)
         p_feet_d = np.asarray(ref.p_feet_in_world, float)
-        p_targets = np.where(stance, _rotate_rows(R_d.T, p_feet_d - ref.p_com_in_world),
-                             _rotate_rows(R.T, p_feet_d - base.p_com_in_world))
-        v_targets = np.where(stance, R_d.T @ -np.asarray(ref.v_com_in_world, float),
-                             _rotate_rows(R.T, np.asarray(ref.v_feet_in_world, float) - base.v_com_in_world))
+        # rows v @ R = (R^T v)^T: world -> base for all four legs at once
+        p_targets = np.where(stance, (p_feet_d - ref.p_com_in_world) @ R_d, (p_feet_d - base.p_com_in_world) @ R)
+        v_targets = np.where(stance, -np.asarray(ref.v_com_in_world, float) @ R_d,
+                             (np.asarray(ref.v_feet_in_world, float) - base.v_com_in_world) @ R)
         q_d, reachable = kinematics.inverse_kinematics(p_targets)
         # A target the IK cannot resolve (a NaN, or a finite but absurd estimate or reference
         # whose squares overflow) gives NaN joints and so a NaN Jacobian: such a leg holds its
@@ -121,11 +121,6 @@ class GrfController:
         return np.clip(-self.safe_mode_kd * qd, -self.effort_limit, self.effort_limit)
 
 
-def _rotate_rows(M, rows):
-    """M @ row for each row of `rows` (n, 3): (n, 3)."""
-    return (M @ np.asarray(rows, float)[:, :, None])[:, :, 0]
-
-
 # Legs whose Jacobian has |det J| > this * |J|_F^3 have s_min / s_max >= this (s_min =
 # det / (s_max s_mid) >= det / s_max^2 and s_max <= |J|_F), i.e. condition number <= 1e4:
 # there lstsq's pseudo-inverse (rcond 1e-6) is the plain inverse, and LU gives the same
@@ -142,9 +137,11 @@ def _least_squares_joint_rates(J_feet, v_feet, rcond=1e-6):
     J_feet = np.asarray(J_feet, float).reshape(N_LEGS, 3, 3)
     v_feet = np.asarray(v_feet, float).reshape(N_LEGS, 3)
     finite = np.isfinite(J_feet).all(axis=(1, 2)) & np.isfinite(v_feet).all(axis=1)
-    J_finite = np.where(finite[:, None, None], J_feet, 0.0)
-    frobenius = np.sqrt((J_finite * J_finite).sum(axis=(1, 2)))
-    well = np.abs(np.linalg.det(J_finite)) > _WELL_CONDITIONED * frobenius ** 3  # False where J = 0
+    J_finite = J_feet if finite.all() else np.where(finite[:, None, None], J_feet, 0.0)
+    frobenius_sq = np.einsum("lij,lij->l", J_finite, J_finite)
+    well = np.abs(np.linalg.det(J_finite)) > _WELL_CONDITIONED * frobenius_sq ** 1.5  # False where J = 0
+    if well.all():  # the usual case: one LU solve of the four legs
+        return np.linalg.solve(J_feet, v_feet[:, :, None]).reshape(3 * N_LEGS)
     # LU on the well-conditioned legs (the others solve I qd = 0 here), lstsq on the rest.
     qd = np.linalg.solve(np.where(well[:, None, None], J_finite, np.eye(3)),
                          np.where(well[:, None], v_feet, 0.0)[:, :, None])[:, :, 0]
