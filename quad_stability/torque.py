@@ -5,7 +5,7 @@ HFE, KFE (legs.py). Torques in N m, angles in rad.
 """
 import numpy as np
 
-from quad_stability.legs import N_JOINTS, N_LEGS, leg_slice
+from quad_stability.legs import N_JOINTS, N_LEGS
 
 
 def stance_feedforward_torque(J_feet_in_base, f_world, R_world_from_base, contact):
@@ -20,12 +20,9 @@ def stance_feedforward_torque(J_feet_in_base, f_world, R_world_from_base, contac
     J = np.asarray(J_feet_in_base, float).reshape(N_LEGS, 3, 3)
     R = np.asarray(R_world_from_base, float)
     f_in_base = np.asarray(f_world, float).reshape(N_LEGS, 3) @ R  # row-wise R^T f
-    contact = np.asarray(contact, bool).reshape(N_LEGS)
-    tau_ff = np.zeros(N_JOINTS)
-    for leg in range(N_LEGS):
-        if contact[leg]:
-            tau_ff[leg_slice(leg)] = -J[leg].T @ f_in_base[leg]
-    return tau_ff
+    stance = np.asarray(contact, bool).reshape(N_LEGS, 1)
+    tau_ff = (-J.transpose(0, 2, 1) @ f_in_base[:, :, None])[:, :, 0]  # -J_i^T f_i, all legs at once
+    return np.where(stance, tau_ff, 0.0).reshape(N_JOINTS)
 
 
 def joint_pd_torque(q_d, q, qd_d, qd, kp, kd):
@@ -37,13 +34,10 @@ def joint_pd_torque(q_d, q, qd_d, qd, kp, kd):
 def stance_swing_gains(contact, kp_stance, kd_stance, kp_swing, kd_swing):
     """Per-joint gains (12,) for Eq. 26: Table 2's low gains on stance legs,
     high gains on swing legs; each gain argument is an (HAA, HFE, KFE) triple."""
-    contact = np.asarray(contact, bool).reshape(N_LEGS)
-    stance_joint = np.repeat(contact, 3)
-    kp = np.where(stance_joint, np.tile(np.asarray(kp_stance, float), N_LEGS),
-                  np.tile(np.asarray(kp_swing, float), N_LEGS))
-    kd = np.where(stance_joint, np.tile(np.asarray(kd_stance, float), N_LEGS),
-                  np.tile(np.asarray(kd_swing, float), N_LEGS))
-    return kp, kd
+    stance = np.asarray(contact, bool).reshape(N_LEGS, 1)
+    kp = np.where(stance, np.asarray(kp_stance, float), np.asarray(kp_swing, float))  # (4, 3): leg, joint
+    kd = np.where(stance, np.asarray(kd_stance, float), np.asarray(kd_swing, float))
+    return kp.reshape(N_JOINTS), kd.reshape(N_JOINTS)
 
 
 def total_torque(tau_ff, tau_fb, effort_limit):

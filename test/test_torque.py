@@ -144,3 +144,17 @@ def test_total_torque_non_finite():
     assert tau[4] == 0.0 and tau[7] == 0.0 and tau[9] == 0.0
     assert sat[4] and sat[7] and sat[9]
     assert sat.sum() == 3
+
+
+def test_batched_feedforward_and_gains_equal_the_per_leg_forms():
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        J, f_world = rng.normal(size=(4, 3, 3)), rng.normal(scale=50.0, size=(4, 3))
+        R, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        contact = rng.random(4) < 0.5
+        f_in_base = f_world @ R
+        expected = np.concatenate([-J[i].T @ f_in_base[i] if contact[i] else np.zeros(3) for i in range(4)])
+        np.testing.assert_array_equal(stance_feedforward_torque(J, f_world, R, contact), expected)
+        kp, kd = stance_swing_gains(contact, KP_STANCE, KD_STANCE, KP_SWING, KD_SWING)
+        np.testing.assert_array_equal(kp, np.concatenate([KP_STANCE if c else KP_SWING for c in contact]))
+        np.testing.assert_array_equal(kd, np.concatenate([KD_STANCE if c else KD_SWING for c in contact]))
