@@ -28,8 +28,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from quad_stability.kinematics import feet_jacobians_in_base, feet_positions_in_base
-from quad_stability.legs import FOOT_RADIUS, N_JOINTS, N_LEGS, leg_slice
+from quad_stability.kinematics import feet_positions_and_jacobians_in_base
+from quad_stability.legs import FOOT_RADIUS, N_JOINTS, N_LEGS
 from quad_stability.rotations import quat_to_rotation, rotation_to_rpy
 
 
@@ -53,6 +53,17 @@ def lowpass_alpha(dt_s, cutoff_hz):
     if cutoff_hz is None or not np.isfinite(cutoff_hz):
         return 1.0
     return dt_s / (dt_s + 1.0 / (2.0 * np.pi * cutoff_hz))
+
+
+def _cross_rows(a, rows):
+    """a x row for each row of `rows` (n, 3), a (3,): np.cross's products and order."""
+    a0, a1, a2 = a
+    b0, b1, b2 = rows.T
+    out = np.empty_like(rows)
+    out[:, 0] = a1 * b2 - a2 * b1
+    out[:, 1] = a2 * b0 - a0 * b2
+    out[:, 2] = a0 * b1 - a1 * b0
+    return out
 
 
 class LegOdometry:
@@ -116,7 +127,7 @@ class LegOdometry:
         if q12.shape != (N_JOINTS,) or qd12.shape != (N_JOINTS,) or quat.shape != (4,) \
                 or omega_in_base.shape != (3,) or stance.shape != (N_LEGS,):
             return self._reject(t, "input of the wrong shape: state held")
-        inputs_finite = all(np.all(np.isfinite(a)) for a in (q12, qd12, quat, omega_in_base))
+        inputs_finite = all(np.isfinite(a).all() for a in (q12, qd12, quat, omega_in_base))
         if not (np.isfinite(t) and inputs_finite):
             return self._reject(t, "non-finite input: state held")
         quat_norm = np.linalg.norm(quat)
@@ -131,36 +142,33 @@ class LegOdometry:
 
         quat = quat / quat_norm
         R_world_from_base = quat_to_rotation(quat)
-        p_feet_in_base = feet_positions_in_base(q12)
-        J_feet = feet_jacobians_in_base(q12)
+        p_feet_in_base, J_feet = feet_positions_and_jacobians_in_base(q12)
 
-        # Eq. 13 per stance leg: v_com = -R (omega x p_i + J_i qd_i).
-        v_per_leg_in_world = []
-        for leg in np.flatnonzero(stance):
-            v_foot_in_base = J_feet[leg] @ qd12[leg_slice(leg)]  # Eq. 11
-            v_per_leg_in_world.append(
-                -R_world_from_base @ (np.cross(omega_in_base, p_feet_in_base[leg]) + v_foot_in_base))
+        # Eq. 13 for the four legs at once: v_com = -R (omega x p_i + J_i qd_i), kept for the stance legs.
+        v_feet_in_base = (J_feet @ qd12.reshape(N_LEGS, 3, 1))[:, :, 0]  # Eq. 11
+        v_rel_in_base = _cross_rows(omega_in_base, p_feet_in_base) + v_feet_in_base
+        v_per_leg_in_world = ((-R_world_from_base) @ v_rel_in_base[stance][:, :, None])[:, :, 0]
         n_stance = len(v_per_leg_in_world)
 
         if previous is None:  # first accepted input: initialise
             dt = 0.0
             p_com = self.p_init_in_world.copy()
-            v_filtered = np.mean(v_per_leg_in_world, axis=0) if n_stance else np.zeros(3)
+            v_filtered = v_per_leg_in_world.mean(axis=0) if n_stance else np.zeros(3)
         else:
             dt = float(t - previous.t)
             p_com = previous.p_com_in_world.copy()
             v_filtered = previous.v_com_in_world.copy()
             if n_stance:
                 alpha = lowpass_alpha(dt, self.lowpass_cutoff_hz) if dt > 0.0 else 0.0
-                v_filtered += alpha * (np.mean(v_per_leg_in_world, axis=0) - v_filtered)
+                v_filtered += alpha * (v_per_leg_in_world.mean(axis=0) - v_filtered)
             # else: no stance leg, the last velocity is held
             p_com += v_filtered * dt  # Eq. 14
 
+        p_feet_rel_in_world = p_feet_in_base @ R_world_from_base.T  # R p_i
         if n_stance and self.height_from_stance_feet:
-            p_feet_rel_in_world = p_feet_in_base[stance] @ R_world_from_base.T
-            p_com[2] = self.ground_height_m - np.mean(p_feet_rel_in_world[:, 2])
+            p_com[2] = self.ground_height_m - np.mean(p_feet_rel_in_world[stance, 2])
 
-        p_feet_in_world = p_com + p_feet_in_base @ R_world_from_base.T  # Eq. 8
+        p_feet_in_world = p_com + p_feet_rel_in_world  # Eq. 8
         message = "ok" if n_stance else "no stance leg: velocity held"
         self.state = EstimatorState(
             t=float(t), p_com_in_world=p_com, v_com_in_world=v_filtered, quat_xyzw=quat,

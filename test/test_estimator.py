@@ -300,3 +300,39 @@ def test_yaw_skew_wrap():
     a, b = np.array([0.1, -2.0, 0.5]), np.array([1.0, 0.3, -0.4])
     assert np.allclose(skew(a) @ b, np.cross(a, b))
     assert np.allclose(wrap_angle([np.pi + 0.1, -np.pi - 0.1, 0.2]), [-np.pi + 0.1, np.pi - 0.1, 0.2])
+
+
+def per_leg_eq13(q12, qd12, quat_xyzw, omega_in_base, stance):
+    """The estimator's Eq. 13 and Eq. 8 per leg, as before the batched form (commit 6eb34e5)."""
+    R = quat_to_rotation(np.asarray(quat_xyzw) / np.linalg.norm(quat_xyzw))
+    p_feet = np.array([kin.foot_position_in_base(q12[leg_slice(i)], i) for i in range(N_LEGS)])
+    v = [-R @ (np.cross(omega_in_base, p_feet[i])
+               + kin.foot_jacobian_in_base(q12[leg_slice(i)], i) @ qd12[leg_slice(i)])
+         for i in np.flatnonzero(stance)]
+    return (np.mean(v, axis=0) if v else np.zeros(3)), p_feet @ R.T
+
+
+def test_batched_eq13_equals_the_per_leg_form():
+    """Random joints, rates, attitudes and contact sets: the first update's velocity is the plain
+    Eq. 13 mean; the second one's the Eq. 14 / low-pass step from it; the feet Eq. 8."""
+    rng = np.random.default_rng(41)
+    for _ in range(300):
+        est = LegOdometry(lowpass_cutoff_hz=50.0, p_init_in_world=(0.1, -0.2, 0.3), ground_height_m=0.02)
+        stance = rng.random(N_LEGS) < 0.7
+        args = [kin.nominal_joint_positions() + rng.uniform(-0.5, 0.5, 12), rng.normal(size=12),
+                rng.normal(size=4), rng.normal(size=3)]
+        first = est.update(1.0, *args, stance)
+        v_ref, p_rel_ref = per_leg_eq13(*args, stance)
+        np.testing.assert_array_equal(first.v_com_in_world, v_ref)
+        assert first.n_stance == np.count_nonzero(stance) and first.healthy == stance.any()
+        if stance.any():
+            assert first.p_com_in_world[2] == 0.02 - np.mean(p_rel_ref[stance, 2])
+        np.testing.assert_allclose(first.p_feet_in_world, first.p_com_in_world + p_rel_ref, rtol=0, atol=1e-15)
+
+        args[1] = rng.normal(size=12)
+        second = est.update(1.0 + DT, *args, stance)
+        v_now, _ = per_leg_eq13(*args, stance)
+        v_expected = v_ref + lowpass_alpha(DT, 50.0) * (v_now - v_ref) if stance.any() else v_ref
+        np.testing.assert_allclose(second.v_com_in_world, v_expected, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(second.p_com_in_world[:2], first.p_com_in_world[:2] + v_expected[:2] * DT,
+                                   rtol=0, atol=1e-15)
