@@ -63,7 +63,12 @@ def _triples():
 def _area2(vertices):
     """Twice the signed area of a polygon (positive counter-clockwise)."""
     x, y = vertices[:, 0], vertices[:, 1]
-    return float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+    return float(np.dot(x, _next(y)) - np.dot(_next(x), y))
+
+
+def _next(rows):
+    """rows[(i + 1) % n] for each i: np.roll(rows, -1, axis=0) without its overhead."""
+    return np.concatenate((rows[1:], rows[:1]))
 
 
 def longest_edge_midpoint(vertices):
@@ -217,6 +222,9 @@ class QuinticTrajectory:
         self._c3 = 10 * h - 6 * v0 - 4 * v1
         self._c4 = -15 * h + 8 * v0 + 7 * v1
         self._c5 = 6 * h - 3 * v0 - 3 * v1
+        # the derivatives' coefficients, built once
+        self._dc3, self._dc4, self._dc5 = 3 * self._c3, 4 * self._c4, 5 * self._c5
+        self._ddc3, self._ddc4, self._ddc5 = 6 * self._c3, 12 * self._c4, 20 * self._c5
 
     @property
     def t_end(self) -> float:
@@ -231,10 +239,10 @@ class QuinticTrajectory:
         if s > 1.0 + _END_TOL:
             return self.p_end.copy(), np.zeros_like(self.p_end), np.zeros_like(self.p_end)
         s = min(max(s, 0.0), 1.0)
-        c3, c4, c5 = self._c3, self._c4, self._c5
-        p = self.p_start + self._v0 * s + c3 * s**3 + c4 * s**4 + c5 * s**5
-        dp = self._v0 + 3 * c3 * s**2 + 4 * c4 * s**3 + 5 * c5 * s**4
-        ddp = 6 * c3 * s + 12 * c4 * s**2 + 20 * c5 * s**3
+        s2, s3 = s**2, s**3
+        p = self.p_start + self._v0 * s + self._c3 * s3 + self._c4 * s**4 + self._c5 * s**5
+        dp = self._v0 + self._dc3 * s2 + self._dc4 * s3 + self._dc5 * s**4
+        ddp = self._ddc3 * s + self._ddc4 * s2 + self._ddc5 * s3
         return p, dp / T, ddp / T**2
 
 
@@ -284,7 +292,7 @@ def signed_distance_to_polygon(point, vertices):
         return -_distance_to_segment(p, hull[0], hull[1])
     inside = True
     nearest = math.inf
-    for a, b in zip(hull, np.roll(hull, -1, axis=0)):
+    for a, b in zip(hull, _next(hull)):
         edge = b - a
         # Counter-clockwise hull: the interior is to the left of each edge.
         if edge[0] * (p[1] - a[1]) - edge[1] * (p[0] - a[0]) < 0.0:

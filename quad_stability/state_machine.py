@@ -210,20 +210,20 @@ class LocomotionPlanner:
 
         support_changed = first
         self._ground_points[self._contact] = p_feet[self._contact]  # feet that stood through the last tick
-        if np.any(self._contact & ~gait.contact):  # a lift-off: the plane its foothold goes on
+        lift_off = self._contact & ~gait.contact
+        touch_down = gait.contact & ~self._contact
+        if lift_off.any():  # the plane the footholds go on
             self._ground_plane = ground_plane_through_feet(self._ground_points)
-        for leg in range(N_LEGS):
-            was_stance, is_stance = self._contact[leg], gait.contact[leg]
-            if was_stance and not is_stance:
+        for leg in np.flatnonzero(lift_off | touch_down).tolist():  # legs whose state changes, in order
+            if lift_off[leg]:
                 self._lift_off(leg, t, gait, p_feet[leg], v_com_in_world, v_cmd_xy_world, wz)
                 events.append(f"{LEG_NAMES[leg]} lift-off")
-                support_changed = True
-            elif is_stance and not was_stance:
+            else:
                 self._p_stance[leg] = self._footholds[leg]
                 self._p_stance_nominal[leg] = self._footholds_nominal[leg]
                 self._swings[leg] = None
                 events.append(f"{LEG_NAMES[leg]} touch-down")
-                support_changed = True
+            support_changed = True
         self._contact = gait.contact.copy()
 
         if support_changed:
