@@ -138,7 +138,7 @@ def _least_squares_joint_rates(J_feet, v_feet, rcond=1e-6):
     v_feet = np.asarray(v_feet, float).reshape(N_LEGS, 3)
     finite = np.isfinite(J_feet).all(axis=(1, 2)) & np.isfinite(v_feet).all(axis=1)
     J_finite = J_feet if finite.all() else np.where(finite[:, None, None], J_feet, 0.0)
-    frobenius_sq = np.einsum("lij,lij->l", J_finite, J_finite)
+    frobenius_sq = (J_finite * J_finite).sum(axis=(1, 2))
     well = np.abs(np.linalg.det(J_finite)) > _WELL_CONDITIONED * frobenius_sq ** 1.5  # False where J = 0
     if well.all():  # the usual case: one LU solve of the four legs
         return np.linalg.solve(J_feet, v_feet[:, :, None]).reshape(3 * N_LEGS)

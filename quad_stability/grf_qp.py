@@ -143,6 +143,7 @@ class GrfQp:
         self._g = np.empty(self.N_VAR)
         self._l_box = np.empty(self.N_VAR)
         self._u_box = np.empty(self.N_VAR)
+        self._buffers_contact = None  # the contact set A's force rows and the box bounds are for
 
     @property
     def solver_settings(self):
@@ -157,9 +158,13 @@ class GrfQp:
         overwritten by the next call: copy them to keep them.
         """
         contact = np.asarray(contact, bool).reshape(N_LEGS)
-        stance_var = np.repeat(contact, 3)
         A = self._A
-        np.multiply(self._I_blocks, stance_var, out=A[0:3])
+        if self._buffers_contact != contact.tolist():  # the parts that change with the contact set only
+            self._buffers_contact = contact.tolist()
+            stance_var = np.repeat(contact, 3)
+            np.multiply(self._I_blocks, stance_var, out=A[0:3])
+            np.multiply(self._l_box_stance, stance_var, out=self._l_box)  # Eq. 21, 23
+            np.multiply(self._u_box_stance, stance_var, out=self._u_box)
         _set_moment_rows(A, np.where(contact[:, None], np.asarray(r_feet_in_world, float).reshape(N_LEGS, 3), 0.0))
         b = np.asarray(b, float).reshape(6)
         ATS2 = np.multiply(A.T, self.S_diag, out=self._ATS2)
@@ -170,9 +175,7 @@ class GrfQp:
         H *= 0.5
         g = np.matmul(ATS2, b, out=self._g)
         g *= -1.0  # g = -2 A^T S b, Eq. 20
-        l_box = np.multiply(self._l_box_stance, stance_var, out=self._l_box)  # Eq. 21, 23
-        u_box = np.multiply(self._u_box_stance, stance_var, out=self._u_box)
-        return H, g, self._C, self._C_lower, self._C_upper, l_box, u_box
+        return H, g, self._C, self._C_lower, self._C_upper, self._l_box, self._u_box
 
     def fallback_forces(self, contact, b):
         """Pure vertical forces sharing max(b_z, 0) equally over the stance legs."""
@@ -225,10 +228,10 @@ class GrfQp:
         info = qp.results.info
         status = info.status.name
         iterations = int(info.iter)
-        x = np.array(qp.results.x, dtype=float)
+        x = np.asarray(qp.results.x, dtype=float)  # the solver's own vector: f_world below is a new array
         if info.status != proxqp.QPSolverOutput.PROXQP_SOLVED or not np.isfinite(x).all():
             return self._fail(contact, b, status, iterations, solve_time_us)
         self._reset_warm_start = False
-        f_world = x.reshape(N_LEGS, 3)
-        f_world[~contact] = 0.0  # Eq. 23 exactly (the solver meets l = u = 0 to eps_abs)
+        # Eq. 23 exactly (the solver meets l = u = 0 to eps_abs)
+        f_world = np.where(contact[:, None], x.reshape(N_LEGS, 3), 0.0)
         return QpResult(f_world, True, status, iterations, solve_time_us, False)
