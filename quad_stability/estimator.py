@@ -55,15 +55,12 @@ def lowpass_alpha(dt_s, cutoff_hz):
     return dt_s / (dt_s + 1.0 / (2.0 * np.pi * cutoff_hz))
 
 
+_NEXT, _AFTER_NEXT = np.array([1, 2, 0]), np.array([2, 0, 1])  # component c -> c + 1, c + 2 (mod 3)
+
+
 def _cross_rows(a, rows):
-    """a x row for each row of `rows` (n, 3), a (3,): np.cross's products and order."""
-    a0, a1, a2 = a
-    b0, b1, b2 = rows.T
-    out = np.empty_like(rows)
-    out[:, 0] = a1 * b2 - a2 * b1
-    out[:, 1] = a2 * b0 - a0 * b2
-    out[:, 2] = a0 * b1 - a1 * b0
-    return out
+    """a x row for each row of `rows` (n, 3), a (3,): (a x b)_c = a_c+1 b_c+2 - a_c+2 b_c+1, np.cross's order."""
+    return a[_NEXT] * rows[:, _AFTER_NEXT] - a[_AFTER_NEXT] * rows[:, _NEXT]
 
 
 class LegOdometry:
@@ -127,10 +124,10 @@ class LegOdometry:
         if q12.shape != (N_JOINTS,) or qd12.shape != (N_JOINTS,) or quat.shape != (4,) \
                 or omega_in_base.shape != (3,) or stance.shape != (N_LEGS,):
             return self._reject(t, "input of the wrong shape: state held")
-        inputs_finite = all(np.isfinite(a).all() for a in (q12, qd12, quat, omega_in_base))
+        inputs_finite = np.isfinite(np.concatenate((q12, qd12, quat, omega_in_base))).all()
         if not (np.isfinite(t) and inputs_finite):
             return self._reject(t, "non-finite input: state held")
-        quat_norm = np.linalg.norm(quat)
+        quat_norm = np.sqrt(quat @ quat)  # np.linalg.norm's own formula for a vector
         if quat_norm < 0.5:
             return self._reject(t, "degenerate IMU quaternion: state held")
         if fz_N is not None and self.contact_fz_threshold_N is not None:

@@ -15,7 +15,8 @@ import numpy as np
 
 def quat_to_rotation(quat_xyzw):
     """Rotation matrix (3, 3) of a quaternion (x, y, z, w); normalised first."""
-    x, y, z, w = np.asarray(quat_xyzw, dtype=float) / np.linalg.norm(quat_xyzw)
+    # as Python floats: the same IEEE arithmetic as numpy scalars, without their overhead
+    x, y, z, w = (np.asarray(quat_xyzw, dtype=float) / np.linalg.norm(quat_xyzw)).tolist()
     return np.array([
         [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
         [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
