@@ -215,8 +215,8 @@ class QuinticTrajectory:
         self.duration_s = float(duration_s)
         T = self.duration_s
         # In s in [0, 1]: p = p0 + T v0 s + c3 s^3 + c4 s^4 + c5 s^5 (zero end accelerations).
-        v0 = np.broadcast_to(np.asarray(v_start, dtype=float), self.p_start.shape) * T
-        v1 = np.broadcast_to(np.asarray(v_end, dtype=float), self.p_start.shape) * T
+        v0 = np.full(self.p_start.shape, v_start, dtype=float) * T
+        v1 = np.full(self.p_start.shape, v_end, dtype=float) * T
         h = self.p_end - self.p_start
         self._v0 = v0
         self._c3 = 10 * h - 6 * v0 - 4 * v1
