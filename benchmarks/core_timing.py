@@ -38,7 +38,8 @@ OUTER = {"GrfController.compute": (GrfController, "compute"),
          "LocomotionPlanner.update": (LocomotionPlanner, "update")}
 INNER_METHODS = {"GrfQp.solve": (GrfQp, "solve"),
                  "GrfController._joint_targets": (GrfController, "_joint_targets")}
-KINEMATICS = ("feet_positions_in_base", "feet_jacobians_in_base", "inverse_kinematics")
+KINEMATICS = ("feet_positions_in_base", "feet_jacobians_in_base", "feet_positions_and_jacobians_in_base",
+              "inverse_kinematics")
 
 
 def _timed(fn, samples):
@@ -100,8 +101,9 @@ def measure(walk_s, trot_s):
                     samples[key] = []
                     _patch_method(cls, name, samples[key], undo)
                 for name in KINEMATICS:
-                    samples[f"kinematics.{name}"] = []
-                    _patch_module_function(name, samples[f"kinematics.{name}"], undo)
+                    if hasattr(kinematics, name):  # (so that older versions of the code can be timed too)
+                        samples[f"kinematics.{name}"] = []
+                        _patch_module_function(name, samples[f"kinematics.{name}"], undo)
             tick = run_loop(walk_s, trot_s)
             if names == "outer":
                 samples["ClosedLoop.tick (incl. 2 sim steps)"] = tick
