@@ -6,12 +6,11 @@ import pytest
 
 from quad_stability import kinematics
 from quad_stability.controller import BaseState, GrfController, Reference, _least_squares_joint_rates
-from quad_stability.legs import N_LEGS, LegGeometry, leg_slice
+from quad_stability.legs import N_LEGS, leg_slice
 from quad_stability.paths import share_path
 from quad_stability.rotations import rpy_to_rotation, yaw_rotation
 from quad_stability_sim.closed_loop import node_params
 
-G = LegGeometry()
 RCOND = 1e-6
 
 
