@@ -1,7 +1,10 @@
 """The core's numbers do not move under refactoring: the ROS-free closed loop
 (config/tuned.yaml) is run for a walk and a trot and its per-tick outputs are
-compared with a trace recorded from the code before the batched kinematics and
-QP matrices (commit 6eb34e5), test/data/core_trace.npz.
+compared with a trace, test/data/core_trace.npz. It was recorded with the motor
+drives and the one-tick-late estimate and plan, once the batched kinematics and QP
+matrices had been checked against the per-leg code they replaced (within 4e-10 N m
+of its torques on these runs; the per-leg code's own trace before the drives:
+commit 6eb34e5).
 
 Re-record (only when a change of the numbers is intended):
     python test/test_core_regression.py --record
