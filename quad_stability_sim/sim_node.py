@@ -13,7 +13,7 @@ is held and the simulation goes on, and while commands stay missing it goes
 on in real time (the world does not wait for a dead controller); the first
 new command brings lockstep back (a slow controller catches up). Until a first command arrives (for up to startup_timeout_s) the
 tick-0 sensors are re-sent every 50 ms instead: the nodes may still be
-discovering each other.
+discovering each other. Realtime mode waits for it the same way.
 
 Either mode: without a fresh command for command_timeout_s of sim time the
 motors go to joint damping (motor_damping_kd), as a motor driver whose command
@@ -217,11 +217,9 @@ class PybulletSimNode(Node):
         return tick in self.stall_ticks or self.command_bus_rng.random() < self.p["joint_commands_drop_fraction"]
 
     def on_lockstep_timeout(self):
-        now = time.monotonic()
-        if self.commands_received == 0 and now - self.start_wall < self.p["startup_timeout_s"]:
-            if now - self.last_publish_wall >= 0.05:
-                self.publish_sensors(first_time=False)  # nobody may be listening yet: offer it again
+        if self.waiting_for_first_command():
             return
+        now = time.monotonic()
         if now - self.tick_published_wall < self.p["lockstep_timeout_s"]:
             return
         if self.free_running is not None:
@@ -240,10 +238,24 @@ class PybulletSimNode(Node):
             self.advance()
 
     def on_realtime_tick(self):
+        if self.waiting_for_first_command():
+            return
         # the deadline: the command computed from the sensors of this tick, one period after them
-        if self.commands_received and self.command_tick != self.tick:
+        if self.command_tick != self.tick:
             self.deadline_misses += 1
         self.advance()
+
+    def waiting_for_first_command(self) -> bool:
+        """Start-up, either mode: until the first command comes (for up to startup_timeout_s of wall
+        time) the world does not move and the tick-0 sensors are offered again every 50 ms (the
+        nodes may still be discovering each other); a robot would otherwise fall before its
+        controller is up."""
+        now = time.monotonic()
+        if self.commands_received or now - self.start_wall >= self.p["startup_timeout_s"]:
+            return False
+        if now - self.last_publish_wall >= 0.05:
+            self.publish_sensors(first_time=False)
+        return True
 
     def on_push(self, msg: WrenchStamped):
         force = vec(msg.wrench.force)

@@ -88,16 +88,24 @@ def test_the_report_of_a_recorded_bag_is_the_same_later(eco_walk, tmp_path):
 
 
 def test_the_controllers_per_tick_streams_are_consistent_with_its_command(eco_walk):
-    """/grf_controller/{forces,torques,qp} as recorded: the total torque is the one sent on
-    /joint_commands, swing feet get no force, the stance feet carry about the weight."""
+    """/joint_commands, /joint_states and /grf_controller/{forces,qp} as recorded: each leg gets
+    Table 2's stance or swing gains as /gait/state says, the drives' torque over a tick is the
+    command's PD at that tick's joints, swing feet get no force, the stance feet carry the weight."""
     import numpy as np
     from quad_stability_sim import report
     out, _ = eco_walk
     data = report.collect(report.read_bag(str(out / "walk-eco-on" / "seed0" / "bag")))
     assert data.n >= 990  # 2 s at 500 Hz: every tick recorded
-    assert np.array_equal(data.tau, data.tau_cmd)
-    clipped = np.abs(data.tau - (data.tau_ff + data.tau_fb)) > 1e-9
-    assert clipped.mean() < 0.05  # only where the torque limit cut the sum
+    stance_joint = np.repeat(data.contact, 3, axis=1)
+    np.testing.assert_array_equal(data.kp, np.where(stance_joint, 10.0, 100.0))
+    np.testing.assert_array_equal(data.kd, np.where(stance_joint, np.tile([5.0, 4.5, 3.0], 4),
+                                                    np.tile([12.0, 10.0, 7.0], 4)))
+    # the drives re-evaluate the PD at every physics step; over one 2 ms tick it moves little
+    pd_at_tick = data.tau_ff + data.kp * (data.q_d - data.q) + data.kd * (data.qd_d - data.qd)
+    limit = np.tile([18.0, 18.0, 26.0], 4)  # the URDF's effort limits
+    difference = np.abs(data.tau - np.clip(pd_at_tick, -limit, limit))[:-1]
+    # measured: median 0.04 N m, 95 % 1.3 N m (the swing legs' fast joints move most within a tick)
+    assert np.median(difference) < 0.1 and np.percentile(difference, 95) < 2.0, np.percentile(difference, [50, 95])
     swing = ~data.contact
     assert np.all(data.f[swing] == 0.0)
     assert np.all(data.f[data.contact][:, 2] >= 1.0 - 1e-6)  # fz_min_N

@@ -294,3 +294,22 @@ def test_realtime_simulator_counts_a_command_later_than_one_period_as_missed(ctx
     assert sim.deadline_misses - misses >= sim.tick - tick - 1  # every tick without its command
     sim.destroy_node()
     driver.destroy_node()
+
+
+def test_realtime_simulator_waits_at_tick_0_for_the_first_command(ctx):
+    """Start-up: a realtime simulator does not let the robot fall before its controller is up."""
+    sim = PybulletSimNode(context=ctx, parameter_overrides=[Parameter("mode", value="realtime")])
+    driver = Driver(ctx)
+    commands = driver.create_publisher(JointCommand, "/joint_commands", common.QOS_STREAM)
+    stamps = []
+    driver.create_subscription(JointState, "/joint_states", lambda m: stamps.append(common.stamp_ns(m.header.stamp)),
+                               common.QOS_STREAM)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(sim)
+    executor.add_node(driver)
+    assert spin_until(executor, lambda: len(stamps) >= 4)  # re-offered every 50 ms
+    assert sim.tick == 0 and set(stamps) == {0} and sim.deadline_misses == 0
+    commands.publish(torque_command(stamp_of(0.0), ZEROS))
+    assert spin_until(executor, lambda: sim.tick >= 10)
+    sim.destroy_node()
+    driver.destroy_node()

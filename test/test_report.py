@@ -229,3 +229,17 @@ def test_pictures_of_the_robot_are_rendered_headless(tmp_path):
     # the support triangle (green) is drawn on the ground
     green = (pixels[:, :, 1] > 150) & (pixels[:, :, 0] < 60) & (pixels[:, :, 2] < 60)
     assert green.sum() > 5
+
+
+def test_the_torque_of_a_tick_is_what_the_next_joint_states_report():
+    """/joint_states k+1 carries the drives' mean torque over tick k -> k+1: the report pairs it
+    with tick k (the last tick keeps its own)."""
+    msgs = []
+    for kind, type_name, log_ns, raw, msg in messages():
+        if kind == "/joint_states":
+            k = round(common.stamp_ns(msg.header.stamp) / (DT * 1e9))
+            msg = joint_state_msg(msg.header.stamp, msg.position, msg.velocity, np.full(12, float(k)))
+        msgs.append((kind, type_name, log_ns, raw, msg))
+    data = report.collect(msgs)
+    np.testing.assert_array_equal(data.tau[:, 0], [min(k + 1, data.n - 1) for k in range(data.n)])
+    np.testing.assert_array_equal(data.tau_fb, data.tau - data.tau_ff)

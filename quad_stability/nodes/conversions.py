@@ -2,6 +2,7 @@
 
 The README's topic table documents the same meanings.
 """
+import functools
 from array import array
 
 import numpy as np
@@ -37,24 +38,30 @@ def joint_state_arrays(msg: JointState, fields=("position", "velocity"), names=J
 
     Rejects unknown or missing joint names, wrong lengths and non-finite values.
     """
-    index = {n: i for i, n in enumerate(msg.name)}
-    if len(index) != len(msg.name):
+    order = _order(tuple(msg.name), tuple(names))
+    out = []
+    for field in fields:
+        values = getattr(msg, field)
+        if len(values) != len(order):
+            raise MalformedMessage(f"{field} has {len(values)} values for {len(order)} names")
+        a = np.frombuffer(values, float)[order] if isinstance(values, array) else np.asarray(values, float)[order]
+        if not np.isfinite(a).all():
+            raise MalformedMessage(f"{field} is not finite")
+        out.append(a)
+    return out
+
+
+@functools.lru_cache(maxsize=64)
+def _order(msg_names: tuple, names: tuple) -> np.ndarray:
+    """Index of each of `names` in a message's name list (the same few lists come every tick)."""
+    index = {n: i for i, n in enumerate(msg_names)}
+    if len(index) != len(msg_names):
         raise MalformedMessage("duplicate joint names")
     unknown = set(index) - set(names)
     missing = [n for n in names if n not in index]
     if unknown or missing:
         raise MalformedMessage(f"unknown joints {sorted(unknown)}, missing joints {missing}")
-    order = [index[n] for n in names]
-    out = []
-    for field in fields:
-        values = getattr(msg, field)
-        if len(values) != len(msg.name):
-            raise MalformedMessage(f"{field} has {len(values)} values for {len(msg.name)} names")
-        a = np.asarray(values, float)[order]
-        if not np.all(np.isfinite(a)):
-            raise MalformedMessage(f"{field} is not finite")
-        out.append(a)
-    return out
+    return np.array([index[n] for n in names])
 
 
 def joint_command_arrays(msg):
