@@ -34,6 +34,20 @@ def domain_for(k: int) -> int:
     return ids[k % len(ids)]
 
 
+@pytest.fixture(autouse=True)
+def default_signal_handlers():
+    """Python's own SIGINT and SIGTERM handlers and no stop request, whatever an earlier test in
+    this process installed (a demo or launcher called in-process installs stopping's)."""
+    saved = {sig: signal.getsignal(sig) for sig in stopping.SIGNALS}
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    stopping.STOP.clear()
+    yield
+    for sig, handler in saved.items():
+        signal.signal(sig, handler)
+    stopping.STOP.clear()
+
+
 @pytest.fixture
 def ros_domain(monkeypatch, request):
     domain = domain_for(request.param)
