@@ -90,6 +90,12 @@ CMD_TIMEOUT = P("cmd_timeout_s", 0.5, "Without a /cmd_vel for this long the robo
 JOINT_STATES_MAX_AGE = P("joint_states_max_age_s", 0.05, "Newest /joint_states older than this (sim time) is "
                          "not used: the tick waits (s).", 0.001, 10.0)
 
+# The estimator, planner and controller: how a tick's inputs are taken (the launcher sets it
+# from --mode).
+NEWEST_INPUTS = P("newest_inputs", False, "Real time: only the newest sensor sample is taken (a backlog is "
+                  "dropped) and the controller uses the newest estimate and plan, carried forward by their age; "
+                  "false (lockstep): every tick, with the estimate and plan of exactly the tick before.")
+
 GAIT_SCHEDULER = (
     CONTROL_RATE,
     P("gait", "walk", "Gait pattern; changing it at run time passes through a stand.", choices=("walk", "trot", "stand")),
@@ -99,6 +105,7 @@ GAIT_SCHEDULER = (
 
 COM_PLANNER = (
     CONTROL_RATE,
+    NEWEST_INPUTS,
     P("scheme", "synchronous", "CoM-swing cooperation: the paper's synchronous, asynchronous (Fig. 4a) or none (baseline).",
       choices=("synchronous", "asynchronous", "none")),
     *GAIT_TIMING,
@@ -123,6 +130,7 @@ COM_PLANNER = (
 
 STATE_ESTIMATOR = (
     CONTROL_RATE,
+    NEWEST_INPUTS,
     JOINT_STATES_MAX_AGE,
     P("lowpass_cutoff_hz", 30.0, "Cut-off of the first-order low-pass on the leg-odometry velocity (Hz).", 0.5, 250.0),
     P("initial_height_m", 0.315, "Base height at start-up (m).", 0.05, 1.0),
@@ -130,6 +138,7 @@ STATE_ESTIMATOR = (
 
 GRF_CONTROLLER = (
     CONTROL_RATE,
+    NEWEST_INPUTS,
     P("mass_kg", 10.5, "Robot mass m (kg), Table 1.", 0.1, 200.0),
     P("inertia_diag", [0.31, 1.09, 1.12], "Base inertia I_G about the CoM, base frame (kg m^2), Table 2.", 1e-4, 100.0, length=3),
     P("friction_mu", 0.6, "Friction coefficient mu of Eq. 22, Table 2.", 0.05, 2.0),

@@ -81,6 +81,10 @@ NODE_MODULES = {
 _stop = stopping.STOP  # set by SIGINT / SIGTERM once main() has installed the handler
 
 
+# real time: these take only the newest inputs (params.NEWEST_INPUTS); lockstep: every tick
+NEWEST_INPUTS_NODES = ("state_estimator", "com_planner", "grf_controller")
+
+
 def log(text: str) -> None:
     print(f"launcher: {text}", flush=True)
 
@@ -242,6 +246,8 @@ def child_argv(name: str, params_file: str, args) -> list:
             ros += ["-p", "gui:=true"]
     else:
         ros += ["-p", "use_sim_time:=true"]
+    if name in NEWEST_INPUTS_NODES:
+        ros += ["-p", f"newest_inputs:={'true' if args.mode == 'realtime' else 'false'}"]
     if name == "gait_scheduler" and args.gait:
         ros += ["-p", f"gait:={args.gait}"]
     return [sys.executable, "-c", code] + ros

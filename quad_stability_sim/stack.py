@@ -22,6 +22,7 @@ from quad_stability.nodes.grf_controller import GrfControllerNode
 from quad_stability.nodes.state_estimator import StateEstimatorNode
 from quad_stability.nodes import stopping
 from quad_stability.paths import share_path
+from quad_stability_sim.launcher import NEWEST_INPUTS_NODES
 from quad_stability_sim.monitor import Monitor
 from quad_stability_sim.sim_node import PybulletSimNode
 
@@ -50,6 +51,8 @@ class InProcessStack:
         self.params_file = params_file or default_params_file()
         overrides = {k: dict(v) for k, v in (overrides or {}).items()}
         overrides.setdefault("pybullet_sim", {})["mode"] = mode
+        for name in NEWEST_INPUTS_NODES:  # real time: the newest inputs; lockstep: every tick
+            overrides.setdefault(name, {}).setdefault("newest_inputs", mode == "realtime")
         if gait:
             overrides.setdefault("gait_scheduler", {})["gait"] = gait
         self.nodes = {}

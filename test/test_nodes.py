@@ -313,3 +313,37 @@ def test_realtime_simulator_waits_at_tick_0_for_the_first_command(ctx):
     assert spin_until(executor, lambda: sim.tick >= 10)
     sim.destroy_node()
     driver.destroy_node()
+
+
+def test_newest_inputs_take_the_newest_fresh_sample_of_each_input():
+    from quad_stability.nodes.grf_controller import NewestInputs
+    sync = NewestInputs("imu", ["joints", "odom"], max_age_ns=50)
+    assert sync.put("imu", "imu0", 0) is None  # nothing else yet
+    sync.put("joints", "j10", 10)
+    sync.put("odom", "o20", 20)
+    sync.put("odom", "o15", 15)  # older than the one kept: ignored
+    assert sync.put("imu", "imu30", 30) == (30, {"imu": "imu30", "joints": "j10", "odom": ("o20", 20)})
+    assert sync.put("imu", "imu65", 65) is None  # joints 55 old: stale
+    sync.put("joints", "j60", 60)
+    assert sync.put("imu", "imu66", 66)[1]["joints"] == "j60"
+
+
+def test_a_gait_state_carried_forward_equals_the_schedulers_own():
+    """gait_at(t) from the /gait/state of an earlier tick: the scheduler's own state at t."""
+    from quad_stability.gait_scheduler import GaitScheduler, patterns_from_params
+    from quad_stability.nodes.grf_controller import gait_at
+    from quad_stability.params import resolve
+    for gait in ("walk", "trot"):
+        scheduler = GaitScheduler(patterns_from_params(resolve("gait_scheduler")), gait)
+        for k in range(1000):
+            scheduler.update(k * 0.002)  # past the stand at the start
+        then = scheduler.wire(scheduler.update(2.0))
+        for dt in (0.002, 0.01, 0.05, 0.3):
+            own = scheduler.update(2.0 + dt)
+            carried = gait_at(2.0 + dt, then, 2_000_000_000)
+            circular = np.abs((carried.phase - own.phase + 0.5) % 1.0 - 0.5)
+            assert circular.max() < 1e-9, (carried.phase, own.phase)
+            # a phase on a lift-off or touch-down boundary may round to either side of it
+            swing_share = 1.0 - float(np.min(then[2]))
+            tie = (np.abs(own.phase - swing_share) < 1e-9) | (np.minimum(own.phase, 1.0 - own.phase) < 1e-9)
+            np.testing.assert_array_equal(carried.contact[~tie], own.contact[~tie])

@@ -20,6 +20,10 @@ from quad_stability.params import NODE_PARAMS, ParameterError
 # lockstep never loses a tick; depth > 1 so that a burst is not overwritten.
 QOS_STREAM = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
+# The trigger of a tick with newest_inputs (real time): only the newest sample is kept, so a
+# node that fell behind computes the present tick, not a backlog.
+QOS_NEWEST = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
 # Commands from users (/cmd_vel): reliable.
 QOS_COMMAND = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
 # Diagnostics: reliable, a short history.

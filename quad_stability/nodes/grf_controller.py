@@ -5,6 +5,9 @@ most sensor_timeout_s old: a lost sample does not stall the tick), and /odom and
 /plan/reference of tick k-1 (of tick 0 at tick 0), carried forward one tick
 (controller.py). So the command of tick k waits only for the simulator's sensors:
 the estimator and planner compute tick k while the controller computes it too.
+With newest_inputs (real time) nothing waits for a particular tick: the newest
+/imu/data is the tick, and the newest /joint_states, /gait/state, /odom and
+/plan/reference (each at most sensor_timeout_s old) are carried forward by their age.
 
 Output, stamped k: /joint_commands (quad_stability_msgs/JointCommand: q_d, qd_d,
 tau_ff and Table 2's kp, kd per joint; the drives close the PD). Then the tick's
@@ -45,6 +48,40 @@ INPUTS = ("joints", "imu", "gait", "odom", "plan")
 DIAGNOSTICS_EVERY_TICKS = 50  # 10 Hz at 500 Hz
 
 
+class NewestInputs:
+    """The tick's inputs in real time: the trigger (stamp k) with the newest of each other input
+    stamped at most k and at most max_age_ns old, returned as (item, stamp ns). The same put()
+    as StampSync; nothing waits for a particular tick."""
+
+    def __init__(self, trigger, others, max_age_ns):
+        self.trigger, self.max_age_ns = trigger, max_age_ns
+        self.newest = {name: None for name in others}  # name -> (stamp ns, item)
+
+    def put(self, name, item, ns):
+        if name != self.trigger:
+            if self.newest[name] is None or ns >= self.newest[name][0]:
+                self.newest[name] = (ns, item)
+            return None
+        inputs = {self.trigger: item}
+        for other, kept in self.newest.items():
+            if kept is None or not 0 <= ns - kept[0] <= self.max_age_ns:
+                return None  # missing or stale: check_stale() says so when it lasts
+            inputs[other] = kept[1] if other == "joints" else (kept[1], kept[0])  # as StampSync's
+        return ns, inputs
+
+
+def gait_at(t, gait_arrays_then, stamp_ns):
+    """The gait state at t from the /gait/state arrays of an earlier tick: each leg's phase moved on
+    by the time since (the schedule is periodic while the gait does not change)."""
+    phase, period, duty = gait_arrays_then
+    dt = t - stamp_ns * 1e-9
+    T = float(np.max(period))
+    if T <= 0.0:
+        return gait_state_from_phases(t, phase, period, duty)
+    moved = np.mod(np.asarray(phase) + dt / T, 1.0)
+    return gait_state_from_phases(t, moved, period, duty)
+
+
 class GrfControllerNode(Node):
     def __init__(self, **kwargs):
         super().__init__("grf_controller", **kwargs)
@@ -53,8 +90,11 @@ class GrfControllerNode(Node):
         self.controller = GrfController(self.p, self.effort_limit)
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])
         self.timeout_ns = round(self.p["sensor_timeout_s"] * 1e9)
-        self.sync = common.StampSync(["imu", "gait"], held=["joints"], lagged=["odom", "plan"], lag_ns=self.tick_ns,
-                                     max_age_ns=self.timeout_ns)
+        if self.p["newest_inputs"]:  # real time: the newest of everything, its age carried forward
+            self.sync = NewestInputs("imu", ["joints", "gait", "odom", "plan"], max_age_ns=self.timeout_ns)
+        else:  # lockstep: the tick's sensors and gait, the estimate and plan of exactly the tick before
+            self.sync = common.StampSync(["imu", "gait"], held=["joints"], lagged=["odom", "plan"],
+                                         lag_ns=self.tick_ns, max_age_ns=self.timeout_ns)
         self.newest_ns = {name: None for name in INPUTS}
         self.last_qd = np.zeros(12)
         self.last_command_ns = -1
@@ -77,7 +117,8 @@ class GrfControllerNode(Node):
             "grf_controller/qp", "quad_stability", DiagnosticStatus.OK, "",
             dict.fromkeys(("ok", "fallback", "iterations", "solve_time_us", "eco"), 0))])
         self.create_subscription(JointState, "/joint_states", lambda m: self.on_input("joints", m), common.QOS_STREAM)
-        self.create_subscription(Imu, "/imu/data", lambda m: self.on_input("imu", m), common.QOS_STREAM)
+        self.create_subscription(Imu, "/imu/data", lambda m: self.on_input("imu", m),
+                                 common.QOS_NEWEST if self.p["newest_inputs"] else common.QOS_STREAM)
         self.create_subscription(JointState, "/gait/state", lambda m: self.on_input("gait", m), common.QOS_STREAM)
         self.create_subscription(Odometry, "/odom", lambda m: self.on_input("odom", m), common.QOS_STREAM)
         self.create_subscription(JointTrajectory, "/plan/reference", lambda m: self.on_input("plan", m),
@@ -131,7 +172,7 @@ class GrfControllerNode(Node):
         q, qd = m["joints"]
         self.last_qd = qd
         R, gyro = m["imu"]
-        gait = gait_state_from_phases(t, *m["gait"])
+        gait = gait_at(t, *m["gait"]) if self.p["newest_inputs"] else gait_state_from_phases(t, *m["gait"])
         (p_com, v_com), odom_ns = m["odom"]
         (p_com_d, v_com_d, yaw_d, yaw_rate_d, p_feet_d, v_feet_d), plan_ns = m["plan"]
         base = base_state_carried_forward(p_com, v_com, R, gyro, (ns - odom_ns) * 1e-9)

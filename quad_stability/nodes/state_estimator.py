@@ -27,7 +27,8 @@ class StateEstimatorNode(Node):
         self.odom_msg = Odometry(child_frame_id=BASE_FRAME)  # filled again every tick
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
         self.create_subscription(JointState, "/joint_states", lambda m: self.on_input("joints", m), common.QOS_STREAM)
-        self.create_subscription(Imu, "/imu/data", lambda m: self.on_input("imu", m), common.QOS_STREAM)
+        self.create_subscription(Imu, "/imu/data", lambda m: self.on_input("imu", m),
+                                 common.QOS_NEWEST if self.p["newest_inputs"] else common.QOS_STREAM)
         self.create_subscription(JointState, "/gait/state", lambda m: self.on_input("gait", m), common.QOS_STREAM)
 
     def on_input(self, name, msg):
