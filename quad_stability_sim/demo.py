@@ -1,5 +1,6 @@
-"""The main job: the whole stack, one process per node, headless, in real time (the
-simulator steps on a wall timer; --lockstep for the deterministic run), with the
+"""The main job: the whole stack, one process per node, headless, in lockstep
+(deterministic; --realtime: the simulator steps on a wall timer, which this stack
+does not keep up with on two cores yet: README, Speed), with the
 paper's omnidirectional commands (Eq. 27): walk [0.2, 0.1, 0.1] for 10 s, then
 trot [0.4, 0.2, 0.2] for 10 s (vx m/s, vy m/s, wz rad/s). Records every topic
 into an MCAP bag and writes the report of that bag (metrics.json, plots,
@@ -43,8 +44,9 @@ def parse_args(argv):
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", default=os.path.join("out", "demo"), help="output directory (default out/demo)")
     parser.add_argument("--segment", type=float, default=SEGMENT_S, help="sim seconds per gait (default 10)")
-    parser.add_argument("--lockstep", action="store_true",
-                        help="lockstep instead of real time: deterministic, slower than real time here")
+    parser.add_argument("--realtime", action="store_true",
+                        help="real time instead of lockstep (on two cores the stack misses most deadlines "
+                             "and the robot falls within seconds: README, Speed)")
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: the launcher's)")
     parser.add_argument("--in-process", action="store_true", help="all nodes in one process")
     parser.add_argument("--no-record", action="store_true", help="do not record a bag")
@@ -55,7 +57,7 @@ def parse_args(argv):
 
 def launch_args(args) -> list:
     bag_dir = os.path.join(args.out, "bag")
-    out = ["--mode", "lockstep" if args.lockstep else "realtime", "--duration", str(2 * args.segment),
+    out = ["--mode", "realtime" if args.realtime else "lockstep", "--duration", str(2 * args.segment),
            "--out", args.out, "--cmd", "0:0.2,0.1,0.1,walk", "--cmd", f"{args.segment:g}:0.4,0.2,0.2,trot",
            "--progress", f"{args.progress:g}"]
     if args.domain_id is not None:
@@ -73,7 +75,7 @@ def main(argv=None):
     bag_dir = os.path.join(args.out, "bag")
     if os.path.isdir(bag_dir):
         shutil.rmtree(bag_dir)  # the recorder wants a new directory
-    mode = "lockstep" if args.lockstep else "real time"
+    mode = "real time" if args.realtime else "lockstep"
     print("quad_stability demo: Eq. 27 omnidirectional walk, then trot "
           f"({args.segment:g} s each, {mode}, headless)", flush=True)
     code = launcher.main(launch_args(args))

@@ -295,10 +295,10 @@ def own_signal_handlers():
     stopping.STOP.clear()
 
 
-def test_demo_runs_in_real_time_unless_lockstep_and_prints_the_deadline_miss_share():
+def test_demo_runs_in_lockstep_unless_realtime_and_prints_the_deadline_miss_share():
     from quad_stability_sim import demo
-    assert demo.launch_args(demo.parse_args([]))[:2] == ["--mode", "realtime"]
-    assert demo.launch_args(demo.parse_args(["--lockstep"]))[:2] == ["--mode", "lockstep"]
+    assert demo.launch_args(demo.parse_args([]))[:2] == ["--mode", "lockstep"]
+    assert demo.launch_args(demo.parse_args(["--realtime"]))[:2] == ["--mode", "realtime"]
     assert demo.control_rate_hz(str(REPO / "config" / "tuned.yaml")) == 500.0
     line = demo.format_deadline_misses({"sim_time_s": 20.0, "deadline_misses": 250}, 500.0)
     assert line == "deadline misses: 250 of 10000 control ticks (2.5 %)"
