@@ -48,6 +48,7 @@ import json
 import math
 import os
 import sys
+import warnings
 from collections import defaultdict
 
 import numpy as np
@@ -422,7 +423,8 @@ def series(data, run_info=None):
     """Per-tick arrays for series.npz (the experiment's comparison plots read them)."""
     sm, pm, raw = margins_per_tick(data)
     stance_fz = np.where(data.contact, data.f[:, :, 2], np.nan)
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a tick without a stance force: NaN, said here
         mean_fz = np.nanmean(np.where(np.isfinite(stance_fz), stance_fz, np.nan), axis=1) \
             if data.n else np.zeros(0)
     return {"t": data.t, "p": data.p, "rpy": data.rpy, "v_world": data.v_world, "v_base": data.v_base,
