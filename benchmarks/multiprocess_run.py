@@ -38,7 +38,6 @@ import importlib
 import json
 import os
 import signal
-import struct
 import subprocess
 import sys
 import time
@@ -46,6 +45,7 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from bench_common import (REPO_ROOT, arrival_order_check, own_peak_rss_mb, percentiles_us, proc_cpu_s,  # noqa: E402
                           proc_pss_kb, proc_status_kb, write_json)
+from quad_stability.nodes.common import header_stamp_ns  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 POLL_S = 0.5
@@ -67,13 +67,6 @@ def launcher_argv(mode: str, duration_s: float, domain_id: int, out_dir: str, pa
     if record_dir:
         argv += ["--record", record_dir]
     return argv
-
-
-def header_stamp_ns(raw: bytes) -> int:
-    """header.stamp of a serialized message whose first field is a std_msgs/Header (or of a
-    rosgraph_msgs/Clock): CDR's 4-byte encapsulation header, then int32 sec, uint32 nanosec."""
-    sec, nanosec = struct.unpack_from("<iI", raw, 4)
-    return sec * 1_000_000_000 + nanosec
 
 
 def message_class(type_name: str):

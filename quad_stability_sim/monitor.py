@@ -13,6 +13,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
+from rclpy.serialization import deserialize_message
 from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 from rclpy.node import Node
@@ -23,6 +24,7 @@ from quad_stability.rotations import quat_to_rotation, rotation_to_rpy
 
 FALL_HEIGHT_M = 0.20  # base below this, or tilted more than FALL_TILT_RAD: fallen
 FALL_TILT_RAD = 0.6
+SAMPLE_PERIOD_NS = 10_000_000  # ground truth sampled for the summary at 100 Hz (every tick for sim time)
 SETTLE_S = 1.0  # a segment's first second (ramp, gait switch) is left out of its mean velocity
 
 
@@ -57,7 +59,11 @@ class Monitor(Node):
         self.gait_client = self.create_client(SetParameters, "/gait_scheduler/set_parameters")
         # sim time from ground truth's stamps (the simulator sends it every tick): no /clock subscription
         self.sim_clock = common.SimClockFromStamps(self)
-        self.create_subscription(Odometry, "/ground_truth/odom", self.on_truth, common.QOS_STREAM)
+        # raw: every tick's stamp is read from the bytes (the schedule, sim time), and only one
+        # sample every SAMPLE_PERIOD_S is decoded (the summary): 500 decoded Odometry messages a
+        # second cost this process more CPU than a node
+        self.create_subscription(Odometry, "/ground_truth/odom", self.on_truth_raw, common.QOS_STREAM, raw=True)
+        self.next_sample_ns = 0
         self.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, common.QOS_DIAGNOSTICS)
         self.sim_time_s = 0.0
         self.last_cmd_ns = None
@@ -96,8 +102,14 @@ class Monitor(Node):
         self.gait_client.call_async(request)
         self.get_logger().info(f"t = {self.sim_time_s:.2f} s: gait -> {gait}")
 
+    def on_truth_raw(self, raw: bytes):
+        ns = common.header_stamp_ns(raw)
+        self.on_tick(ns)
+        if ns >= self.next_sample_ns:
+            self.next_sample_ns = ns + SAMPLE_PERIOD_NS
+            self.on_truth(deserialize_message(raw, Odometry))
+
     def on_truth(self, msg: Odometry):
-        self.on_tick(common.stamp_ns(msg.header.stamp))
         t = common.stamp_s(msg.header.stamp)
         R = quat_to_rotation(quat_xyzw(msg.pose.pose.orientation))
         p = vec(msg.pose.pose.position)

@@ -11,6 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from quad_stability.nodes import common
+
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 sys.path.append(str(BENCHMARKS))  # the scripts import each other by name (bench_common, qp_compare)
 import qp_compare  # noqa: E402
@@ -120,14 +122,14 @@ def test_the_listener_reads_the_stamp_from_cdr_bytes():
     msg = JointState()
     msg.header.stamp.sec, msg.header.stamp.nanosec = 12, 346_000_000
     msg.name = ["LF_HAA"]
-    assert multiprocess_run.header_stamp_ns(serialize_message(msg)) == 12_346_000_000
+    assert common.header_stamp_ns(serialize_message(msg)) == 12_346_000_000
     assert multiprocess_run.message_class("sensor_msgs/msg/JointState") is JointState
     # the command type to come: only its header is read
     command_module = pytest.importorskip("quad_stability_msgs.msg")
     command = command_module.JointCommand()
     command.header.stamp.sec, command.header.stamp.nanosec = 3, 2_000_000
     command.name, command.kp = ["LF_HAA"], [30.0]
-    assert multiprocess_run.header_stamp_ns(serialize_message(command)) == 3_002_000_000
+    assert common.header_stamp_ns(serialize_message(command)) == 3_002_000_000
 
 
 def test_cpu_time_is_read_from_a_proc_stat_line():

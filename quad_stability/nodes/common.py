@@ -1,5 +1,6 @@
 """What every node shares: parameter declaration, QoS, stamp sync, diagnostics, main()."""
 import math
+import struct
 import sys
 
 import rclpy
@@ -64,6 +65,16 @@ def stamp_ns(stamp) -> int:
 
 def time_msg(ns: int) -> TimeMsg:
     return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def header_stamp_ns(raw: bytes) -> int:
+    """header.stamp of a serialized message whose first field is a std_msgs/Header (or of a
+    rosgraph_msgs/Clock), read from the bytes: CDR's 4-byte encapsulation header (little-endian
+    here: byte 1 is 1), then int32 sec, uint32 nanosec."""
+    if raw[1] != 1:
+        raise ValueError("not little-endian CDR")
+    sec, nanosec = struct.unpack_from("<iI", raw, 4)
+    return sec * 1_000_000_000 + nanosec
 
 
 def stamp_s(stamp) -> float:
