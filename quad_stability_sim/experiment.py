@@ -515,7 +515,8 @@ def experiment_plots(out_dir, experiment, conds, metrics):
             for c, color in zip(pair(gait), ("C3", "C0")):
                 s = _series(out_dir, c.name)
                 if s is not None:
-                    ax.plot(s["t"], s["stability_margin"], color=color, lw=0.8,
+                    has = np.isfinite(s["stability_margin"])  # the triangle comes at marker_rate_hz
+                    ax.plot(s["t"][has], s["stability_margin"][has], color=color, lw=0.8,
                             label=f"{'without' if c.scheme == 'none' else 'with'} CoM planning ({c.scheme})")
             ax.axhline(0, color="k", lw=0.8)
             ax.set_title(f"({'ab'[gaits.index(gait)]}) {gait}, seed 0")

@@ -25,7 +25,8 @@ it they come from /diagnostics and /grf_controller/qp.
 Definitions (all from ground truth unless said otherwise; averages over the
 ticks from `settle_s` after the first tick to the end, or to a fall):
   stability_margin        Sec. 4.4: signed distance of the CoM projection to the
-                          planner's support triangle (/plan/support_triangle). The
+                          planner's support triangle (/plan/support_triangle, 50 Hz, each
+                          held for the ticks until the next, at most 0.1 s). The
                           triangle is in the estimator's odom frame, which drifts from
                           the simulator's world with the leg odometry (13 cm in 10 s of
                           walking, measured); it is carried into the world by the tick's
@@ -72,6 +73,7 @@ RF = LEG_NAMES.index("RF")
 T_TRUTH, T_JOINTS, T_GAIT = "/ground_truth/odom", "/joint_states", "/gait/state"
 T_TRIANGLE, T_PLAN, T_COMMANDS = "/plan/support_triangle", "/plan/reference", "/joint_commands"
 T_FORCES, T_QP = "/grf_controller/forces", "/grf_controller/qp"
+TRIANGLE_HOLD_S = 0.1  # s: a support triangle stands for the ticks until the next one, at most this long
 T_DIAG, T_CMD, T_ODOM = "/diagnostics", "/cmd_vel", "/odom"
 REQUIRED = (T_TRUTH, T_JOINTS, T_GAIT, T_COMMANDS)
 
@@ -214,8 +216,10 @@ def collect(messages) -> RunData:
     # simulator's world (leg odometry). Carried into the world by the tick's estimation error,
     # x_world = p + R R_est^T (x_odom - p_est): then a vertex on an estimated foot lands on the real
     # foot. Without /odom they are taken as they are.
-    data.triangle_odom = column(T_TRIANGLE, 0, (3, 3))
-    data.target_odom = column(T_TRIANGLE, 1, (3,))
+    # published at the planner's marker_rate_hz (50 Hz): held to the ticks in between, at most
+    # TRIANGLE_HOLD_S (the triangle changes only when the support does)
+    data.triangle_odom = _held(data.t, column(T_TRIANGLE, 0, (3, 3)), TRIANGLE_HOLD_S)
+    data.target_odom = _held(data.t, column(T_TRIANGLE, 1, (3,)), TRIANGLE_HOLD_S)
     data.frame_corrected = bool(per[T_ODOM])
     data.triangle = data.triangle_odom[:, :, :2].copy()
     data.target = data.target_odom[:, :2].copy()
@@ -245,6 +249,18 @@ def collect(messages) -> RunData:
     data.p_feet = np.array([feet_positions_in_world(p, R, np.nan_to_num(q))
                             for p, R, q in zip(data.p, data.R, data.q)]).reshape(n, N_LEGS, 3)
     return data
+
+
+def _held(t, values, hold_s):
+    """values (n, ...) with NaN rows filled from the last finite row at most hold_s earlier."""
+    out = values.copy()
+    last = None
+    for i in range(len(t)):
+        if np.all(np.isfinite(values[i])):
+            last = i
+        elif last is not None and t[i] - t[last] <= hold_s + 1e-9:
+            out[i] = values[last]
+    return out
 
 
 # ---------------------------------------------------------------- metrics
@@ -549,11 +565,12 @@ def plot_run(data, metrics, ser, out_dir):
 
     # Fig. 13: stability margin
     fig, ax = plt.subplots(figsize=(10, 4))
-    sm = ser["stability_margin"]
-    ax.plot(t, sm, "C0", lw=1, label="support triangle (planner)")
+    has = np.isfinite(ser["stability_margin"])  # the triangle comes at the planner's marker_rate_hz
+    sm, t_sm = ser["stability_margin"][has], t[has]
+    ax.plot(t_sm, sm, "C0", lw=1, label="support triangle (planner)")
     ax.plot(t, ser["support_polygon_margin"], "C1", lw=0.8, alpha=0.7, label="stance-feet polygon")
-    ax.plot(t, ser["stability_margin_odom"], "0.6", lw=0.6, label="triangle as published (odom, uncorrected)")
-    ax.fill_between(t, 0, sm, where=sm < 0, color="C3", alpha=0.3, lw=0)
+    ax.plot(t_sm, ser["stability_margin_odom"][has], "0.6", lw=0.6, label="triangle as published (odom, uncorrected)")
+    ax.fill_between(t_sm, 0, sm, where=sm < 0, color="C3", alpha=0.3, lw=0)
     ax.axhline(0, color="k", lw=0.8)
     m = metrics["stability_margin"]
     ax.set_title(f"Fig. 13: stability margin ({title}); mean {_fmt(m['mean_m'], '.4f')} m, "
