@@ -326,6 +326,9 @@ def test_newest_inputs_take_the_newest_fresh_sample_of_each_input():
     assert sync.put("imu", "imu65", 65) is None  # joints 55 old: stale
     sync.put("joints", "j60", 60)
     assert sync.put("imu", "imu66", 66)[1]["joints"] == "j60"
+    sync.put("odom", "o70", 70)  # ahead of the next trigger, as the gait state of k+1 comes before k's sensors
+    assert sync.put("imu", "imu69", 69)[1]["odom"] == ("o20", 20)  # the newest at most 69
+    assert sync.put("imu", "imu75", 75)[1]["odom"] == ("o70", 70)
 
 
 def test_a_gait_state_carried_forward_equals_the_schedulers_own():

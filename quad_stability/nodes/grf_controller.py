@@ -50,23 +50,28 @@ DIAGNOSTICS_EVERY_TICKS = 50  # 10 Hz at 500 Hz
 
 class NewestInputs:
     """The tick's inputs in real time: the trigger (stamp k) with the newest of each other input
-    stamped at most k and at most max_age_ns old, returned as (item, stamp ns). The same put()
-    as StampSync; nothing waits for a particular tick."""
+    stamped at most k and at most max_age_ns old (the gait scheduler sends the state of tick k+1
+    before the sensors of k: the last few of each are kept), returned as (item, stamp ns) as
+    StampSync's lagged inputs are. The same put() as StampSync; nothing waits for a tick."""
 
-    def __init__(self, trigger, others, max_age_ns):
-        self.trigger, self.max_age_ns = trigger, max_age_ns
-        self.newest = {name: None for name in others}  # name -> (stamp ns, item)
+    def __init__(self, trigger, others, max_age_ns, depth=4):
+        self.trigger, self.max_age_ns, self.depth = trigger, max_age_ns, depth
+        self.kept = {name: [] for name in others}  # name -> the last `depth` (stamp ns, item), by stamp
 
     def put(self, name, item, ns):
         if name != self.trigger:
-            if self.newest[name] is None or ns >= self.newest[name][0]:
-                self.newest[name] = (ns, item)
+            box = self.kept[name]
+            box.append((ns, item))
+            box.sort(key=lambda pair: pair[0])
+            del box[:-self.depth]
             return None
         inputs = {self.trigger: item}
-        for other, kept in self.newest.items():
-            if kept is None or not 0 <= ns - kept[0] <= self.max_age_ns:
+        for other, box in self.kept.items():
+            usable = [pair for pair in box if 0 <= ns - pair[0] <= self.max_age_ns]
+            if not usable:
                 return None  # missing or stale: check_stale() says so when it lasts
-            inputs[other] = kept[1] if other == "joints" else (kept[1], kept[0])  # as StampSync's
+            stamp, kept = usable[-1]
+            inputs[other] = kept if other == "joints" else (kept, stamp)
         return ns, inputs
 
 
