@@ -23,6 +23,7 @@ import pytest
 from quad_stability.nodes import stopping
 from quad_stability_sim import launcher
 from quad_stability_sim.stack import InProcessStack, default_params_file
+from test_launcher import wait_until  # the one deadline helper of the process tests
 
 SEED = 20261215
 BAD = ("Traceback", "FATAL", "KeyboardInterrupt")
@@ -54,15 +55,6 @@ def ros_domain(monkeypatch, request):
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
     return domain
-
-
-def wait_until(condition, timeout_s: float, interval_s: float = 0.05) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(interval_s)
-    return condition()
 
 
 class SignalAfter:
