@@ -102,8 +102,7 @@ class GrfController:
             ref.p_com_in_world, base.p_com_in_world, ref.v_com_in_world, base.v_com_in_world,
             rpy_d, rpy, omega_d, base.omega_in_world, g["kp_com"], g["kd_com"], g["kp_base"], g["kd_base"])
         b = desired_wrench(self.mass, a_d, omega_dot_d, self.inertia_in_base, R)  # Eq. 16, right side
-        p_feet_in_base = kinematics.feet_positions_in_base(q)
-        J = kinematics.feet_jacobians_in_base(q)
+        p_feet_in_base, J = kinematics.feet_positions_and_jacobians_in_base(q)
         r_feet_in_world = p_feet_in_base @ R.T  # CoM -> foot (Eq. 8 without the translation)
         qp = self.qp.solve(r_feet_in_world, contact, b)  # Eq. 17-23
         tau_ff = stance_feedforward_torque(J, qp.f_world, R, contact)  # Eq. 25

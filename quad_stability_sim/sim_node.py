@@ -67,7 +67,10 @@ class PybulletSimNode(Node):
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])
         self.backend = PybulletBackend(SimConfig.from_params(self.p))
         self.tick = 0
-        self.drive_command = DriveCommand.torque(np.zeros(12))  # held by the drives until the next one
+        self.drive_command = DriveCommand.torque(np.zeros(12))  # the last command received
+        zeros = np.zeros(12)  # without commands: pure damping, closed by the drives at every step
+        self.damping_command = DriveCommand(zeros, zeros, zeros, zeros, np.full(12, self.p["motor_damping_kd"]))
+        self.applied_command = None  # the one the backend's drives hold
         self.command_tick = -1  # tick of the last command received
         self.commands_received = 0
         self.commands_lost = 0  # by the fault injection below
@@ -128,11 +131,10 @@ class PybulletSimNode(Node):
                                         f"MOTORS DAMPING (kd {self.p['motor_damping_kd']:g} N m s/rad)")
             else:
                 self.get_logger().info("commands again: motors follow them")
-        if stale:  # pure damping, closed by the drives at every step
-            zeros = np.zeros(12)
-            self.backend.set_joint_command(zeros, zeros, zeros, zeros, np.full(12, self.p["motor_damping_kd"]))
-        else:
-            self.backend.set_joint_command(*self.drive_command.arrays())
+        command = self.damping_command if stale else self.drive_command
+        if command is not self.applied_command:  # the drives hold it: hand it over when it changes
+            self.backend.set_joint_command(*command.arrays())
+            self.applied_command = command
         self.backend.step(self.steps_per_tick)
         self.tick += 1
         self.publish_sensors()
@@ -268,6 +270,7 @@ class PybulletSimNode(Node):
     def on_reset(self, request, response):
         self.backend.reset()
         self.drive_command = DriveCommand.torque(np.zeros(12))
+        self.applied_command = None  # the reset backend holds none
         response.success = True
         response.message = f"robot reset to the initial stand at sim time {self.sim_time_s():.3f} s"
         return response

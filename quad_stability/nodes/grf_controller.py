@@ -101,7 +101,6 @@ class GrfControllerNode(Node):
             self.sync = common.StampSync(["imu", "gait"], held=["joints"], lagged=["odom", "plan"],
                                          lag_ns=self.tick_ns, max_age_ns=self.timeout_ns)
         self.newest_ns = {name: None for name in INPUTS}
-        self.last_qd = np.zeros(12)
         self.last_command_ns = -1
         self.safe_mode = False
         self.safe_reason = ""
@@ -175,7 +174,6 @@ class GrfControllerNode(Node):
     def compute(self, ns, m):
         t = ns * 1e-9
         q, qd = m["joints"]
-        self.last_qd = qd
         R, gyro = m["imu"]
         gait = gait_at(t, *m["gait"]) if self.p["newest_inputs"] else gait_state_from_phases(t, *m["gait"])
         (p_com, v_com), odom_ns = m["odom"]
