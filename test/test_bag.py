@@ -25,6 +25,7 @@ from mcap.writer import Writer
 from mcap_ros2.decoder import DecoderFactory
 from nav_msgs.msg import Odometry
 from rclpy.context import Context
+from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -34,6 +35,7 @@ from sensor_msgs.msg import Imu, JointState
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
+import domains
 from quad_stability.nodes import common
 from quad_stability.nodes.conversions import (gait_msg, joint_state_msg, odometry_arrays, odometry_msg, plan_msg,
                                               to_quaternion, to_vector3, triangle_markers)
@@ -46,15 +48,13 @@ from quad_stability_sim.monitor import CommandStep
 from quad_stability_sim.stack import InProcessStack, default_params_file
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-DOMAINS = {"roundtrip": 160, "sigkill": 161, "SIGINT": 162, "SIGTERM": 163, "timing": 164, "stack": 165,
-           "estimator": 166, "cmd_vel": 167, "tools": 168}
 TIMING_TOLERANCE_S = 0.010  # replay: each message within 10 ms of its schedule (measured: see the print)
 
 
 # -- helpers ---------------------------------------------------------------------------------------
 
 def use_domain(monkeypatch, name) -> int:
-    domain = DOMAINS[name]
+    domain = domains.domain(f"bag_{name}")
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
     return domain
@@ -65,7 +65,8 @@ def subprocess_env(domain: int) -> dict:
                 PYTHONPATH=os.pathsep.join([ROOT] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
 
 
-def bag_cli(*args, domain=DOMAINS["tools"], timeout=60):
+def bag_cli(*args, domain=None, timeout=60):
+    domain = domains.domain("bag_tools") if domain is None else domain
     return subprocess.run([sys.executable, "-m", "quad_stability_sim.bag.cli", *map(str, args)], cwd=ROOT,
                           env=subprocess_env(domain), capture_output=True, text=True, timeout=timeout)
 
@@ -336,7 +337,8 @@ def test_sigint_and_sigterm_leave_a_complete_bag(tmp_path, monkeypatch, sig):
         for i in range(30):
             pub.publish(Twist(linear=Vector3(x=float(i))))
             time.sleep(0.005)
-        time.sleep(0.5)  # delivered
+        # acknowledged by the recorder's reader: in its queue, taken or not; the stop drains the queue
+        assert pub.wait_for_all_acked(Duration(seconds=10))
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=15)
         node.destroy_node()

@@ -7,10 +7,10 @@ import sys
 
 import pytest
 
+import domains
 from quad_stability_sim import experiment
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-DOMAIN_BASE = 193  # slots 193 and 194: apart from the other tests' domains
 ROW_KEYS = {"experiment", "gait", "metric", "baseline_mean", "baseline_std", "treatment_mean", "treatment_std",
             "change_percent", "paper_change_percent", "seeds"}
 
@@ -18,11 +18,11 @@ ROW_KEYS = {"experiment", "gait", "metric", "baseline_mean", "baseline_std", "tr
 @pytest.fixture(scope="module")
 def eco_walk(tmp_path_factory):
     out = tmp_path_factory.mktemp("eco")
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(DOMAIN_BASE),
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domains.domain("experiment")),
                PYTHONPATH=ROOT, MPLBACKEND="Agg")
     proc = subprocess.run(
         [sys.executable, "-m", "quad_stability_sim.experiment", "eco", "--gaits", "walk", "--seeds", "1",
-         "--duration", "2", "--jobs", "2", "--out", str(out), "--domain-base", str(DOMAIN_BASE)],
+         "--duration", "2", "--jobs", "2", "--out", str(out), "--domain-base", str(domains.domain("experiment"))],
         cwd=ROOT, env=env, capture_output=True, text=True, timeout=240)
     return out, proc
 

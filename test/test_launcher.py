@@ -2,9 +2,7 @@
 a child dying, Ctrl-C) and quad-stability-cmd-vel.
 
 Every ROS process here keeps discovery on this host and gets a domain id of its
-own (120-139, offset by the pid so that two test runs do not meet; or taken in
-turn from $QUAD_STABILITY_TEST_DOMAINS, e.g. "230,231,232": the tests run one
-after another, so fewer than five can be shared).
+own, from the run's reserved block (conftest.py, domains.py).
 """
 import ast
 import importlib.metadata
@@ -19,6 +17,8 @@ from pathlib import Path
 
 import pytest
 
+import domains
+
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE = "quad_stability"
 REQUIRED_SUMMARY_KEYS = ("fell", "distance_m", "mean_velocity", "commanded_velocity", "sim_time_s",
@@ -26,12 +26,8 @@ REQUIRED_SUMMARY_KEYS = ("fell", "distance_m", "mean_velocity", "commanded_veloc
 
 
 def domain_id(k: int) -> int:
-    """A domain of its own for test k (0-4)."""
-    ids = os.environ.get("QUAD_STABILITY_TEST_DOMAINS")
-    if ids:
-        ids = [int(v) for v in ids.split(",")]
-        return ids[k % len(ids)]
-    return 120 + (os.getpid() % 4) * 5 + k
+    """A domain of its own for test k (0-4): conftest.py reserves them."""
+    return domains.domain(f"launcher{k}")
 
 
 def ros_env(domain: int) -> dict:

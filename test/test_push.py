@@ -8,10 +8,11 @@ import sys
 
 import pytest
 
+import domains
+
 from quad_stability_sim import experiment
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-CLI_DOMAIN = 72  # the CLI child's; this process's stacks use $ROS_DOMAIN_ID
 TOO_LARGE_NS = 40.0  # N s, 3.4x the most the trot survived laterally (11.75; it fell over from 12, tuned.yaml)
 TRIAL_KEYS = {"impulse_Ns", "force_N", "push_time_s", "survived", "fell_at_s", "max_tilt_rad",
               "max_lateral_displacement_m", "max_longitudinal_displacement_m"}
@@ -66,7 +67,7 @@ def _cli(*args, timeout=240):
 
 def test_the_cli_writes_push_json_and_the_plot(tmp_path):
     proc = _cli("push", "--gait", "trot", "--direction", "lateral", "--step", "1", "--max-impulse", "2",
-                "--out", str(tmp_path), "--domain-base", str(CLI_DOMAIN))
+                "--out", str(tmp_path), "--domain-base", str(domains.domain("push_cli")))
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "[1/2] push trot lateral 1 N s" in proc.stderr and "[2/2] push trot lateral 2 N s" in proc.stderr
     result = json.loads((tmp_path / "push.json").read_text())

@@ -7,8 +7,8 @@ lands while the child computes that tick (where KeyboardInterrupt used to escape
 "[FATAL] [grf_controller]: Exception in 'subscriptions' callback"). The ticks, the
 signals and the second signals are drawn from a seeded generator.
 
-Every ROS process here keeps discovery on this host; the domains are
-$QUAD_STABILITY_TEST_DOMAINS (e.g. "230,231,232") or 150-152.
+Every ROS process here keeps discovery on this host, each trial in a domain of its own
+(conftest.py, domains.py).
 """
 import argparse
 import os
@@ -20,6 +20,7 @@ import time
 
 import pytest
 
+import domains
 from quad_stability.nodes import stopping
 from quad_stability_sim import launcher
 from quad_stability_sim.stack import InProcessStack, default_params_file
@@ -30,9 +31,7 @@ BAD = ("Traceback", "FATAL", "KeyboardInterrupt")
 
 
 def domain_for(k: int) -> int:
-    text = os.environ.get("QUAD_STABILITY_TEST_DOMAINS")
-    ids = [int(v) for v in text.split(",")] if text else [150, 151, 152]
-    return ids[k % len(ids)]
+    return domains.domain(f"shutdown{k}")
 
 
 @pytest.fixture(autouse=True)
