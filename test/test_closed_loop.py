@@ -107,6 +107,21 @@ def test_gait_switch_from_walk_to_trot_while_walking():
     assert summary["segments"][1]["mean_velocity"]["vx"] == pytest.approx(0.2, rel=0.25)
 
 
+def test_gait_switch_from_trot_to_walk_while_trotting():
+    schedule = [CommandStep(0.0, 0.2, 0.0, 0.0, "trot"), CommandStep(4.0, 0.1, 0.0, 0.0, "walk")]
+    with InProcessStack(schedule=schedule) as stack:
+        summary = stack.run(9.0)
+        samples = np.array(stack.monitor.samples)
+        gait = stack.nodes["gait_scheduler"].scheduler.current
+    print("trot -> walk:", [seg["mean_velocity"] for seg in summary["segments"]], "max tilt", samples[:, 8].max())
+    assert_upright(summary, samples)
+    assert gait == "walk"
+    assert samples[:, 8].max() < 0.1  # rad (measured 0.038)
+    # measured 0.210 and 0.1085: the known 5-9 % overshoot of the velocity estimate (README)
+    assert summary["segments"][0]["mean_velocity"]["vx"] == pytest.approx(0.2, rel=0.1)
+    assert summary["segments"][1]["mean_velocity"]["vx"] == pytest.approx(0.1, rel=0.12)
+
+
 def test_stale_state_puts_the_controller_in_safe_mode():
     # without the estimator there is no /odom: the controller must say so and damp
     nodes = ["pybullet_sim", "gait_scheduler", "com_planner", "grf_controller"]

@@ -129,6 +129,16 @@ def test_launcher_separate_processes_short_run(tmp_path):
     assert summary["sim_time_s"] >= 2.0 - 1e-6
     assert set(summary["mean_velocity"]) == {"vx", "vy", "wz"}
     assert summary["commanded_velocity"] == {"vx": 0.1, "vy": 0.0, "wz": 0.0}
+    # lockstep is deterministic: one process per node walks exactly as the in-process stack does,
+    # so the multi-process run tracks the command as well as the in-process runs' tests assert
+    from quad_stability_sim.monitor import CommandStep
+    from quad_stability_sim.stack import InProcessStack
+    with InProcessStack(schedule=[CommandStep(0.0, 0.1, 0.0, 0.0, "walk")]) as stack:
+        in_process = stack.run(2.0)
+    for key in ("vx", "vy", "wz"):
+        assert summary["mean_velocity"][key] == pytest.approx(in_process["mean_velocity"][key], abs=1e-9), key
+    assert summary["distance_m"] == pytest.approx(in_process["distance_m"], abs=1e-9)
+    assert summary["mean_velocity"]["vx"] > 0.05  # it walked
     assert (out / "logs" / "pybullet_sim.log").exists()
     # --progress 0.2: progress lines, their sim time rising
     progress = re.findall(r"^launcher: t_sim (\d+\.\d) s, wall (\d+\.\d) s, RTF \d+\.\d\d, misses (\d+)$",

@@ -134,7 +134,7 @@ def test_gait_scheduler_walks_in_the_paper_order_when_commanded(ctx):
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)
     executor.add_node(driver)
-    assert spin_until(executor, lambda: node.count_subscribers("/gait/state") >= 0 and
+    assert spin_until(executor, lambda: node.count_subscribers("/gait/state") >= 1 and
                       driver.count_subscribers("/clock") >= 1)
     swing_order = []
     for k in range(0, 1001):  # 2 s of 2 ms ticks
