@@ -10,18 +10,27 @@ import numpy as np
 
 class CommandFilter:
     def __init__(self, max_vx, max_vy, max_wz, max_linear_accel, max_yaw_accel, timeout_s):
-        self.limits = np.array([max_vx, max_vy, max_wz], float)
-        self.accel = np.array([max_linear_accel, max_linear_accel, max_yaw_accel], float)
-        self.timeout_s = float(timeout_s)
         self.target = np.zeros(3)
+        self.set_limits(max_vx, max_vy, max_wz, max_linear_accel, max_yaw_accel, timeout_s)
         self.current = np.zeros(3)
         self.t_last_command = None
         self.t_prev = None
 
+    @staticmethod
+    def limits_from_params(p: dict) -> tuple:
+        """The limits of com_planner's parameters, in set_limits' order."""
+        return p["max_vx"], p["max_vy"], p["max_wz"], p["max_linear_accel"], p["max_yaw_accel"], p["cmd_timeout_s"]
+
     @classmethod
     def from_params(cls, p: dict) -> "CommandFilter":
-        return cls(p["max_vx"], p["max_vy"], p["max_wz"], p["max_linear_accel"], p["max_yaw_accel"],
-                   p["cmd_timeout_s"])
+        return cls(*cls.limits_from_params(p))
+
+    def set_limits(self, max_vx, max_vy, max_wz, max_linear_accel, max_yaw_accel, timeout_s) -> None:
+        """The limits (also new ones at run time: the latest command is clamped to them)."""
+        self.limits = np.array([max_vx, max_vy, max_wz], float)
+        self.accel = np.array([max_linear_accel, max_linear_accel, max_yaw_accel], float)
+        self.timeout_s = float(timeout_s)
+        self.target = np.clip(self.target, -self.limits, self.limits)
 
     def set(self, t: float, vx: float, vy: float, wz: float) -> str:
         """Takes a new command at time t; returns '' or why it was changed or dropped."""

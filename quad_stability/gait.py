@@ -112,6 +112,11 @@ class GaitSchedule:
         """Cycles elapsed since leg's first lift-off at or after t0 (may be negative)."""
         return (t - self.t0) / self.pattern.period_s - self.pattern.swing_start[leg]
 
+    def cycle_start(self, t: float) -> float:
+        """Start time of the cycle running at t (t0 + n period, n whole; a rounding error before a
+        boundary counts as on it)."""
+        return self.t0 + _floor_snap((t - self.t0) / self.pattern.period_s) * self.pattern.period_s
+
     def _event_count(self, t: float, leg: int, offset: float) -> int:
         """Number of events of `leg` at times <= t (up to a constant), for events at
         t0 + (k + swing_start + offset) * period: offset 0 = lift-off, 1 - duty = touch-down."""

@@ -3,6 +3,11 @@
 A switch (walk <-> trot, or to a stand when commands stop) never cuts a swing
 short: a stepping gait is left at the first tick with a touch-down, when every
 foot is down, and the new gait starts after `settle_s` of four-leg stand.
+New timing at run time (`set_patterns`): a new period of the running gait
+starts at its next cycle boundary, where every leg's phase is the same in the
+old and the new schedule (so no contact changes and no phase jumps); a new duty
+of the running gait would move its touch-downs, so it takes the way of a switch:
+a stand, then the gait again with the new duty.
 
 The schedule travels between nodes as three numbers per leg (phase, period,
 duty; see conversions.gait_msg); `gait_state_from_phases` rebuilds the full
@@ -31,6 +36,14 @@ class GaitScheduler:
         self.requested = gait
         self.schedule = GaitSchedule(patterns["stand"], t0)  # start from the initial stand
         self.t_prev = None
+        self.restart = False  # the running gait's duty changed: through a stand to the new pattern
+
+    def set_patterns(self, patterns: dict) -> None:
+        """New timing of the gaits, taken at the next update(): see the module docstring."""
+        running = self.schedule.pattern
+        self.patterns = patterns
+        if not running.is_stand and patterns[running.name].duty != running.duty:
+            self.restart = True
 
     @property
     def current(self) -> str:
@@ -42,13 +55,20 @@ class GaitScheduler:
         self.requested = gait
 
     def update(self, t: float) -> GaitState:
-        """The schedule at t, after any switch that is due."""
-        if self.requested != self.current:
+        """The schedule at t, after any switch or new timing that is due."""
+        running = self.schedule.pattern
+        self.restart = self.restart and self.patterns[running.name].duty != running.duty  # (changed back)
+        if self.requested != self.current or self.restart:
             if self.current == "stand":
                 if t - self.schedule.t0 >= self.settle_s - 1e-9:
                     self.schedule = GaitSchedule(self.patterns[self.requested], t)
+                    self.restart = False
             elif self.t_prev is not None and self.schedule.legs_touching_down(self.t_prev, t):
                 self.schedule = GaitSchedule(self.patterns["stand"], t)
+        elif self.patterns[running.name] != running and self.t_prev is not None:  # a new period
+            boundary = self.schedule.cycle_start(t)
+            if boundary > self.t_prev:  # a cycle began in (t_prev, t]: the new schedule starts there
+                self.schedule = GaitSchedule(self.patterns[running.name], boundary)
         self.t_prev = t
         return self.schedule.state(t)
 

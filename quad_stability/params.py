@@ -16,6 +16,15 @@ class ParameterError(ValueError):
     """A parameter value outside its allowed range or of the wrong type."""
 
 
+# How a change through the parameter services (`quad-stability-param set`, `ros2 param set`)
+# takes effect while the node runs (nodes/common.py ParameterNode applies it between ticks):
+READ_ONLY = "read-only"  # refused: the node is built from it at start-up (rates, mass, the model, the world)
+NEXT_TICK = "next tick"  # from the next control tick on (a value used at a lift-off or support change: at the next one)
+NEXT_CYCLE = "next gait cycle"  # at the running gait's next cycle boundary, so the schedule does not jump
+AFTER_STAND = "after a stand"  # at the next touch-down the robot stands settle time, then steps with it
+LIVE = (READ_ONLY, NEXT_TICK, NEXT_CYCLE, AFTER_STAND)
+
+
 @dataclass(frozen=True)
 class Param:
     name: str
@@ -25,6 +34,7 @@ class Param:
     high: float | None = None
     choices: tuple = ()
     length: int | None = None  # required length of a list
+    live: str = READ_ONLY  # how a change at run time takes effect (LIVE); what is not marked is refused
 
     def allowed(self) -> str:
         if self.choices:
@@ -69,8 +79,10 @@ class Param:
         return value
 
 
-def P(name, default, description, low=None, high=None, choices=(), length=None):
-    return Param(name, default, description, low, high, tuple(choices), length)
+def P(name, default, description, low=None, high=None, choices=(), length=None, live=READ_ONLY):
+    if live not in LIVE:
+        raise ValueError(f"parameter {name}: live must be one of {LIVE}, got {live!r}")
+    return Param(name, default, description, low, high, tuple(choices), length, live)
 
 
 CONTROL_RATE = P("control_rate_hz", 500.0, "Control loop rate: one command per sensor tick (Hz).", 50.0, 2000.0)
@@ -78,17 +90,17 @@ CONTROL_RATE = P("control_rate_hz", 500.0, "Control loop rate: one command per s
 # The gait timing, shared (the '/**' section of a params file) by the gait scheduler, which
 # runs it, and the CoM planner, which checks the asynchronous scheme against it.
 GAIT_TIMING = (
-    P("walk_period_s", 1.0, "Walk cycle time T (s), Sec. 3.1.", 0.2, 5.0),
-    P("walk_duty", 0.75, "Walk duty factor: stance share of the cycle.", 0.5, 0.95),
-    P("trot_period_s", 0.5, "Trot cycle time (s).", 0.2, 5.0),
-    P("trot_duty", 0.5, "Trot duty factor.", 0.3, 0.9),
+    P("walk_period_s", 1.0, "Walk cycle time T (s), Sec. 3.1.", 0.2, 5.0, live=NEXT_CYCLE),
+    P("walk_duty", 0.75, "Walk duty factor: stance share of the cycle.", 0.5, 0.95, live=AFTER_STAND),
+    P("trot_period_s", 0.5, "Trot cycle time (s).", 0.2, 5.0, live=NEXT_CYCLE),
+    P("trot_duty", 0.5, "Trot duty factor.", 0.3, 0.9, live=AFTER_STAND),
 )
 CMD_TIMEOUT = P("cmd_timeout_s", 0.5, "Without a /cmd_vel for this long the robot ramps down and stands (s).",
-                0.05, 60.0)
+                0.05, 60.0, live=NEXT_TICK)
 # The estimator and the planner sample the newest /joint_states (a lost or late one does
 # not stall the tick); an older one than this is not used.
 JOINT_STATES_MAX_AGE = P("joint_states_max_age_s", 0.05, "Newest /joint_states older than this (sim time) is "
-                         "not used: the tick waits (s).", 0.001, 10.0)
+                         "not used: the tick waits (s).", 0.001, 10.0, live=NEXT_TICK)
 
 # The estimator, planner and controller: how a tick's inputs are taken (the launcher sets it
 # from --mode).
@@ -98,7 +110,7 @@ NEWEST_INPUTS = P("newest_inputs", False, "Real time: only the newest sensor sam
 
 GAIT_SCHEDULER = (
     CONTROL_RATE,
-    P("gait", "walk", "Gait pattern; changing it at run time passes through a stand.", choices=("walk", "trot", "stand")),
+    P("gait", "walk", "Gait pattern; changing it at run time passes through a stand.", choices=("walk", "trot", "stand"), live=AFTER_STAND),
     *GAIT_TIMING,
     CMD_TIMEOUT,
 )
@@ -109,30 +121,30 @@ COM_PLANNER = (
     P("scheme", "synchronous", "CoM-swing cooperation: the paper's synchronous, asynchronous (Fig. 4a) or none (baseline).",
       choices=("synchronous", "asynchronous", "none")),
     *GAIT_TIMING,
-    P("stability_margin_m", 0.05, "Stability margin d of Eq. 4 (m), Table 2.", 0.0, 0.2),
+    P("stability_margin_m", 0.05, "Stability margin d of Eq. 4 (m), Table 2.", 0.0, 0.2, live=NEXT_TICK),
     P("com_boundary_velocity", "zero", "CoM quintic end velocities: zero (Sec. 3.3.2) or the command.",
-      choices=("zero", "command")),
+      choices=("zero", "command"), live=NEXT_TICK),
     P("com_target_rule", "paper", "CoM target: paper (Eq. 3-7) or nearest (the point d inside the triangle "
-      "nearest to the commanded path).", choices=("paper", "nearest")),
-    P("raibert_k", 0.1, "Velocity-error gain k of Eq. 2 (s).", 0.0, 1.0),
-    P("step_height_m", 0.06, "Swing apex height H_sw above the higher end point (m).", 0.0, 0.2),
-    P("body_height_m", 0.315, "Desired base height H_d (m), Table 2.", 0.15, 0.40),
-    P("max_vx", 0.6, "|linear.x| limit of /cmd_vel (m/s).", 0.0, 2.0),
-    P("max_vy", 0.4, "|linear.y| limit of /cmd_vel (m/s).", 0.0, 2.0),
-    P("max_wz", 0.8, "|angular.z| limit of /cmd_vel (rad/s).", 0.0, 4.0),
-    P("max_linear_accel", 1.0, "Ramp limit on the commanded linear velocity (m/s^2).", 0.01, 20.0),
-    P("max_yaw_accel", 2.0, "Ramp limit on the commanded yaw rate (rad/s^2).", 0.01, 50.0),
+      "nearest to the commanded path).", choices=("paper", "nearest"), live=NEXT_TICK),
+    P("raibert_k", 0.1, "Velocity-error gain k of Eq. 2 (s).", 0.0, 1.0, live=NEXT_TICK),
+    P("step_height_m", 0.06, "Swing apex height H_sw above the higher end point (m).", 0.0, 0.2, live=NEXT_TICK),
+    P("body_height_m", 0.315, "Desired base height H_d (m), Table 2.", 0.15, 0.40, live=NEXT_TICK),
+    P("max_vx", 0.6, "|linear.x| limit of /cmd_vel (m/s).", 0.0, 2.0, live=NEXT_TICK),
+    P("max_vy", 0.4, "|linear.y| limit of /cmd_vel (m/s).", 0.0, 2.0, live=NEXT_TICK),
+    P("max_wz", 0.8, "|angular.z| limit of /cmd_vel (rad/s).", 0.0, 4.0, live=NEXT_TICK),
+    P("max_linear_accel", 1.0, "Ramp limit on the commanded linear velocity (m/s^2).", 0.01, 20.0, live=NEXT_TICK),
+    P("max_yaw_accel", 2.0, "Ramp limit on the commanded yaw rate (rad/s^2).", 0.01, 50.0, live=NEXT_TICK),
     CMD_TIMEOUT,
     JOINT_STATES_MAX_AGE,
     P("marker_rate_hz", 50.0, "Rate of /plan/support_triangle (Hz; a whole divisor of the control rate); "
-      "0: none.", 0.0, 500.0),
+      "0: none.", 0.0, 500.0, live=NEXT_TICK),
 )
 
 STATE_ESTIMATOR = (
     CONTROL_RATE,
     NEWEST_INPUTS,
     JOINT_STATES_MAX_AGE,
-    P("lowpass_cutoff_hz", 30.0, "Cut-off of the first-order low-pass on the leg-odometry velocity (Hz).", 0.5, 250.0),
+    P("lowpass_cutoff_hz", 30.0, "Cut-off of the first-order low-pass on the leg-odometry velocity (Hz).", 0.5, 250.0, live=NEXT_TICK),
     P("initial_height_m", 0.315, "Base height at start-up (m).", 0.05, 1.0),
 )
 
@@ -141,26 +153,26 @@ GRF_CONTROLLER = (
     NEWEST_INPUTS,
     P("mass_kg", 10.5, "Robot mass m (kg), Table 1.", 0.1, 200.0),
     P("inertia_diag", [0.31, 1.09, 1.12], "Base inertia I_G about the CoM, base frame (kg m^2), Table 2.", 1e-4, 100.0, length=3),
-    P("friction_mu", 0.6, "Friction coefficient mu of Eq. 22, Table 2.", 0.05, 2.0),
-    P("kp_com", [50.0, 50.0, 50.0], "CoM position gain k_pa of Eq. 15 (1/s^2), Table 2.", 0.0, 5000.0, length=3),
-    P("kd_com", [10.0, 10.0, 10.0], "CoM velocity gain k_da of Eq. 15 (1/s), Table 2.", 0.0, 500.0, length=3),
-    P("kp_base", [50.0, 50.0, 50.0], "Orientation gain k_pb of Eq. 15 (1/s^2), Table 2.", 0.0, 5000.0, length=3),
-    P("kd_base", [10.0, 10.0, 10.0], "Angular-velocity gain k_db of Eq. 15 (1/s), Table 2.", 0.0, 500.0, length=3),
-    P("kp_swing", [100.0, 100.0, 100.0], "Swing joint stiffness k_p(high), HAA HFE KFE (N m/rad), Table 2.", 0.0, 1000.0, length=3),
-    P("kd_swing", [12.0, 10.0, 7.0], "Swing joint damping k_d(high) (N m s/rad), Table 2.", 0.0, 100.0, length=3),
-    P("kp_stance", [10.0, 10.0, 10.0], "Stance joint stiffness k_p(low) (N m/rad), Table 2.", 0.0, 1000.0, length=3),
-    P("kd_stance", [5.0, 4.5, 3.0], "Stance joint damping k_d(low) (N m s/rad), Table 2.", 0.0, 100.0, length=3),
-    P("qp_S", [5.0, 5.0, 10.0, 10.0, 10.0, 10.0], "Wrench-error weight S of Eq. 17, Table 2.", 1e-6, 1e6, length=6),
-    P("qp_W_leg", [0.5, 0.5, 0.2], "Force weight W of Eq. 17 per leg (x, y, z), Table 2.", 0.0, 1e6, length=3),
-    P("qp_delta", 10.0, "Weight delta of the energy term delta f^T W f, Table 2.", 0.0, 1e6),
-    P("eco", True, "Energy-consumption optimisation: keep the delta f^T W f term of Eq. 17."),
-    P("qp_regularization", 1e-4, "Tiny diagonal added to H when eco is off, to keep the QP strictly convex.", 0.0, 1e-2),
-    P("fz_min_N", 1.0, "Lower bound on a stance foot's normal force (N), Eq. 21.", 0.0, 100.0),
-    P("fz_max_N", 150.0, "Upper bound on a stance foot's normal force (N), Eq. 21.", 1.0, 2000.0),
-    P("sensor_timeout_s", 0.05, "Sensor data older than this (sim time) puts the controller in safe mode (s).", 0.001, 10.0),
-    P("safe_mode_kd", 1.0, "Joint damping in safe mode (N m s/rad).", 0.0, 50.0),
+    P("friction_mu", 0.6, "Friction coefficient mu of Eq. 22, Table 2.", 0.05, 2.0, live=NEXT_TICK),
+    P("kp_com", [50.0, 50.0, 50.0], "CoM position gain k_pa of Eq. 15 (1/s^2), Table 2.", 0.0, 5000.0, length=3, live=NEXT_TICK),
+    P("kd_com", [10.0, 10.0, 10.0], "CoM velocity gain k_da of Eq. 15 (1/s), Table 2.", 0.0, 500.0, length=3, live=NEXT_TICK),
+    P("kp_base", [50.0, 50.0, 50.0], "Orientation gain k_pb of Eq. 15 (1/s^2), Table 2.", 0.0, 5000.0, length=3, live=NEXT_TICK),
+    P("kd_base", [10.0, 10.0, 10.0], "Angular-velocity gain k_db of Eq. 15 (1/s), Table 2.", 0.0, 500.0, length=3, live=NEXT_TICK),
+    P("kp_swing", [100.0, 100.0, 100.0], "Swing joint stiffness k_p(high), HAA HFE KFE (N m/rad), Table 2.", 0.0, 1000.0, length=3, live=NEXT_TICK),
+    P("kd_swing", [12.0, 10.0, 7.0], "Swing joint damping k_d(high) (N m s/rad), Table 2.", 0.0, 100.0, length=3, live=NEXT_TICK),
+    P("kp_stance", [10.0, 10.0, 10.0], "Stance joint stiffness k_p(low) (N m/rad), Table 2.", 0.0, 1000.0, length=3, live=NEXT_TICK),
+    P("kd_stance", [5.0, 4.5, 3.0], "Stance joint damping k_d(low) (N m s/rad), Table 2.", 0.0, 100.0, length=3, live=NEXT_TICK),
+    P("qp_S", [5.0, 5.0, 10.0, 10.0, 10.0, 10.0], "Wrench-error weight S of Eq. 17, Table 2.", 1e-6, 1e6, length=6, live=NEXT_TICK),
+    P("qp_W_leg", [0.5, 0.5, 0.2], "Force weight W of Eq. 17 per leg (x, y, z), Table 2.", 0.0, 1e6, length=3, live=NEXT_TICK),
+    P("qp_delta", 10.0, "Weight delta of the energy term delta f^T W f, Table 2.", 0.0, 1e6, live=NEXT_TICK),
+    P("eco", True, "Energy-consumption optimisation: keep the delta f^T W f term of Eq. 17.", live=NEXT_TICK),
+    P("qp_regularization", 1e-4, "Tiny diagonal added to H when eco is off, to keep the QP strictly convex.", 0.0, 1e-2, live=NEXT_TICK),
+    P("fz_min_N", 1.0, "Lower bound on a stance foot's normal force (N), Eq. 21.", 0.0, 100.0, live=NEXT_TICK),
+    P("fz_max_N", 150.0, "Upper bound on a stance foot's normal force (N), Eq. 21.", 1.0, 2000.0, live=NEXT_TICK),
+    P("sensor_timeout_s", 0.05, "Sensor data older than this (sim time) puts the controller in safe mode (s).", 0.001, 10.0, live=NEXT_TICK),
+    P("safe_mode_kd", 1.0, "Joint damping in safe mode (N m s/rad).", 0.0, 50.0, live=NEXT_TICK),
     P("stall_timeout_s", 0.5, "No input at all for this long (wall time): the simulator or the drivers stalled; "
-      "the watchdog trips (s).", 0.01, 60.0),
+      "the watchdog trips (s).", 0.01, 60.0, live=NEXT_TICK),
 )
 
 SIMULATOR = (
@@ -169,21 +181,21 @@ SIMULATOR = (
       choices=("lockstep", "realtime")),
     P("physics_rate_hz", 4000.0, "Physics step rate (Hz): the drives close their PD at every step (README, "
       "Motor drives).", 100.0, 20000.0),
-    P("lockstep_timeout_s", 1.0, "Wall time to wait for a command in lockstep before counting a missed deadline (s).", 0.001, 60.0),
+    P("lockstep_timeout_s", 1.0, "Wall time to wait for a command in lockstep before counting a missed deadline (s).", 0.001, 60.0, live=NEXT_TICK),
     P("startup_timeout_s", 10.0, "Wall time to wait at tick 0 for the very first command before stepping and counting "
       "deadlines (s).",
-      0.0, 600.0),
+      0.0, 600.0, live=NEXT_TICK),
     P("command_timeout_s", 0.05, "No fresh /joint_commands for this long (sim time): the motors go to damping (s).",
-      0.001, 10.0),
-    P("motor_damping_kd", 1.0, "Joint damping of the motors without commands (N m s/rad).", 0.0, 50.0),
-    P("joint_states_drop_fraction", 0.0, "Fault injection: share of /joint_states samples dropped (seeded).", 0.0, 0.9),
+      0.001, 10.0, live=NEXT_TICK),
+    P("motor_damping_kd", 1.0, "Joint damping of the motors without commands (N m s/rad).", 0.0, 50.0, live=NEXT_TICK),
+    P("joint_states_drop_fraction", 0.0, "Fault injection: share of /joint_states samples dropped (seeded).", 0.0, 0.9, live=NEXT_TICK),
     P("joint_states_delay_s", 0.0, "Fault injection: /joint_states samples are sent this much later (sim time, "
-      "rounded up to control ticks) (s).", 0.0, 0.1),
+      "rounded up to control ticks) (s).", 0.0, 0.1, live=NEXT_TICK),
     P("joint_commands_drop_fraction", 0.0, "Fault injection: share of /joint_commands lost before the drives "
-      "(seeded); the drives hold the last one and lockstep steps on at once.", 0.0, 0.9),
+      "(seeded); the drives hold the last one and lockstep steps on at once.", 0.0, 0.9, live=NEXT_TICK),
     P("joint_commands_stall_at_s", -1.0, "Fault injection: from this sim time the controller's commands are lost "
-      "for joint_commands_stall_s, as if it stalled (s); negative: off.", -1.0, 1e6),
-    P("joint_commands_stall_s", 0.0, "Fault injection: how long the stall lasts (sim time, s).", 0.0, 10.0),
+      "for joint_commands_stall_s, as if it stalled (s); negative: off.", -1.0, 1e6, live=NEXT_TICK),
+    P("joint_commands_stall_s", 0.0, "Fault injection: how long the stall lasts (sim time, s).", 0.0, 10.0, live=NEXT_TICK),
     P("seed", 0, "Seed of the sensor noise.", 0, 2**31 - 1),
     P("encoder_noise_rad", 0.0, "Joint position noise std (rad).", 0.0, 1.0),
     P("encoder_velocity_noise_rad_s", 0.0, "Joint velocity noise std (rad/s).", 0.0, 10.0),
@@ -200,8 +212,8 @@ SIMULATOR = (
     P("ground_height_amplitude_m", 0.01, "Heightfield: heights uniform in +-this (m), drawn from seed.", 0.0, 0.1),
     P("ground_slope_deg", 5.0, "Slope: inclination about world y, uphill along +x (deg); negative: downhill.", -30.0, 30.0),
     P("gui", False, "Open the pybullet GUI."),
-    P("push_point_in_base_m", [0.0, 0.0, 0.0], "Where a /sim/push acts, base frame (m).", -1.0, 1.0, length=3),
-    P("push_duration_s", 0.1, "How long a /sim/push lasts (s).", 0.001, 10.0),
+    P("push_point_in_base_m", [0.0, 0.0, 0.0], "Where a /sim/push acts, base frame (m).", -1.0, 1.0, length=3, live=NEXT_TICK),
+    P("push_duration_s", 0.1, "How long a /sim/push lasts (s).", 0.001, 10.0, live=NEXT_TICK),
 )
 
 NODE_PARAMS = {

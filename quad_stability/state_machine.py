@@ -85,6 +85,13 @@ class Plan:
     events: list = field(default_factory=list)
 
 
+def _check_scheme_fits(scheme, pattern):
+    if scheme == "asynchronous" and not has_four_leg_support(pattern):
+        raise ValueError(
+            f"the asynchronous scheme needs a four-leg support window, but the {pattern.name} pattern "
+            f"with duty {pattern.duty} has none (walk needs duty > 0.75, trot duty > 0.5)")
+
+
 def _rot2(yaw):
     c, s = math.cos(yaw), math.sin(yaw)
     return np.array([[c, -s], [s, c]])
@@ -104,10 +111,7 @@ class LocomotionPlanner:
                  com_boundary_velocity: str = "zero", com_target_rule: str = "paper"):
         if scheme not in SCHEMES:
             raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
-        if scheme == "asynchronous" and not has_four_leg_support(pattern):
-            raise ValueError(
-                f"the asynchronous scheme needs a four-leg support window, but the {pattern.name} pattern "
-                f"with duty {pattern.duty} has none (walk needs duty > 0.75, trot duty > 0.5)")
+        _check_scheme_fits(scheme, pattern)
         if hip_offsets_in_base is None:
             geometry = LegGeometry()
             hip_offsets_in_base = [geometry.nominal_foot_in_base(i, 0.0) for i in range(N_LEGS)]
@@ -143,6 +147,21 @@ class LocomotionPlanner:
         return cls(walk, scheme=p["scheme"], margin_d=p["stability_margin_m"], raibert_k=p["raibert_k"],
                    step_height=p["step_height_m"], body_height=p["body_height_m"],
                    com_boundary_velocity=p["com_boundary_velocity"], com_target_rule=p["com_target_rule"])
+
+    def configure(self, p: dict) -> None:
+        """New values of com_planner's live parameters (params.COM_PLANNER; the scheme is read-only),
+        used from the next update() on: d and the target rule at the next support change, k and the
+        step height at the next lift-off, the body height at once. The state (the CoM quintic under
+        way, the swings) is kept, so the reference does not jump."""
+        walk = GaitPattern.walk(p["walk_period_s"], p["walk_duty"])
+        _check_scheme_fits(self.scheme, walk)
+        self.pattern, self.schedule = walk, GaitSchedule(walk, self.schedule.t0)
+        self.margin_d = float(p["stability_margin_m"])
+        self.raibert_k = float(p["raibert_k"])
+        self.step_height = float(p["step_height_m"])
+        self.body_height = float(p["body_height_m"])
+        self.com_boundary_velocity = p["com_boundary_velocity"]
+        self.com_target_rule = p["com_target_rule"]
 
     def reset(self):
         """Forget the state: the next update() starts again from the measured state."""

@@ -35,7 +35,6 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock as RclpyClock, ClockType
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 from std_srvs.srv import Trigger
@@ -54,12 +53,10 @@ def _covariance(std):
     return [var, 0.0, 0.0, 0.0, var, 0.0, 0.0, 0.0, var]
 
 
-class PybulletSimNode(Node):
+class PybulletSimNode(common.ParameterNode):
     def __init__(self, **kwargs):
         super().__init__("pybullet_sim", **kwargs)
-        self.p = common.declare_parameters(self, "pybullet_sim")
-        self.push_point = np.array(self.p["push_point_in_base_m"])
-        self.push_duration = self.p["push_duration_s"]
+        self.p = self.declare_checked_parameters("pybullet_sim")
         ratio = self.p["physics_rate_hz"] / self.p["control_rate_hz"]
         if abs(ratio - round(ratio)) > 1e-9 or ratio < 1:
             raise common.ParameterError("pybullet_sim: physics_rate_hz must be a whole multiple of control_rate_hz")
@@ -68,23 +65,17 @@ class PybulletSimNode(Node):
         self.backend = PybulletBackend(SimConfig.from_params(self.p))
         self.tick = 0
         self.drive_command = DriveCommand.torque(np.zeros(12))  # the last command received
-        zeros = np.zeros(12)  # without commands: pure damping, closed by the drives at every step
-        self.damping_command = DriveCommand(zeros, zeros, zeros, zeros, np.full(12, self.p["motor_damping_kd"]))
         self.applied_command = None  # the one the backend's drives hold
         self.command_tick = -1  # tick of the last command received
         self.commands_received = 0
         self.commands_lost = 0  # by the fault injection below
         self.command_bus_rng = np.random.default_rng(self.p["seed"] + 2)
-        stall_at, stall_s = self.p["joint_commands_stall_at_s"], self.p["joint_commands_stall_s"]
-        self.stall_ticks = (range(round(stall_at * self.p["control_rate_hz"]),
-                                  round((stall_at + stall_s) * self.p["control_rate_hz"])) if stall_at >= 0 else range(0))
         self.deadline_misses = 0
         self.rejected_commands = 0
-        self.command_timeout_ticks = self.p["command_timeout_s"] * self.p["control_rate_hz"]
         self.damping = False
         self.free_running = None  # the wall timer that steps while commands are missing (lockstep)
         self.bus_rng = np.random.default_rng(self.p["seed"] + 1)  # not the sensor-noise stream
-        self.bus_delay_ticks = int(np.ceil(self.p["joint_states_delay_s"] * self.p["control_rate_hz"] - 1e-9))
+        self.on_parameters_changed({})  # what is made of the live parameters
         self.bus = []  # (tick to publish at, JointState) of delayed samples
         self.dropped_joint_states = 0
         self.wall = RclpyClock(clock_type=ClockType.STEADY_TIME)
@@ -114,6 +105,18 @@ class PybulletSimNode(Node):
             self.create_timer(1.0 / self.p["control_rate_hz"], self.on_realtime_tick, clock=self.wall)
         self.publish_sensors()
 
+    def on_parameters_changed(self, changed):
+        p, rate = self.p, self.p["control_rate_hz"]
+        self.push_point = np.array(p["push_point_in_base_m"])
+        self.push_duration = p["push_duration_s"]
+        zeros = np.zeros(12)  # without commands: pure damping, closed by the drives at every step
+        self.damping_command = DriveCommand(zeros, zeros, zeros, zeros, np.full(12, p["motor_damping_kd"]))
+        stall_at, stall_s = p["joint_commands_stall_at_s"], p["joint_commands_stall_s"]
+        self.stall_ticks = (range(round(stall_at * rate), round((stall_at + stall_s) * rate)) if stall_at >= 0
+                            else range(0))
+        self.command_timeout_ticks = p["command_timeout_s"] * rate
+        self.bus_delay_ticks = int(np.ceil(p["joint_states_delay_s"] * rate - 1e-9))
+
     # -- time --
     def stamp(self):
         return common.time_msg(self.tick * self.tick_ns)
@@ -123,6 +126,7 @@ class PybulletSimNode(Node):
 
     # -- stepping --
     def advance(self):
+        self.apply_parameter_changes()
         stale = self.tick - self.command_tick > self.command_timeout_ticks
         if stale != self.damping:
             self.damping = stale
@@ -219,6 +223,7 @@ class PybulletSimNode(Node):
         return tick in self.stall_ticks or self.command_bus_rng.random() < self.p["joint_commands_drop_fraction"]
 
     def on_lockstep_timeout(self):
+        self.apply_parameter_changes()  # lockstep_timeout_s, startup_timeout_s while no tick comes
         if self.waiting_for_first_command():
             return
         now = time.monotonic()

@@ -11,7 +11,6 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
@@ -33,18 +32,17 @@ def make_planner(p: dict) -> LocomotionPlanner:
         raise common.ParameterError(f"com_planner: parameters 'scheme' and 'walk_duty': {e}") from None
 
 
-class ComPlannerNode(Node):
+class ComPlannerNode(common.ParameterNode):
     def __init__(self, **kwargs):
         super().__init__("com_planner", **kwargs)
-        self.p = common.declare_parameters(self, "com_planner")
+        self.p = self.declare_checked_parameters("com_planner")
         self.planner = make_planner(self.p)
         self.command = CommandFilter.from_params(self.p)
         self.sync = common.StampSync(["odom", "gait"], held=["joints"],
                                      max_age_ns=round(self.p["joint_states_max_age_s"] * 1e9))
         self.rejected = 0
         self.ticks = 0
-        rate = self.p["marker_rate_hz"]
-        self.marker_every_ticks = round(self.p["control_rate_hz"] / rate) if rate > 0 else 0
+        self.marker_every_ticks = self.marker_period_ticks()
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])
         self.pulled_in = 0
         self.sim_clock = common.SimClockFromStamps(self)
@@ -58,12 +56,26 @@ class ComPlannerNode(Node):
         self.create_subscription(JointState, "/joint_states", lambda m: self.on_input("joints", m), common.QOS_STREAM)
         self.create_subscription(Twist, "/cmd_vel", self.on_cmd, common.QOS_COMMAND)
 
+    def marker_period_ticks(self) -> int:
+        rate = self.p["marker_rate_hz"]
+        return round(self.p["control_rate_hz"] / rate) if rate > 0 else 0
+
+    def check_parameters(self, values):
+        make_planner(values)  # the scheme against the walk's duty, as at start-up
+
+    def on_parameters_changed(self, changed):
+        self.planner.configure(self.p)
+        self.command.set_limits(*CommandFilter.limits_from_params(self.p))
+        self.sync.max_age_ns = round(self.p["joint_states_max_age_s"] * 1e9)
+        self.marker_every_ticks = self.marker_period_ticks()
+
     def on_cmd(self, msg: Twist):
         note = self.command.set(self.get_clock().now().nanoseconds * 1e-9, msg.linear.x, msg.linear.y, msg.angular.z)
         if note:
             self.get_logger().warn(f"/cmd_vel {note}", throttle_duration_sec=1.0)
 
     def on_input(self, name, msg):
+        self.apply_parameter_changes()
         self.sim_clock.advance(common.stamp_ns(msg.header.stamp))
         tick = self.sync.put(name, msg)
         if tick is None:

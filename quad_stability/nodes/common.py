@@ -1,4 +1,5 @@
-"""What every node shares: parameter declaration, QoS, stamp sync, diagnostics, main()."""
+"""What every node shares: parameters (declared, checked, changed live), QoS, stamp sync, diagnostics, main()."""
+import array
 import math
 import struct
 import sys
@@ -7,15 +8,16 @@ import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
 from rclpy.experimental import EventsExecutor
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.clock_type import ClockType
-from rclpy.exceptions import ParameterException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.time import Time
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
 from quad_stability.nodes import stopping
-from quad_stability.params import NODE_PARAMS, ParameterError
+from quad_stability.params import NODE_PARAMS, READ_ONLY, ParameterError
 
 # Sensor streams and per-tick plans: reliable, keep the last few. Reliable so that
 # lockstep never loses a tick; depth > 1 so that a burst is not overwritten.
@@ -35,28 +37,96 @@ _ROS_TYPE = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_IN
              list: ParameterType.PARAMETER_DOUBLE_ARRAY}
 
 
-def declare_parameters(node, node_kind: str) -> dict:
-    """Declares `node_kind`'s parameters (params.py) on `node` and returns their checked values.
+def _python_value(value):
+    """A parameter value as Param.check takes it: arrays (array.array from a message) as lists."""
+    return list(value) if isinstance(value, (array.array, tuple)) else value
 
-    A wrong type or an out-of-range value raises ParameterError naming the
-    parameter and its allowed range, so the node stops at start-up.
+
+def read_only_reason(node_name: str, spec) -> str:
+    return (f"{node_name}: parameter '{spec.name}' is read-only: the node is built from it at start-up "
+            f"(set it in the params file or with -p {spec.name}:=VALUE and restart the node)")
+
+
+class ParameterNode(Node):
+    """A node whose parameters are params.py's, declared by declare_checked_parameters().
+
+    Every change through the parameter services (rclpy's service calls
+    set_parameters_atomically) is checked here before rclpy stores it: a read-only
+    parameter (params.READ_ONLY) is refused, a value goes through Param.check (the
+    start-up check: the same one-line reason) and check_parameters() (across
+    parameters). An accepted value is stored converted to the parameter's type and
+    waits: the node takes the changes between two ticks with apply_parameter_changes(),
+    which updates self.p and calls on_parameters_changed(changed), so a tick never
+    sees half of a change.
     """
-    values = {}
-    for spec in NODE_PARAMS[node_kind]:
-        kind = type(spec.default)
-        descriptor = ParameterDescriptor(name=spec.name, type=_ROS_TYPE[kind], description=spec.description,
-                                         additional_constraints=f"allowed: {spec.allowed()}",
-                                         # a YAML integer for a double parameter is fine
-                                         dynamic_typing=kind is float)
-        # The range goes in additional_constraints, not in rclpy's range fields: then
-        # spec.check() below, not rclpy, rejects a bad value, with one clear message.
-        try:
-            value = node.declare_parameter(spec.name, spec.default, descriptor).value
-        except ParameterException as e:  # a value of the wrong type
-            raise ParameterError(f"{node.get_name()}: parameter '{spec.name}' has the wrong type ({e}): "
-                                 f"allowed {spec.allowed()}") from None
-        values[spec.name] = spec.check(list(value) if kind is list else value, node.get_name())
-    return values
+
+    def declare_checked_parameters(self, node_kind: str) -> dict:
+        """Declares `node_kind`'s parameters (params.py) and returns their checked values.
+
+        A wrong type or an out-of-range value raises ParameterError naming the
+        parameter and its allowed range, so the node stops at start-up.
+        """
+        self._param_specs = {spec.name: spec for spec in NODE_PARAMS[node_kind]}
+        self._param_pending = {}
+        values = {}
+        for spec in self._param_specs.values():
+            kind = type(spec.default)
+            # dynamic_typing: spec.check(), not rclpy, judges the type as well as the range, with
+            # one message at start-up and at run time (a YAML integer for a double is fine). The
+            # range goes in additional_constraints, not in rclpy's range fields, for the same reason.
+            descriptor = ParameterDescriptor(name=spec.name, type=_ROS_TYPE[kind], description=spec.description,
+                                             additional_constraints=f"allowed: {spec.allowed()}; "
+                                                                    f"a change takes effect: {spec.live}",
+                                             read_only=spec.live == READ_ONLY, dynamic_typing=True)
+            value = self.declare_parameter(spec.name, spec.default, descriptor).value
+            values[spec.name] = spec.check(_python_value(value), self.get_name())
+        return values
+
+    def check_parameters(self, values: dict) -> None:
+        """Checks across parameters of a whole set (values as they would be after a change);
+        raises ParameterError. Nodes whose parameters constrain each other override it."""
+
+    def on_parameters_changed(self, changed: dict) -> None:
+        """Rebuilds or updates what the node made from the `changed` values (self.p holds them all)."""
+
+    def apply_parameter_changes(self) -> dict:
+        """Takes the accepted changes into self.p and the node's objects; call it between ticks."""
+        if not self._param_pending:
+            return {}
+        changed, self._param_pending = self._param_pending, {}
+        self.p.update(changed)
+        self.on_parameters_changed(changed)
+        self.get_logger().info("parameters changed: " + ", ".join(f"{k} = {v}" for k, v in changed.items()))
+        return changed
+
+    def set_parameters(self, parameter_list):
+        return [self.set_parameters_atomically([param]) for param in parameter_list]
+
+    def set_parameters_atomically(self, parameter_list):
+        specs = getattr(self, "_param_specs", {})
+        checked, changes = [], {}
+        for param in parameter_list:
+            spec = specs.get(param.name)
+            if spec is None:  # use_sim_time (rclpy's), or not declared (rclpy says so)
+                checked.append(param)
+                continue
+            if spec.live == READ_ONLY:
+                return SetParametersResult(successful=False, reason=read_only_reason(self.get_name(), spec))
+            try:
+                value = spec.check(_python_value(param.value), self.get_name())
+            except ParameterError as e:
+                return SetParametersResult(successful=False, reason=str(e))
+            changes[param.name] = value
+            checked.append(Parameter(param.name, value=value))
+        if changes:
+            try:
+                self.check_parameters({**self.p, **self._param_pending, **changes})
+            except ParameterError as e:
+                return SetParametersResult(successful=False, reason=str(e))
+        result = super().set_parameters_atomically(checked)
+        if result.successful:
+            self._param_pending.update(changes)
+        return result
 
 
 def stamp_ns(stamp) -> int:

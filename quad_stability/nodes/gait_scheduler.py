@@ -2,8 +2,6 @@
 import math
 
 from geometry_msgs.msg import Twist
-from rcl_interfaces.msg import SetParametersResult
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from sensor_msgs.msg import JointState
@@ -13,10 +11,10 @@ from quad_stability.nodes import common
 from quad_stability.nodes.conversions import gait_msg
 
 
-class GaitSchedulerNode(Node):
+class GaitSchedulerNode(common.ParameterNode):
     def __init__(self, **kwargs):
         super().__init__("gait_scheduler", **kwargs)
-        self.p = common.declare_parameters(self, "gait_scheduler")
+        self.p = self.declare_checked_parameters("gait_scheduler")
         self.scheduler = GaitScheduler(patterns_from_params(self.p), self.p["gait"])
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])
         self.last_cmd_ns = None
@@ -28,20 +26,12 @@ class GaitSchedulerNode(Node):
         self.sim_clock = common.SimClockFromStamps(self)  # its own /clock subscription sets the node's clock
         self.create_subscription(Clock, "/clock", self.on_clock, common.QOS_STREAM)
         self.create_subscription(Twist, "/cmd_vel", self.on_cmd, common.QOS_COMMAND)
-        self.add_on_set_parameters_callback(self.on_set_parameters)
         self.idle = False
 
-    def on_set_parameters(self, params):
-        for param in params:
-            if param.name == "gait":
-                spec = next(s for s in common.NODE_PARAMS["gait_scheduler"] if s.name == "gait")
-                try:
-                    spec.check(param.value, self.get_name())
-                except common.ParameterError as e:
-                    return SetParametersResult(successful=False, reason=str(e))
-                self.p["gait"] = param.value
-                self.get_logger().info(f"gait -> {param.value} (through a stand)")
-        return SetParametersResult(successful=True)
+    def on_parameters_changed(self, changed):
+        # gait and cmd_timeout_s are read every tick; the timing goes to the scheduler, which
+        # takes a new period at a cycle boundary and a new duty through a stand
+        self.scheduler.set_patterns(patterns_from_params(self.p))
 
     def on_cmd(self, msg: Twist):
         if all(math.isfinite(v) for v in (msg.linear.x, msg.linear.y, msg.angular.z)):  # the planner warns
@@ -65,6 +55,7 @@ class GaitSchedulerNode(Node):
                 self.publish_tick(tick_ns)
 
     def publish_tick(self, now_ns):
+        self.apply_parameter_changes()
         self.last_tick_ns = now_ns
         timed_out = self.last_cmd_ns is None or now_ns - self.last_cmd_ns > self.p["cmd_timeout_s"] * 1e9
         if timed_out != self.idle:

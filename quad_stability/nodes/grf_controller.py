@@ -29,7 +29,6 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock as RclpyClock, ClockType
-from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 from trajectory_msgs.msg import JointTrajectory
 
@@ -87,12 +86,12 @@ def gait_at(t, gait_arrays_then, stamp_ns):
     return gait_state_from_phases(t, moved, period, duty)
 
 
-class GrfControllerNode(Node):
+class GrfControllerNode(common.ParameterNode):
     def __init__(self, **kwargs):
         super().__init__("grf_controller", **kwargs)
-        self.p = common.declare_parameters(self, "grf_controller")
+        self.p = self.declare_checked_parameters("grf_controller")
         self.effort_limit = RobotModel.load().effort_limit
-        self.controller = GrfController(self.p, self.effort_limit)
+        self.controller = self.make_controller(self.p)
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])
         self.timeout_ns = round(self.p["sensor_timeout_s"] * 1e9)
         if self.p["newest_inputs"]:  # real time: the newest of everything, its age carried forward
@@ -129,7 +128,23 @@ class GrfControllerNode(Node):
                                  common.QOS_STREAM)
         self.create_timer(0.1, self.on_watchdog, clock=RclpyClock(clock_type=ClockType.STEADY_TIME))
 
+    def make_controller(self, p) -> GrfController:
+        try:
+            return GrfController(p, self.effort_limit)
+        except ValueError as e:  # e.g. fz_min_N above fz_max_N
+            raise common.ParameterError(f"{self.get_name()}: invalid parameters: {e}") from None
+
+    def check_parameters(self, values):
+        self.make_controller(values)
+
+    def on_parameters_changed(self, changed):
+        # built anew from the values (gains, QP weights and bounds): the QP's warm start is lost once
+        self.controller = self.make_controller(self.p)
+        self.timeout_ns = round(self.p["sensor_timeout_s"] * 1e9)
+        self.sync.max_age_ns = self.timeout_ns
+
     def on_input(self, name, msg):
+        self.apply_parameter_changes()
         self.last_input_wall = time.monotonic()
         if self.stalled:
             self.stalled = False
@@ -209,6 +224,7 @@ class GrfControllerNode(Node):
         self.publish_tick_data(imu_msg.header.stamp, np.zeros((len(LEG_NAMES), 3)), None)
 
     def on_watchdog(self):
+        self.apply_parameter_changes()
         if self.stalled or self.last_input_wall is None:
             return
         silent_s = time.monotonic() - self.last_input_wall

@@ -1,7 +1,6 @@
 """state_estimator node: leg odometry (Sec. 3.4) from /joint_states, /imu/data, /gait/state -> /odom."""
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 
 from quad_stability.estimator import LegOdometry
@@ -11,10 +10,10 @@ from quad_stability.nodes.conversions import (BASE_FRAME, MalformedMessage, gait
                                               odometry_msg)
 
 
-class StateEstimatorNode(Node):
+class StateEstimatorNode(common.ParameterNode):
     def __init__(self, **kwargs):
         super().__init__("state_estimator", **kwargs)
-        self.p = common.declare_parameters(self, "state_estimator")
+        self.p = self.declare_checked_parameters("state_estimator")
         self.odometry = LegOdometry.from_params(self.p)
         self.sync = common.StampSync(["imu", "gait"], held=["joints"],
                                      max_age_ns=round(self.p["joint_states_max_age_s"] * 1e9))
@@ -31,7 +30,12 @@ class StateEstimatorNode(Node):
                                  common.QOS_NEWEST if self.p["newest_inputs"] else common.QOS_STREAM)
         self.create_subscription(JointState, "/gait/state", lambda m: self.on_input("gait", m), common.QOS_STREAM)
 
+    def on_parameters_changed(self, changed):
+        self.odometry.lowpass_cutoff_hz = self.p["lowpass_cutoff_hz"]
+        self.sync.max_age_ns = round(self.p["joint_states_max_age_s"] * 1e9)
+
     def on_input(self, name, msg):
+        self.apply_parameter_changes()
         self.sim_clock.advance(common.stamp_ns(msg.header.stamp))
         tick = self.sync.put(name, msg)
         if tick is None:
