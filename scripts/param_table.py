@@ -1,5 +1,6 @@
 #!/usr/bin/env python3
-"""The README's parameter tables (Markdown) from quad_stability/params.py.
+"""The README's parameter tables (Markdown) from quad_stability/params.py: default, allowed
+range, how a change at run time takes effect (`live`) and meaning.
 
 `param_table.py` prints them; `param_table.py --write` puts them into README.md
 between the `<!-- params -->` markers (test_readme checks they are current).
@@ -22,9 +23,9 @@ def fmt(value):
 def tables() -> str:
     out = []
     for node, specs in NODE_PARAMS.items():
-        out.append(f"**{node}**\n\n| parameter | default | allowed | meaning |\n|---|---|---|---|")
+        out.append(f"**{node}**\n\n| parameter | default | allowed | live | meaning |\n|---|---|---|---|---|")
         for s in specs:
-            out.append(f"| `{s.name}` | {fmt(s.default)} | {s.allowed()} | {s.description} |")
+            out.append(f"| `{s.name}` | {fmt(s.default)} | {s.allowed()} | {s.live} | {s.description} |")
         out.append("")
     return "\n".join(out)
 

@@ -10,6 +10,7 @@ from rclpy.experimental import EventsExecutor
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.clock_type import ClockType
+from rclpy.exceptions import ParameterNotDeclaredException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.time import Time
@@ -107,7 +108,9 @@ class ParameterNode(Node):
         checked, changes = [], {}
         for param in parameter_list:
             spec = specs.get(param.name)
-            if spec is None:  # use_sim_time (rclpy's), or not declared (rclpy says so)
+            if spec is None and not self.has_parameter(param.name):
+                raise ParameterNotDeclaredException([param.name])  # as rclpy's, with the name
+            if spec is None:  # use_sim_time: rclpy's
                 checked.append(param)
                 continue
             if spec.live == READ_ONLY:
