@@ -76,8 +76,7 @@ class ParameterNode(Node):
             # one message at start-up and at run time (a YAML integer for a double is fine). The
             # range goes in additional_constraints, not in rclpy's range fields, for the same reason.
             descriptor = ParameterDescriptor(name=spec.name, type=_ROS_TYPE[kind], description=spec.description,
-                                             additional_constraints=f"allowed: {spec.allowed()}; "
-                                                                    f"a change takes effect: {spec.live}",
+                                             additional_constraints=f"allowed: {spec.allowed()}; live: {spec.live}",
                                              read_only=spec.live == READ_ONLY, dynamic_typing=True)
             value = self.declare_parameter(spec.name, spec.default, descriptor).value
             values[spec.name] = spec.check(_python_value(value), self.get_name())
