@@ -56,7 +56,7 @@ def _covariance(std):
 class PybulletSimNode(common.ParameterNode):
     def __init__(self, **kwargs):
         super().__init__("pybullet_sim", **kwargs)
-        self.p = self.declare_checked_parameters("pybullet_sim")
+        self.p = common.declare_parameters(self, "pybullet_sim")
         ratio = self.p["physics_rate_hz"] / self.p["control_rate_hz"]
         if abs(ratio - round(ratio)) > 1e-9 or ratio < 1:
             raise common.ParameterError("pybullet_sim: physics_rate_hz must be a whole multiple of control_rate_hz")

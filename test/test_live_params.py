@@ -93,6 +93,22 @@ def test_every_parameter_says_how_it_changes_and_the_core_ones_are_read_only():
         assert live[node, name] != READ_ONLY, name
 
 
+def test_a_node_that_does_not_apply_changes_refuses_them():
+    """declare_parameters on a plain rclpy Node (not a ParameterNode): every parameter is read-only."""
+    from quad_stability.nodes import common
+    context = Context()
+    context.init()
+    try:
+        node = Node("gait_scheduler", context=context)
+        values = common.declare_parameters(node, "gait_scheduler")
+        assert node.describe_parameter("gait").read_only
+        assert not node.set_parameters([Parameter("gait", value="trot")])[0].successful
+        assert values["gait"] == node.get_parameter("gait").value == "walk"
+        node.destroy_node()
+    finally:
+        context.shutdown()
+
+
 # -- a running stack --
 
 class ParamCaller(Node):

@@ -35,7 +35,7 @@ def make_planner(p: dict) -> LocomotionPlanner:
 class ComPlannerNode(common.ParameterNode):
     def __init__(self, **kwargs):
         super().__init__("com_planner", **kwargs)
-        self.p = self.declare_checked_parameters("com_planner")
+        self.p = common.declare_parameters(self, "com_planner")
         self.planner = make_planner(self.p)
         self.command = CommandFilter.from_params(self.p)
         self.sync = common.StampSync(["odom", "gait"], held=["joints"],

@@ -48,8 +48,34 @@ def read_only_reason(node_name: str, spec) -> str:
             f"(set it in the params file or with -p {spec.name}:=VALUE and restart the node)")
 
 
+def declare_parameters(node, node_kind: str) -> dict:
+    """Declares `node_kind`'s parameters (params.py) on `node` and returns their checked values.
+
+    A wrong type or an out-of-range value raises ParameterError naming the parameter
+    and its allowed range, so the node stops at start-up. On a ParameterNode a change
+    at run time is checked and applied (params.py's `live`); on any other node every
+    parameter is read-only: a change the node would not apply is refused, not ignored.
+    """
+    live_node = isinstance(node, ParameterNode)
+    specs = {spec.name: spec for spec in NODE_PARAMS[node_kind]}
+    if live_node:
+        node._param_specs, node._param_pending = specs, {}
+    values = {}
+    for spec in specs.values():
+        kind = type(spec.default)
+        # dynamic_typing: spec.check(), not rclpy, judges the type as well as the range, with
+        # one message at start-up and at run time (a YAML integer for a double is fine). The
+        # range goes in additional_constraints, not in rclpy's range fields, for the same reason.
+        descriptor = ParameterDescriptor(name=spec.name, type=_ROS_TYPE[kind], description=spec.description,
+                                         additional_constraints=f"allowed: {spec.allowed()}; live: {spec.live}",
+                                         read_only=spec.live == READ_ONLY or not live_node, dynamic_typing=True)
+        value = node.declare_parameter(spec.name, spec.default, descriptor).value
+        values[spec.name] = spec.check(_python_value(value), node.get_name())
+    return values
+
+
 class ParameterNode(Node):
-    """A node whose parameters are params.py's, declared by declare_checked_parameters().
+    """A node whose parameters are params.py's, declared by declare_parameters().
 
     Every change through the parameter services (rclpy's service calls
     set_parameters_atomically) is checked here before rclpy stores it: a read-only
@@ -60,27 +86,6 @@ class ParameterNode(Node):
     which updates self.p and calls on_parameters_changed(changed), so a tick never
     sees half of a change.
     """
-
-    def declare_checked_parameters(self, node_kind: str) -> dict:
-        """Declares `node_kind`'s parameters (params.py) and returns their checked values.
-
-        A wrong type or an out-of-range value raises ParameterError naming the
-        parameter and its allowed range, so the node stops at start-up.
-        """
-        self._param_specs = {spec.name: spec for spec in NODE_PARAMS[node_kind]}
-        self._param_pending = {}
-        values = {}
-        for spec in self._param_specs.values():
-            kind = type(spec.default)
-            # dynamic_typing: spec.check(), not rclpy, judges the type as well as the range, with
-            # one message at start-up and at run time (a YAML integer for a double is fine). The
-            # range goes in additional_constraints, not in rclpy's range fields, for the same reason.
-            descriptor = ParameterDescriptor(name=spec.name, type=_ROS_TYPE[kind], description=spec.description,
-                                             additional_constraints=f"allowed: {spec.allowed()}; live: {spec.live}",
-                                             read_only=spec.live == READ_ONLY, dynamic_typing=True)
-            value = self.declare_parameter(spec.name, spec.default, descriptor).value
-            values[spec.name] = spec.check(_python_value(value), self.get_name())
-        return values
 
     def check_parameters(self, values: dict) -> None:
         """Checks across parameters of a whole set (values as they would be after a change);

@@ -14,7 +14,7 @@ from quad_stability.nodes.conversions import gait_msg
 class GaitSchedulerNode(common.ParameterNode):
     def __init__(self, **kwargs):
         super().__init__("gait_scheduler", **kwargs)
-        self.p = self.declare_checked_parameters("gait_scheduler")
+        self.p = common.declare_parameters(self, "gait_scheduler")
         self.scheduler = GaitScheduler(patterns_from_params(self.p), self.p["gait"])
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])
         self.last_cmd_ns = None

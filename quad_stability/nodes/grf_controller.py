@@ -89,7 +89,7 @@ def gait_at(t, gait_arrays_then, stamp_ns):
 class GrfControllerNode(common.ParameterNode):
     def __init__(self, **kwargs):
         super().__init__("grf_controller", **kwargs)
-        self.p = self.declare_checked_parameters("grf_controller")
+        self.p = common.declare_parameters(self, "grf_controller")
         self.effort_limit = RobotModel.load().effort_limit
         self.controller = self.make_controller(self.p)
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])

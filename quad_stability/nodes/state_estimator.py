@@ -13,7 +13,7 @@ from quad_stability.nodes.conversions import (BASE_FRAME, MalformedMessage, gait
 class StateEstimatorNode(common.ParameterNode):
     def __init__(self, **kwargs):
         super().__init__("state_estimator", **kwargs)
-        self.p = self.declare_checked_parameters("state_estimator")
+        self.p = common.declare_parameters(self, "state_estimator")
         self.odometry = LegOdometry.from_params(self.p)
         self.sync = common.StampSync(["imu", "gait"], held=["joints"],
                                      max_age_ns=round(self.p["joint_states_max_age_s"] * 1e9))
