@@ -6,7 +6,6 @@ calls the nodes' parameter services, as `ros2 param set` would.
 """
 import array
 import math
-import os
 import subprocess
 import sys
 
@@ -26,7 +25,7 @@ from quad_stability.params import NODE_PARAMS, READ_ONLY, ParameterError, resolv
 from quad_stability_msgs.msg import JointCommand
 from quad_stability_sim.monitor import CommandStep
 from quad_stability_sim.stack import InProcessStack
-from test_launcher import domain_id, ros_env, wait_until
+from test_launcher import domain_id, ros_env
 
 DT = 0.002  # the control period of config/tuned.yaml (500 Hz)
 
