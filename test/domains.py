@@ -21,6 +21,7 @@ SLOTS = {
     # --domain-base of a CLI with two jobs: it uses this id and the next (consecutive in a reserved block)
     "experiment": 17,  # and 18
     "push_cli": 19,  # and 20
+    "live_params_cli": 21,
 }
 
 

@@ -25,7 +25,8 @@ from quad_stability.params import NODE_PARAMS, READ_ONLY, ParameterError, resolv
 from quad_stability_msgs.msg import JointCommand
 from quad_stability_sim.monitor import CommandStep
 from quad_stability_sim.stack import InProcessStack
-from test_launcher import domain_id, ros_env
+import domains
+from test_launcher import ros_env
 
 DT = 0.002  # the control period of config/tuned.yaml (500 Hz)
 
@@ -253,7 +254,7 @@ def param_cli(domain, *args, timeout=60):
 
 
 def test_the_param_cli_lists_gets_sets_and_refuses_against_a_running_node():
-    domain = domain_id(0)
+    domain = domains.domain("live_params_cli")
     node = subprocess.Popen([sys.executable, "-c", "import sys; from quad_stability.nodes.grf_controller import main; "
                              "sys.exit(main())"], env=ros_env(domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)
