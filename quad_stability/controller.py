@@ -12,6 +12,7 @@ planner compute tick k meanwhile), each carried forward one tick
 (`carried_forward`): the position by the estimated velocity, the orientation and
 rate from this tick's IMU, the plan's points by their velocities.
 """
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,7 +20,9 @@ import numpy as np
 from quad_stability import kinematics
 from quad_stability.grf_qp import GrfQp, QpResult, desired_accelerations, desired_wrench
 from quad_stability.legs import N_LEGS
-from quad_stability.rotations import rotation_to_rpy, yaw_rotation
+from quad_stability.params import (MAX_ANGULAR_VELOCITY_ERROR_RAD_S, MAX_COM_POSITION_ERROR_M,
+                                   MAX_COM_VELOCITY_ERROR_M_S, MAX_FOOT_LEVER_ARM_M, MAX_ORIENTATION_ERROR_RAD)
+from quad_stability.rotations import rotation_to_rpy, wrap_angle, yaw_rotation
 from quad_stability.torque import joint_pd_torque, stance_feedforward_torque, stance_swing_gains, total_torque
 
 
@@ -75,6 +78,7 @@ class ControlOutput:
     qp: QpResult
     saturated: np.ndarray  # (12,) bool
     ik_reachable: np.ndarray  # (4,) bool
+    inputs_limited: bool  # an error of Eq. 15 or the wrench of Eq. 16 was past its plausibility limit
 
 
 class GrfController:
@@ -90,6 +94,9 @@ class GrfController:
         self.qp = GrfQp(S_diag=p["qp_S"], W_leg_diag=p["qp_W_leg"], delta=p["qp_delta"], mu=p["friction_mu"],
                         fz_min=p["fz_min_N"], fz_max=p["fz_max_N"], eco=p["eco"],
                         regularization=p["qp_regularization"])
+        # What the feet can give (params.py, MAX_FOOT_LEVER_ARM_M): the limit on each force and moment
+        max_force_n = N_LEGS * p["fz_max_N"]
+        self.max_wrench = np.array([max_force_n] * 3 + [max_force_n * MAX_FOOT_LEVER_ARM_M] * 3)
 
     def compute(self, base: BaseState, q: np.ndarray, qd: np.ndarray, contact: np.ndarray,
                 ref: Reference) -> ControlOutput:
@@ -97,11 +104,17 @@ class GrfController:
         rpy = np.array(rotation_to_rpy(R))
         rpy_d = np.array([0.0, 0.0, ref.yaw])  # roll and pitch held level (Sec. 3.2: omega_x,y,d = 0)
         omega_d = np.array([0.0, 0.0, ref.yaw_rate])
+        # Eq. 15's errors; implausible ones (params.py) are limited before the QP.
+        limited = np.zeros(5, bool)
+        e_p, limited[0] = _limit_norm(ref.p_com_in_world - base.p_com_in_world, MAX_COM_POSITION_ERROR_M)
+        e_v, limited[1] = _limit_norm(ref.v_com_in_world - base.v_com_in_world, MAX_COM_VELOCITY_ERROR_M_S)
+        e_rpy, limited[2] = _limit_each(wrap_angle(rpy_d - rpy), MAX_ORIENTATION_ERROR_RAD)
+        e_omega, limited[3] = _limit_norm(omega_d - base.omega_in_world, MAX_ANGULAR_VELOCITY_ERROR_RAD_S)
         g = self.gains
         a_d, omega_dot_d = desired_accelerations(  # Eq. 15
-            ref.p_com_in_world, base.p_com_in_world, ref.v_com_in_world, base.v_com_in_world,
-            rpy_d, rpy, omega_d, base.omega_in_world, g["kp_com"], g["kd_com"], g["kp_base"], g["kd_base"])
+            e_p, e_v, e_rpy, e_omega, g["kp_com"], g["kd_com"], g["kp_base"], g["kd_base"])
         b = desired_wrench(self.mass, a_d, omega_dot_d, self.inertia_in_base, R)  # Eq. 16, right side
+        b, limited[4] = _limit_each(b, self.max_wrench)
         p_feet_in_base, J = kinematics.feet_positions_and_jacobians_in_base(q)
         r_feet_in_world = p_feet_in_base @ R.T  # CoM -> foot (Eq. 8 without the translation)
         qp = self.qp.solve(r_feet_in_world, contact, b)  # Eq. 17-23
@@ -111,7 +124,8 @@ class GrfController:
         kp, kd = stance_swing_gains(contact, g["kp_stance"], g["kd_stance"], g["kp_swing"], g["kd_swing"])
         tau_fb = joint_pd_torque(q_d, q, qd_d, qd, kp, kd)  # Eq. 26
         tau, saturated = total_torque(tau_ff, tau_fb, self.effort_limit)  # Eq. 24
-        return ControlOutput(tau, tau_ff, tau_fb, q_d, qd_d, kp, kd, qp.f_world, qp, saturated, reachable)
+        return ControlOutput(tau, tau_ff, tau_fb, q_d, qd_d, kp, kd, qp.f_world, qp, saturated, reachable,
+                             bool(limited.any()))
 
     def _joint_targets(self, base: BaseState, ref: Reference, contact, q):
         """q_d, qd_d by IK of the foot references (Sec. 3.3.3).
@@ -150,6 +164,22 @@ class GrfController:
         """Safe mode's drive command (q_d, qd_d, tau_ff, kp, kd): pure damping, safe_mode_kd."""
         zeros = np.zeros(12)
         return zeros, zeros, zeros, zeros, np.full(12, self.safe_mode_kd)
+
+
+def _limit_each(x, limit):
+    """(x clipped to +-limit per component, whether any was beyond); NaN stays NaN (the QP refuses it)."""
+    clipped = np.clip(x, -limit, limit)
+    return clipped, bool(np.any(np.abs(x) > limit))
+
+
+def _limit_norm(x, max_norm):
+    """(x scaled down to norm max_norm if longer, whether it was); a huge x (whose norm
+    overflows) is clipped per component first. NaN stays NaN (the QP refuses it)."""
+    norm = math.sqrt(x @ x)
+    if norm <= max_norm or math.isnan(norm):
+        return x, False
+    x = np.clip(x, -max_norm, max_norm)
+    return x * (max_norm / max(math.sqrt(x @ x), max_norm)), True
 
 
 # Legs whose Jacobian has |det J| > this * |J|_F^3 have s_min / s_max >= this (s_min =

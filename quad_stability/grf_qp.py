@@ -11,22 +11,21 @@ import numpy as np
 from proxsuite import proxqp
 
 from quad_stability.legs import N_LEGS
-from quad_stability.rotations import wrap_angle
 
 
-def desired_accelerations(p_com_d, p_com, v_com_d, v_com, rpy_d, rpy, omega_d, omega,
+def desired_accelerations(p_com_error, v_com_error, rpy_error_rad, omega_error,
                           kp_lin, kd_lin, kp_ang, kd_ang):
-    """Eq. 15: PD law for the CoM acceleration (m/s^2) and base angular
-    acceleration (rad/s^2), world frame. Gains are the diagonals (3,).
+    """Eq. 15: PD law for the CoM acceleration (m/s^2) and base angular acceleration
+    (rad/s^2), world frame, from the errors desired - estimated (m, m/s, rad, rad/s).
+    Gains are the diagonals (3,).
 
-    As in the paper, the roll-pitch-yaw error is used directly as an angular
-    error (a small-angle reading); every angle error is wrapped to (-pi, pi].
+    As in the paper, the roll-pitch-yaw error is used directly as an angular error (a
+    small-angle reading); the caller wraps it to [-pi, pi) (GrfController.compute).
     """
-    a_com_d = (np.asarray(kp_lin, float) * (np.asarray(p_com_d, float) - np.asarray(p_com, float))
-               + np.asarray(kd_lin, float) * (np.asarray(v_com_d, float) - np.asarray(v_com, float)))
-    rpy_err_rad = wrap_angle(np.asarray(rpy_d, float) - np.asarray(rpy, float))
-    omega_dot_d = (np.asarray(kp_ang, float) * rpy_err_rad
-                   + np.asarray(kd_ang, float) * (np.asarray(omega_d, float) - np.asarray(omega, float)))
+    a_com_d = (np.asarray(kp_lin, float) * np.asarray(p_com_error, float)
+               + np.asarray(kd_lin, float) * np.asarray(v_com_error, float))
+    omega_dot_d = (np.asarray(kp_ang, float) * np.asarray(rpy_error_rad, float)
+                   + np.asarray(kd_ang, float) * np.asarray(omega_error, float))
     return a_com_d, omega_dot_d
 
 
@@ -60,14 +59,30 @@ def wrench_matrix(r_feet_in_world):
     return A
 
 
+# ProxQP's iteration limits. max_iter counts only the outer (proximal / augmented-Lagrangian)
+# iterations; each runs up to max_iter_in inner semi-smooth Newton iterations, and
+# results.info.iter counts those inner ones (max_iter_in + 1 for an inner loop that hit its
+# limit). With proxsuite's default max_iter_in = 1500, max_iter = 1000 allowed 1.5 million
+# inner iterations: a wrench of 1e8 N (a velocity error of 1e6 m/s) ran 960,000 of them (3.8 s)
+# and ended MAX_ITER_REACHED. There the cost gradient (~1e9) outweighs the largest penalty on
+# the friction rows (1 / mu_min_in = 1e8), so the cone stays violated by ~0.3 N whatever eps_abs
+# (no NaN; the same without the Ruiz preconditioner). ProxQP 0.8 has no time limit, so a solve
+# is bounded by both limits: at most MAX_ITER * (MAX_ITER_IN + 1) = 330 inner iterations, 2.9 ms
+# of CPU at most on wrenches up to 1e14 (this machine). The closed-loop runs that did not fall
+# took at most 10 outer and 13 inner iterations, and wrenches within the controller's limits
+# (params.py) at most 12 and 31.
+MAX_ITER = 30
+MAX_ITER_IN = 10
+
+
 @dataclass
 class QpResult:
     f_world: np.ndarray  # (4, 3) ground-on-foot forces, N
     ok: bool
     status: str  # proxsuite status name, or a reason for skipping the solver
-    iterations: int
+    iterations: int  # ProxQP's inner iterations, at most GrfQp.iteration_bound
     solve_time_us: float  # wall time around the solver call (a metric only)
-    fallback: bool
+    fallback: bool  # f_world is fallback_forces(): the solver failed, hit its limit or was not run
 
 
 class GrfQp:
@@ -85,7 +100,7 @@ class GrfQp:
     N_IN = 4 * N_LEGS
 
     def __init__(self, S_diag, W_leg_diag, delta, mu, fz_min, fz_max, eco=True,
-                 regularization=1e-6, eps_abs=1e-9, max_iter=1000, warm_start=True):
+                 regularization=1e-4, eps_abs=1e-9, max_iter=MAX_ITER, max_iter_in=MAX_ITER_IN, warm_start=True):
         if fz_min < 0.0 or fz_max < fz_min:
             raise ValueError("need 0 <= fz_min <= fz_max")
         self.S_diag = np.asarray(S_diag, float).reshape(6)
@@ -102,6 +117,7 @@ class GrfQp:
         self._qp.settings.eps_abs = eps_abs
         self._qp.settings.eps_rel = 0.0
         self._qp.settings.max_iter = max_iter
+        self._qp.settings.max_iter_in = max_iter_in
         self._qp.settings.verbose = False
         # The QP is feasible by construction (f_z = fz_min on stance legs, 0 else)
         # and H is positive definite, so an infeasibility report is spurious: with
@@ -149,6 +165,11 @@ class GrfQp:
     def solver_settings(self):
         """ProxQP settings object (eps_abs, max_iter, ...), live."""
         return self._qp.settings
+
+    @property
+    def iteration_bound(self) -> int:
+        """The most inner iterations one solve can take (QpResult.iterations), from the live settings."""
+        return self._qp.settings.max_iter * (self._qp.settings.max_iter_in + 1)
 
     def qp_matrices(self, r_feet_in_world, contact, b):
         """(H, g, C, l, u, l_box, u_box) of Eq. 19-23 for this tick.

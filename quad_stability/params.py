@@ -96,6 +96,22 @@ NEWEST_INPUTS = P("newest_inputs", False, "Real time: only the newest sensor sam
                   "dropped) and the controller uses the newest estimate and plan, carried forward by their age; "
                   "false (lockstep): every tick, with the estimate and plan of exactly the tick before.")
 
+# Plausibility limits on what the GRF controller feeds the QP (controller.py). An estimate
+# or reference gone wrong (a huge but finite velocity, say) would otherwise ask ProxQP for a
+# wrench of 1e8 N, which it cannot solve to its tolerance in double precision (grf_qp.py).
+# Each limit is well above the largest error of the closed-loop runs that did not fall (walk
+# 0.1 m/s, trot 0.4 m/s, turning and reversing trot, a 10 N s lateral push in the trot,
+# tuned.yaml: 0.21 m, 0.95 m/s, 0.63 rad, 2.7 rad/s), so it acts only on a falling robot or
+# on bad data. The errors are limited in norm (the direction is kept), the angles per axis.
+MAX_COM_POSITION_ERROR_M = 0.5  # about the body height: a larger error is no plan to follow
+MAX_COM_VELOCITY_ERROR_M_S = 3.0  # the top speed (0.6 m/s) plus a fall from the body height (2.4 m/s)
+MAX_ORIENTATION_ERROR_RAD = 1.0  # per roll, pitch, yaw: Eq. 15's small-angle reading means little beyond
+MAX_ANGULAR_VELOCITY_ERROR_RAD_S = 10.0  # 4x the most seen while not falling
+# The desired wrench (Eq. 16 right side) is limited to what the feet could give: each force
+# component to N_LEGS * fz_max_N, each moment to that times this lever arm (more than the
+# CoM -> foot distance at the legs' full reach, about 0.6 m).
+MAX_FOOT_LEVER_ARM_M = 1.0
+
 GAIT_SCHEDULER = (
     CONTROL_RATE,
     P("gait", "walk", "Gait pattern; changing it at run time passes through a stand.", choices=("walk", "trot", "stand")),
@@ -154,7 +170,8 @@ GRF_CONTROLLER = (
     P("qp_W_leg", [0.5, 0.5, 0.2], "Force weight W of Eq. 17 per leg (x, y, z), Table 2.", 0.0, 1e6, length=3),
     P("qp_delta", 10.0, "Weight delta of the energy term delta f^T W f, Table 2.", 0.0, 1e6),
     P("eco", True, "Energy-consumption optimisation: keep the delta f^T W f term of Eq. 17."),
-    P("qp_regularization", 1e-4, "Tiny diagonal added to H when eco is off, to keep the QP strictly convex.", 0.0, 1e-2),
+    # At least 3e-5: with 1e-6 ProxQP took up to 206 outer iterations, past its bound (grf_qp.MAX_ITER)
+    P("qp_regularization", 1e-4, "Tiny diagonal added to H when eco is off, to keep the QP strictly convex.", 3e-5, 1e-2),
     P("fz_min_N", 1.0, "Lower bound on a stance foot's normal force (N), Eq. 21.", 0.0, 100.0),
     P("fz_max_N", 150.0, "Upper bound on a stance foot's normal force (N), Eq. 21.", 1.0, 2000.0),
     P("sensor_timeout_s", 0.05, "Sensor data older than this (sim time) puts the controller in safe mode (s).", 0.001, 10.0),

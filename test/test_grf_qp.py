@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 import quadprog
 
-from quad_stability.grf_qp import (GrfQp, desired_accelerations, desired_wrench,
-                                   wrap_angle, wrench_matrix)
+from quad_stability.grf_qp import GrfQp, desired_accelerations, desired_wrench, wrench_matrix
+from quad_stability.rotations import wrap_angle
 
 # Table 2
 S_DIAG = np.array([5.0, 5.0, 10.0, 10.0, 10.0, 10.0])
@@ -96,14 +96,11 @@ def test_wrap_angle_range():
     assert np.all(w >= -np.pi) and np.all(w < np.pi)
 
 
-def test_desired_accelerations_pd_and_yaw_wrap():
+def test_desired_accelerations_pd():
     kp, kd = np.full(3, 50.0), np.full(3, 10.0)
-    a, wdot = desired_accelerations(
-        p_com_d=[1.0, 0.0, 0.3], p_com=[0.9, 0.0, 0.3], v_com_d=[0.2, 0, 0], v_com=[0.0, 0, 0],
-        rpy_d=[0.0, 0.0, np.pi - 0.05], rpy=[0.0, 0.0, -np.pi + 0.05],
-        omega_d=np.zeros(3), omega=[0.0, 0.0, 0.1], kp_lin=kp, kd_lin=kd, kp_ang=kp, kd_ang=kd)
-    assert np.allclose(a, [50 * 0.1 + 10 * 0.2, 0, 0])
-    # yaw error is -0.1 rad across the +-pi seam, not 2 pi - 0.1
+    a, wdot = desired_accelerations(p_com_error=[0.1, 0.0, -0.02], v_com_error=[0.2, 0, 0], rpy_error_rad=[0.0, 0.0, -0.1],
+                                    omega_error=[0.0, 0.0, -0.1], kp_lin=kp, kd_lin=kd, kp_ang=kp, kd_ang=kd)
+    assert np.allclose(a, [50 * 0.1 + 10 * 0.2, 0, 50 * -0.02])
     assert np.allclose(wdot, [0, 0, 50 * -0.1 + 10 * -0.1])
 
 
@@ -161,9 +158,9 @@ def test_random_states_constraints_quadprog_and_wrench():
 
 def test_eco_lowers_energy_and_raises_wrench_error():
     rng = np.random.default_rng(7)
-    reg = 1e-6
-    qp_eco = make_qp(eco=True)
-    qp_off = make_qp(eco=False, regularization=reg)
+    reg = 1e-6  # tiny, for tight optimality bounds below; ProxQP then needs up to ~200 outer
+    qp_eco = make_qp(eco=True)  # iterations, so this test lifts the controller's bound (grf_qp.MAX_ITER)
+    qp_off = make_qp(eco=False, regularization=reg, max_iter=1000, max_iter_in=1500)
     strictly_lower = 0
     for k in range(100):
         contact = CONTACTS[k % len(CONTACTS)]

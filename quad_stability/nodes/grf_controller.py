@@ -104,8 +104,8 @@ class GrfControllerNode(Node):
         self.last_command_ns = -1
         self.safe_mode = False
         self.safe_reason = ""
-        self.counts = {"ticks": 0, "qp_failures": 0, "safe_ticks": 0, "rejected_inputs": 0, "saturated_ticks": 0,
-                       "watchdog_trips": 0}
+        self.counts = {"ticks": 0, "qp_failures": 0, "qp_iteration_limit": 0, "limited_inputs": 0,
+                       "safe_ticks": 0, "rejected_inputs": 0, "saturated_ticks": 0, "watchdog_trips": 0}
         self.last_input_wall = None
         self.stalled = False
         self.last_qp = None
@@ -187,6 +187,8 @@ class GrfControllerNode(Node):
         self.last_qp = out.qp
         self.counts["ticks"] += 1
         self.counts["qp_failures"] += not out.qp.ok
+        self.counts["qp_iteration_limit"] += out.qp.status == "PROXQP_MAX_ITER_REACHED"  # bounded: fallback forces
+        self.counts["limited_inputs"] += out.inputs_limited  # an implausible error or wrench, limited
         self.counts["saturated_ticks"] += bool(out.saturated.any())
         stamp = common.time_msg(ns)
         self.publish(stamp, ns, (out.q_d, out.qd_d, out.tau_ff, out.kp, out.kd))  # first: the simulator waits for it
