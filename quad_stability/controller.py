@@ -75,6 +75,7 @@ class ControlOutput:
     kp: np.ndarray  # (12,) N m/rad, Table 2's stance or swing gains per joint
     kd: np.ndarray  # (12,) N m s/rad
     f_world: np.ndarray  # (4, 3) N, ground on foot
+    wrench_d: np.ndarray  # (6,) Eq. 16's b as the QP got it (force N, moment N m about the CoM, world), limited
     qp: QpResult
     saturated: np.ndarray  # (12,) bool
     ik_reachable: np.ndarray  # (4,) bool
@@ -124,7 +125,7 @@ class GrfController:
         kp, kd = stance_swing_gains(contact, g["kp_stance"], g["kd_stance"], g["kp_swing"], g["kd_swing"])
         tau_fb = joint_pd_torque(q_d, q, qd_d, qd, kp, kd)  # Eq. 26
         tau, saturated = total_torque(tau_ff, tau_fb, self.effort_limit)  # Eq. 24
-        return ControlOutput(tau, tau_ff, tau_fb, q_d, qd_d, kp, kd, qp.f_world, qp, saturated, reachable,
+        return ControlOutput(tau, tau_ff, tau_fb, q_d, qd_d, kp, kd, qp.f_world, b, qp, saturated, reachable,
                              bool(limited.any()))
 
     def _joint_targets(self, base: BaseState, ref: Reference, contact, q):

@@ -1,5 +1,6 @@
 """Tests for quad_stability.grf_qp (paper Eq. 15-23)."""
 import numpy as np
+import pinocchio as pin
 import pytest
 import quadprog
 
@@ -77,6 +78,16 @@ def assert_constraints(qp, f_world, contact):
     assert np.all(np.isfinite(f))
 
 
+def wrench_by_pinocchio(r_feet, f_world):
+    """The oracle of Eq. 16's A f, sharing no code with wrench_matrix: each force f_i acts at r_i
+    (CoM -> foot, world axes) and is moved to the CoM by pinocchio's SE3 action on a Force;
+    returns the sum (force N, moment N m)."""
+    total = pin.Force.Zero()
+    for r, f in zip(r_feet, f_world):
+        total += pin.SE3(np.eye(3), np.asarray(r, float)).act(pin.Force(np.asarray(f, float), np.zeros(3)))
+    return np.concatenate([total.linear, total.angular])
+
+
 def weighted_wrench_error(f_world, r, b):
     e = wrench_matrix(r) @ f_world.reshape(12) - b
     return float(e @ (S_DIAG * e))
@@ -111,6 +122,38 @@ def test_desired_wrench_standing_and_rotated_inertia():
     b = desired_wrench(MASS_KG, np.zeros(3), [1.0, 0.0, 0.0], INERTIA_IN_BASE, yaw90)
     # world x is the base's -y axis after a 90 deg yaw, so it sees I_yy
     assert np.allclose(b[3:], [1.09, 0.0, 0.0])
+
+
+def test_wrench_matrix_equals_the_wrench_by_pinocchio():
+    rng = np.random.default_rng(16)
+    for _ in range(200):
+        r = rng.uniform(-0.5, 0.5, size=(4, 3))
+        f = rng.uniform(-100.0, 100.0, size=(4, 3))
+        np.testing.assert_allclose(wrench_matrix(r) @ f.reshape(12), wrench_by_pinocchio(r, f), rtol=0, atol=1e-10)
+
+
+def test_a_hand_checked_moment_arm():
+    """One foot 0.2 m ahead of the CoM and 0.3 m below, pushing up 100 N and back 10 N: the moment
+    about the CoM is r x f = (y fz - z fy, z fx - x fz, x fy - y fx) = (0, 3 - 20, 0)."""
+    r = np.zeros((4, 3))
+    r[0] = [0.2, 0.0, -0.3]
+    f = np.zeros((4, 3))
+    f[0] = [-10.0, 0.0, 100.0]
+    np.testing.assert_allclose(wrench_matrix(r) @ f.reshape(12), [-10.0, 0.0, 100.0, 0.0, -17.0, 0.0], atol=1e-12)
+
+
+def test_the_qp_meets_a_reachable_wrench_summed_by_pinocchio():
+    """b = the wrench of feasible forces f*, summed by pinocchio; with a small delta the QP's forces
+    give it back (summed by pinocchio again), whatever A the QP builds itself."""
+    rng = np.random.default_rng(17)
+    qp = make_qp(delta=1e-4, eps_abs=1e-10)
+    for k in range(200):
+        contact = CONTACTS[k % len(CONTACTS)]
+        r = R_NOMINAL + rng.normal(0.0, [0.03, 0.02, 0.02], size=(4, 3))
+        b = wrench_by_pinocchio(r, random_feasible_force(rng, contact))
+        res = qp.solve(r, contact, b)
+        assert res.ok, res.status
+        np.testing.assert_allclose(wrench_by_pinocchio(r, res.f_world), b, rtol=0, atol=0.01)
 
 
 # --- Eq. 17-23 ------------------------------------------------------------
