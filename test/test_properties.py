@@ -20,6 +20,7 @@ from quad_stability.command import CommandFilter
 from quad_stability.controller import BaseState, GrfController, Reference
 from quad_stability.estimator import LegOdometry
 from quad_stability.gait_scheduler import GaitScheduler, patterns_from_params
+from quad_stability import grf_qp as grf_qp_module
 from quad_stability.grf_qp import GrfQp
 from quad_stability.legs import FOOT_RADIUS, N_LEGS, LegGeometry
 from quad_stability.robot_model import RobotModel
@@ -199,6 +200,76 @@ def test_controller_with_a_corrupted_base_state_still_gives_finite_bounded_torqu
     assert_torque_safe(out.tau, c.effort_limit)
     for name in ("f_world", "q_d", "qd_d"):  # all three are published
         assert np.all(np.isfinite(getattr(out, name))), name
+
+
+# The tick's budget: ProxQP's inner iterations (QpResult.iterations) at most this many; at
+# about 9 us of CPU each (3 ms when every one is spent), a tick stays within a few ms.
+QP_ITERATION_BUDGET = 400
+
+
+def huge():
+    """Finite floats up to the largest double, either sign, often far beyond anything physical."""
+    return st.one_of(floats(-1e300, 1e300), st.sampled_from([1e6, -1e6, 1e12, 1e300, -1.7e308, 1.7e308]),
+                     floats(-10, 10))
+
+
+def huge_vec(n=3):
+    return st.lists(huge(), min_size=n, max_size=n).map(np.array)
+
+
+@st.composite
+def extreme_control_inputs(draw):
+    """A proper rotation and joints within their limits; every other estimate and reference huge at will."""
+    base = BaseState(draw(huge_vec()), draw(huge_vec()), draw(tilted_rotation()), draw(huge_vec()))
+    ref = Reference(draw(huge_vec()), draw(huge_vec()), draw(huge()), draw(huge()),
+                    np.array(draw(st.lists(huge_vec(), min_size=N_LEGS, max_size=N_LEGS))),
+                    np.array(draw(st.lists(huge_vec(), min_size=N_LEGS, max_size=N_LEGS))))
+    return base, draw(joint_positions()), draw(joint_velocities()), ref
+
+
+def velocity_error_example(v_error_m_s):
+    """Standing at the reference, the estimate's velocity off by v_error_m_s along x (the issue's 1e6 m/s)."""
+    base, q, qd, ref = NAN_ESTIMATE_EXAMPLE["inputs"]
+    return dict(inputs=(BaseState(ref.p_com_in_world, np.array([v_error_m_s, 0.0, 0.0]), np.eye(3), np.zeros(3)),
+                        q, qd, ref), contact=(True,) * N_LEGS)
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # overflow in the IK of absurd foot targets is expected
+@pytest.mark.parametrize("param_file", PARAM_FILES)
+@deterministic(80)
+@given(inputs=extreme_control_inputs(), contact=st.sampled_from(ALL_CONTACTS[1:]))
+@example(**velocity_error_example(1e6))
+@example(**velocity_error_example(-1e300))
+def test_controller_tick_is_bounded_for_extreme_but_finite_inputs(param_file, inputs, contact):
+    """Huge but finite estimates and references: the errors and the wrench are limited before the
+    QP, so ProxQP solves it within its iteration bound, and the bound is the tick's budget."""
+    base, q, qd, ref = inputs
+    contact = np.array(contact)
+    c = controller(param_file)
+    assert c.qp.iteration_bound <= QP_ITERATION_BUDGET
+    out = c.compute(base, q, qd, contact, ref)
+    assert out.qp.iterations <= c.qp.iteration_bound, out.qp
+    assert out.qp.ok, out.qp.status  # the limited wrench is one it can solve
+    assert np.all(np.abs(out.wrench_d) <= c.max_wrench)
+    assert_torque_safe(out.tau, c.effort_limit)
+    assert_forces_admissible(out.f_world, contact, params(param_file)["grf_controller"])
+
+
+@pytest.mark.parametrize("param_file", PARAM_FILES)
+@deterministic(60)
+@given(data=st.data(), exponent=floats(0, 300), sign=vec(-1, 1, 6))
+def test_grf_qp_on_any_finite_wrench_stops_within_its_iteration_bound(param_file, data, exponent, sign):
+    """The QP alone, on wrenches up to 1e300 (the controller never passes these): a solve ends
+    within MAX_ITER * (MAX_ITER_IN + 1) inner iterations, solved or flagged, with admissible forces."""
+    p = params(param_file)["grf_controller"]
+    r_feet, contact, _ = data.draw(qp_inputs(p["mass_kg"]))
+    b = sign * 10.0 ** exponent
+    qp = grf_qp(param_file, True)
+    assert qp.iteration_bound == grf_qp_module.MAX_ITER * (grf_qp_module.MAX_ITER_IN + 1) <= QP_ITERATION_BUDGET
+    result = qp.solve(r_feet, contact, b)
+    assert result.iterations <= qp.iteration_bound, result
+    assert result.ok or (result.fallback and result.status == "PROXQP_MAX_ITER_REACHED"), result.status
+    assert_forces_admissible(result.f_world, contact, p)
 
 
 @pytest.mark.parametrize("param_file", PARAM_FILES)
