@@ -43,7 +43,11 @@ class CommandFilter:
         dt = 0.0 if self.t_prev is None else max(t - self.t_prev, 0.0)
         self.t_prev = t
         step = self.accel * dt
-        self.current = self.current + np.clip(target - self.current, -step, step)
+        gap = target - self.current
+        # Within one step the target is taken as it is: current + (target - current) can be
+        # 1 ulp past it, and so past the limit. A partial step never passes the limit either.
+        self.current = np.where(np.abs(gap) <= step, target,
+                                np.clip(self.current + np.clip(gap, -step, step), -self.limits, self.limits))
         return self.current.copy()
 
     @property

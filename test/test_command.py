@@ -48,3 +48,31 @@ def test_after_the_timeout_the_command_ramps_to_zero():
     for k in range(251, 400):
         f.update(k * 0.002)
     assert f.is_zero
+
+
+def test_negative_commands_are_kept_ramped_to_and_clamped_at_the_negative_limits():
+    f = make()
+    f.update(0.0)
+    assert f.set(0.0, -0.3, -0.2, -0.5) == ""  # backwards, to the right, clockwise: all within the limits
+    np.testing.assert_array_equal(f.target, [-0.3, -0.2, -0.5])
+    v = []
+    for k in range(1, 501):
+        f.set(k * 0.002, -0.3, -0.2, -0.5)  # refreshed: no timeout
+        v.append(f.update(k * 0.002))
+    np.testing.assert_allclose(v[49], [-0.1, -0.1, -0.2], atol=1e-9)  # after 0.1 s: 1 m/s^2, 2 rad/s^2
+    np.testing.assert_array_equal(v[-1], [-0.3, -0.2, -0.5])
+    assert f.set(1.0, -2.0, -1.0, -5.0) == "clamped to the limits"
+    np.testing.assert_array_equal(f.target, [-0.6, -0.4, -0.8])
+    np.testing.assert_array_equal(f.update(1.4), [-0.6, -0.4, -0.8])
+
+
+def test_the_limit_holds_exactly_after_a_reversal():
+    """From -0.5 to the +0.6 limit in one step (20 m/s^2, 0.1 s): -0.5 + (0.6 - -0.5) is
+    0.6000000000000001 in floating point; the filter gives the target itself."""
+    f = CommandFilter(max_vx=0.6, max_vy=0.4, max_wz=0.8, max_linear_accel=20.0, max_yaw_accel=2.0, timeout_s=0.5)
+    f.update(0.0)
+    f.set(0.0, -0.5, 0.0, 0.0)
+    assert f.update(0.1)[0] == -0.5
+    assert -0.5 + (0.6 - -0.5) > 0.6  # the rounding this is about
+    f.set(0.1, 0.6, 0.0, 0.0)
+    assert f.update(0.2)[0] == 0.6
