@@ -198,6 +198,134 @@ def test_estimator_rejects_a_malformed_joint_state(ctx):
     driver.destroy_node()
 
 
+# A fixed shuffle of the 12 joints: the README says /joint_states and /joint_commands may come in any order.
+SHUFFLED = [JOINT_NAMES[i] for i in np.random.default_rng(12).permutation(12)]
+assert SHUFFLED != list(JOINT_NAMES)
+
+
+def by_name(names, values):
+    """Values given in `names` order, in JOINT_NAMES order."""
+    lookup = dict(zip(names, values))
+    return np.array([lookup[n] for n in JOINT_NAMES])
+
+
+def test_estimator_maps_shuffled_joint_states_by_name(ctx):
+    """The /odom of joint states sent in a shuffled order is the core's on the same joints in
+    JOINT_NAMES order (LegOdometry, the same parameters): each joint a different angle and rate."""
+    from nav_msgs.msg import Odometry
+
+    from quad_stability.estimator import LegOdometry
+    from quad_stability.kinematics import nominal_joint_positions
+    node = StateEstimatorNode(context=ctx, parameter_overrides=SIM_TIME)
+    oracle = LegOdometry.from_params(node.p)
+    driver = Driver(ctx)
+    driver.record("/odom", Odometry)
+    joints = driver.create_publisher(JointState, "/joint_states", common.QOS_STREAM)
+    imu = driver.create_publisher(Imu, "/imu/data", common.QOS_STREAM)
+    gait = driver.create_publisher(JointState, "/gait/state", common.QOS_STREAM)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    executor.add_node(driver)
+    assert spin_until(executor, lambda: joints.get_subscription_count() and imu.get_subscription_count()
+                      and gait.get_subscription_count())
+    rng = np.random.default_rng(5)
+    q0 = nominal_joint_positions()
+    for k in range(1, 6):
+        t = 0.002 * k
+        q, qd = q0 + rng.uniform(-0.1, 0.1, 12), rng.uniform(-1.0, 1.0, 12)  # JOINT_NAMES order
+        order = [JOINT_NAMES.index(n) for n in SHUFFLED]
+        joints.publish(joint_state_msg(stamp_of(t), q[order], qd[order], names=SHUFFLED))
+        m = Imu()
+        m.header.stamp = stamp_of(t)
+        m.orientation.w = 1.0
+        m.linear_acceleration.z = 9.81
+        imu.publish(m)
+        gait.publish(joint_state_msg(stamp_of(t), [0.5] * 4, [0.0] * 4, [1.0] * 4, names=LEG_NAMES))  # standing
+        assert spin_until(executor, lambda: len(driver.received["/odom"]) == k)
+        expected = oracle.update(t, q, qd, np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3), np.ones(4, bool))
+        odom = driver.received["/odom"][-1]
+        p = odom.pose.pose.position
+        v = odom.twist.twist.linear  # base frame = world here (level, no yaw)
+        np.testing.assert_allclose([p.x, p.y, p.z], expected.p_com_in_world, rtol=0, atol=1e-12)
+        np.testing.assert_allclose([v.x, v.y, v.z], expected.v_com_in_world, rtol=0, atol=1e-12)
+    assert np.linalg.norm(expected.v_com_in_world) > 0.01  # the rates moved it: the check has teeth
+    assert node.rejected == 0
+    node.destroy_node()
+    driver.destroy_node()
+
+
+def test_controller_maps_shuffled_joint_states_by_name(ctx):
+    """The command of a tick whose /joint_states come shuffled is the core's (GrfController, the
+    same parameters) on those joints in JOINT_NAMES order."""
+    from nav_msgs.msg import Odometry
+    from trajectory_msgs.msg import JointTrajectory
+
+    from quad_stability.controller import BaseState, GrfController, Reference
+    from quad_stability.kinematics import feet_positions_in_base, nominal_joint_positions
+    from quad_stability.nodes.conversions import odometry_msg, plan_msg
+    node = GrfControllerNode(context=ctx, parameter_overrides=SIM_TIME)
+    oracle = GrfController(node.p, node.effort_limit)
+    driver = Driver(ctx)
+    driver.record("/joint_commands", JointCommand)
+    pubs = {topic: driver.create_publisher(kind, topic, common.QOS_STREAM) for topic, kind in (
+        ("/joint_states", JointState), ("/odom", Odometry), ("/plan/reference", JointTrajectory),
+        ("/gait/state", JointState), ("/imu/data", Imu))}
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    executor.add_node(driver)
+    assert spin_until(executor, lambda: all(pub.get_subscription_count() for pub in pubs.values()))
+    rng = np.random.default_rng(6)
+    q, qd = nominal_joint_positions() + rng.uniform(-0.1, 0.1, 12), rng.uniform(-1.0, 1.0, 12)  # JOINT_NAMES order
+    p_base, v_base = np.array([0.01, -0.02, 0.30]), np.array([0.05, 0.0, 0.0])
+    p_d, v_d, yaw_d = np.array([0.0, 0.0, 0.315]), np.array([0.1, 0.0, 0.0]), 0.1
+    p_feet_d = p_d + feet_positions_in_base(nominal_joint_positions())
+    stamp = stamp_of(0.0)
+    order = [JOINT_NAMES.index(n) for n in SHUFFLED]
+    pubs["/joint_states"].publish(joint_state_msg(stamp, q[order], qd[order], names=SHUFFLED))
+    pubs["/odom"].publish(odometry_msg(stamp, p_base, [0.0, 0.0, 0.0, 1.0], v_base, np.zeros(3)))
+    pubs["/plan/reference"].publish(plan_msg(stamp, p_d, v_d, np.zeros(3), yaw_d, 0.0, p_feet_d, np.zeros((4, 3)),
+                                             np.zeros((4, 3))))
+    pubs["/gait/state"].publish(joint_state_msg(stamp, [0.5] * 4, [0.0] * 4, [1.0] * 4, names=LEG_NAMES))
+    imu = Imu()
+    imu.header.stamp = stamp
+    imu.orientation.w = 1.0
+    pubs["/imu/data"].publish(imu)
+    assert spin_until(executor, lambda: len(driver.received["/joint_commands"]) == 1)
+    sent = driver.received["/joint_commands"][0]
+    out = oracle.compute(BaseState(p_base, v_base, np.eye(3), np.zeros(3)), q, qd, np.ones(4, bool),
+                         Reference(p_d, v_d, yaw_d, 0.0, p_feet_d, np.zeros((4, 3))))
+    assert out.qp.ok and np.abs(out.tau_ff).max() > 1.0
+    for field, expected in (("position", out.q_d), ("velocity", out.qd_d), ("effort", out.tau_ff), ("kp", out.kp),
+                            ("kd", out.kd)):
+        np.testing.assert_allclose(by_name(sent.name, getattr(sent, field)), expected, rtol=0, atol=1e-9,
+                                   err_msg=field)
+    assert node.counts["rejected_inputs"] == 0
+    node.destroy_node()
+    driver.destroy_node()
+
+
+def test_simulator_maps_shuffled_joint_commands_by_name(ctx):
+    """A pure torque command in a shuffled order: each joint's applied torque (the next
+    /joint_states' effort, read by name) is the one sent for its name."""
+    sim = PybulletSimNode(context=ctx, parameter_overrides=[Parameter("mode", value="lockstep")])
+    driver = Driver(ctx)
+    driver.record("/joint_states", JointState)
+    commands = driver.create_publisher(JointCommand, "/joint_commands", common.QOS_STREAM)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(sim)
+    executor.add_node(driver)
+    assert spin_until(executor, lambda: commands.get_subscription_count())
+    tau_shuffled = np.linspace(-1.2, 1.0, 12)  # N m, one value per name of SHUFFLED, within every limit
+    commands.publish(joint_command_msg(stamp_of(0.0), ZEROS, ZEROS, tau_shuffled, ZEROS, ZEROS, names=SHUFFLED))
+    assert spin_until(executor, lambda: sim.tick == 1 and any(
+        common.stamp_ns(m.header.stamp) == 2_000_000 for m in driver.received["/joint_states"]))
+    after = next(m for m in driver.received["/joint_states"] if common.stamp_ns(m.header.stamp) == 2_000_000)
+    np.testing.assert_allclose(by_name(after.name, after.effort), by_name(SHUFFLED, tau_shuffled), rtol=0, atol=1e-9)
+    assert sim.rejected_commands == 0
+    sim.destroy_node()
+    driver.destroy_node()
+
+
 def test_simulator_rejects_bad_commands_resets_and_takes_pushes(ctx):
     sim = PybulletSimNode(context=ctx, parameter_overrides=[Parameter("mode", value="lockstep")])
     driver = Driver(ctx)
