@@ -184,8 +184,7 @@ NAN_ESTIMATE_EXAMPLE = dict(
        index=st.integers(0, 8), bad_value=st.sampled_from([math.nan, math.inf, -math.inf]))
 @example(**NAN_ESTIMATE_EXAMPLE)
 # Huge but finite, so the node's isfinite check lets it in: R^T p overflows in the swing legs' IK
-# (the same LinAlgError). Huge p, v or omega are not drawn: a wrench past ~1e7 N makes a single
-# ProxQP solve take seconds to minutes (it ends in MAX_ITER_REACHED and the fallback).
+# (the same LinAlgError). Huge p, v and omega: test_controller_tick_is_bounded_... below.
 @example(**dict(NAN_ESTIMATE_EXAMPLE, field="R_world_from_base", index=4, bad_value=1e300))
 def test_controller_with_a_corrupted_base_state_still_gives_finite_bounded_torques(
         param_file, inputs, contact, field, index, bad_value):
