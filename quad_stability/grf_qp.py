@@ -68,7 +68,8 @@ def wrench_matrix(r_feet_in_world):
 # the friction rows (1 / mu_min_in = 1e8), so the cone stays violated by ~0.3 N whatever eps_abs
 # (no NaN; the same without the Ruiz preconditioner). ProxQP 0.8 has no time limit, so a solve
 # is bounded by both limits: at most MAX_ITER * (MAX_ITER_IN + 1) = 330 inner iterations, 2.9 ms
-# of CPU at most on wrenches up to 1e14 (this machine). The closed-loop runs that did not fall
+# of CPU at most on wrenches up to 1e14 N (this machine; about 10 ms at 1e50-1e100 N, which the
+# controller's limits, params.py, never let through). The closed-loop runs that did not fall
 # took at most 10 outer and 13 inner iterations, and wrenches within the controller's limits
 # (params.py) at most 12 and 31.
 MAX_ITER = 30
