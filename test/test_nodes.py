@@ -304,6 +304,46 @@ def test_controller_maps_shuffled_joint_states_by_name(ctx):
     driver.destroy_node()
 
 
+def test_planner_maps_shuffled_joint_states_by_name(ctx):
+    """The plan of a tick whose /joint_states come shuffled is the core's (the same planner, feet by
+    Eq. 8 from the joints in JOINT_NAMES order): standing, the stance feet are planned where they stand."""
+    from nav_msgs.msg import Odometry
+    from trajectory_msgs.msg import JointTrajectory
+
+    from quad_stability.kinematics import feet_positions_in_world, nominal_joint_positions
+    from quad_stability.nodes.com_planner import make_planner
+    from quad_stability.nodes.conversions import odometry_msg, plan_arrays
+    node = ComPlannerNode(context=ctx, parameter_overrides=SIM_TIME)
+    oracle = make_planner(node.p)
+    driver = Driver(ctx)
+    driver.record("/plan/reference", JointTrajectory)
+    pubs = {topic: driver.create_publisher(kind, topic, common.QOS_STREAM) for topic, kind in (
+        ("/joint_states", JointState), ("/odom", Odometry), ("/gait/state", JointState))}
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    executor.add_node(driver)
+    assert spin_until(executor, lambda: all(pub.get_subscription_count() for pub in pubs.values()))
+    q = nominal_joint_positions() + np.random.default_rng(7).uniform(-0.15, 0.15, 12)  # JOINT_NAMES order
+    p_com = np.array([0.02, -0.01, 0.31])
+    stamp = stamp_of(0.0)
+    order = [JOINT_NAMES.index(n) for n in SHUFFLED]
+    pubs["/joint_states"].publish(joint_state_msg(stamp, q[order], np.zeros(12), names=SHUFFLED))
+    gait = joint_state_msg(stamp, [0.5] * 4, [0.0] * 4, [1.0] * 4, names=LEG_NAMES)  # standing
+    pubs["/gait/state"].publish(gait)
+    pubs["/odom"].publish(odometry_msg(stamp, p_com, [0.0, 0.0, 0.0, 1.0], np.zeros(3), np.zeros(3)))
+    assert spin_until(executor, lambda: len(driver.received["/plan/reference"]) == 1)
+    p_feet = feet_positions_in_world(p_com, np.eye(3), q)
+    expected = oracle.update(0.0, p_com, np.zeros(3), 0.0, p_feet, np.zeros(3),
+                             gait=gait_state_from_phases(0.0, *gait_arrays(gait)))
+    got = plan_arrays(driver.received["/plan/reference"][0])
+    np.testing.assert_allclose(got[4], expected.p_feet_d, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got[0], expected.p_com_d, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got[4], p_feet, rtol=0, atol=1e-12)  # standing: where they stand
+    assert node.rejected == 0
+    node.destroy_node()
+    driver.destroy_node()
+
+
 def test_simulator_maps_shuffled_joint_commands_by_name(ctx):
     """A pure torque command in a shuffled order: each joint's applied torque (the next
     /joint_states' effort, read by name) is the one sent for its name."""
