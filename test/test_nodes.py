@@ -254,54 +254,98 @@ def test_estimator_maps_shuffled_joint_states_by_name(ctx):
     driver.destroy_node()
 
 
+class ControllerTicks:
+    """A grf_controller node fed by hand, one lockstep tick at a time: standing, level, the joints
+    given in JOINT_NAMES order and sent under `names`."""
+
+    P_DESIRED, V_DESIRED, YAW_DESIRED = np.array([0.0, 0.0, 0.315]), np.array([0.1, 0.0, 0.0]), 0.1
+
+    def __init__(self, ctx):
+        from nav_msgs.msg import Odometry
+        from trajectory_msgs.msg import JointTrajectory
+
+        from quad_stability.kinematics import feet_positions_in_base, nominal_joint_positions
+        self.node = GrfControllerNode(context=ctx, parameter_overrides=SIM_TIME)
+        self.driver = Driver(ctx)
+        self.driver.record("/joint_commands", JointCommand)
+        self.pubs = {topic: self.driver.create_publisher(kind, topic, common.QOS_STREAM) for topic, kind in (
+            ("/joint_states", JointState), ("/odom", Odometry), ("/plan/reference", JointTrajectory),
+            ("/gait/state", JointState), ("/imu/data", Imu))}
+        self.executor = SingleThreadedExecutor(context=ctx)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.driver)
+        assert spin_until(self.executor, lambda: all(pub.get_subscription_count() for pub in self.pubs.values()))
+        self.p_feet_d = self.P_DESIRED + feet_positions_in_base(nominal_joint_positions())
+
+    def tick(self, t, q, qd, names, p_base, v_base):
+        """Sends the five inputs of tick t; returns the /joint_commands answering it."""
+        from quad_stability.nodes.conversions import odometry_msg, plan_msg
+        stamp = stamp_of(t)
+        order = [JOINT_NAMES.index(n) for n in names]
+        self.pubs["/joint_states"].publish(joint_state_msg(stamp, q[order], qd[order], names=names))
+        self.pubs["/odom"].publish(odometry_msg(stamp, p_base, [0.0, 0.0, 0.0, 1.0], v_base, np.zeros(3)))
+        self.pubs["/plan/reference"].publish(plan_msg(stamp, self.P_DESIRED, self.V_DESIRED, np.zeros(3),
+                                                      self.YAW_DESIRED, 0.0, self.p_feet_d, np.zeros((4, 3)),
+                                                      np.zeros((4, 3))))
+        self.pubs["/gait/state"].publish(joint_state_msg(stamp, [0.5] * 4, [0.0] * 4, [1.0] * 4, names=LEG_NAMES))
+        imu = Imu()
+        imu.header.stamp = stamp
+        imu.orientation.w = 1.0
+        self.pubs["/imu/data"].publish(imu)
+        received = self.driver.received["/joint_commands"]
+        assert spin_until(self.executor, lambda: any(common.stamp_ns(c.header.stamp) == round(t * 1e9)
+                                                     for c in received))
+        return received[-1]
+
+    def reference(self):
+        from quad_stability.controller import Reference
+        return Reference(self.P_DESIRED, self.V_DESIRED, self.YAW_DESIRED, 0.0, self.p_feet_d, np.zeros((4, 3)))
+
+    def close(self):
+        self.node.destroy_node()
+        self.driver.destroy_node()
+
+
+def random_joints(seed):
+    from quad_stability.kinematics import nominal_joint_positions
+    rng = np.random.default_rng(seed)
+    return nominal_joint_positions() + rng.uniform(-0.1, 0.1, 12), rng.uniform(-1.0, 1.0, 12)  # JOINT_NAMES order
+
+
 def test_controller_maps_shuffled_joint_states_by_name(ctx):
     """The command of a tick whose /joint_states come shuffled is the core's (GrfController, the
     same parameters) on those joints in JOINT_NAMES order."""
-    from nav_msgs.msg import Odometry
-    from trajectory_msgs.msg import JointTrajectory
-
-    from quad_stability.controller import BaseState, GrfController, Reference
-    from quad_stability.kinematics import feet_positions_in_base, nominal_joint_positions
-    from quad_stability.nodes.conversions import odometry_msg, plan_msg
-    node = GrfControllerNode(context=ctx, parameter_overrides=SIM_TIME)
-    oracle = GrfController(node.p, node.effort_limit)
-    driver = Driver(ctx)
-    driver.record("/joint_commands", JointCommand)
-    pubs = {topic: driver.create_publisher(kind, topic, common.QOS_STREAM) for topic, kind in (
-        ("/joint_states", JointState), ("/odom", Odometry), ("/plan/reference", JointTrajectory),
-        ("/gait/state", JointState), ("/imu/data", Imu))}
-    executor = SingleThreadedExecutor(context=ctx)
-    executor.add_node(node)
-    executor.add_node(driver)
-    assert spin_until(executor, lambda: all(pub.get_subscription_count() for pub in pubs.values()))
-    rng = np.random.default_rng(6)
-    q, qd = nominal_joint_positions() + rng.uniform(-0.1, 0.1, 12), rng.uniform(-1.0, 1.0, 12)  # JOINT_NAMES order
+    from quad_stability.controller import BaseState, GrfController
+    ticks = ControllerTicks(ctx)
+    oracle = GrfController(ticks.node.p, ticks.node.effort_limit)
+    q, qd = random_joints(6)
     p_base, v_base = np.array([0.01, -0.02, 0.30]), np.array([0.05, 0.0, 0.0])
-    p_d, v_d, yaw_d = np.array([0.0, 0.0, 0.315]), np.array([0.1, 0.0, 0.0]), 0.1
-    p_feet_d = p_d + feet_positions_in_base(nominal_joint_positions())
-    stamp = stamp_of(0.0)
-    order = [JOINT_NAMES.index(n) for n in SHUFFLED]
-    pubs["/joint_states"].publish(joint_state_msg(stamp, q[order], qd[order], names=SHUFFLED))
-    pubs["/odom"].publish(odometry_msg(stamp, p_base, [0.0, 0.0, 0.0, 1.0], v_base, np.zeros(3)))
-    pubs["/plan/reference"].publish(plan_msg(stamp, p_d, v_d, np.zeros(3), yaw_d, 0.0, p_feet_d, np.zeros((4, 3)),
-                                             np.zeros((4, 3))))
-    pubs["/gait/state"].publish(joint_state_msg(stamp, [0.5] * 4, [0.0] * 4, [1.0] * 4, names=LEG_NAMES))
-    imu = Imu()
-    imu.header.stamp = stamp
-    imu.orientation.w = 1.0
-    pubs["/imu/data"].publish(imu)
-    assert spin_until(executor, lambda: len(driver.received["/joint_commands"]) == 1)
-    sent = driver.received["/joint_commands"][0]
-    out = oracle.compute(BaseState(p_base, v_base, np.eye(3), np.zeros(3)), q, qd, np.ones(4, bool),
-                         Reference(p_d, v_d, yaw_d, 0.0, p_feet_d, np.zeros((4, 3))))
+    sent = ticks.tick(0.0, q, qd, SHUFFLED, p_base, v_base)
+    out = oracle.compute(BaseState(p_base, v_base, np.eye(3), np.zeros(3)), q, qd, np.ones(4, bool), ticks.reference())
     assert out.qp.ok and np.abs(out.tau_ff).max() > 1.0
     for field, expected in (("position", out.q_d), ("velocity", out.qd_d), ("effort", out.tau_ff), ("kp", out.kp),
                             ("kd", out.kd)):
         np.testing.assert_allclose(by_name(sent.name, getattr(sent, field)), expected, rtol=0, atol=1e-9,
                                    err_msg=field)
-    assert node.counts["rejected_inputs"] == 0
-    node.destroy_node()
-    driver.destroy_node()
+    assert ticks.node.counts["rejected_inputs"] == 0
+    ticks.close()
+
+
+def test_controller_counts_limited_inputs_and_qp_iteration_limits(ctx):
+    """An estimate 1e6 m/s off is limited (counted, the QP solves it); a QP stopped by its iteration
+    bound gives the fallback forces (counted; the command stays finite)."""
+    ticks = ControllerTicks(ctx)
+    q, qd = random_joints(8)
+    p_base = np.array([0.0, 0.0, 0.31])
+    ticks.tick(0.0, q, qd, JOINT_NAMES, p_base, np.array([1e6, 0.0, 0.0]))
+    counts = ticks.node.counts
+    assert counts["limited_inputs"] == 1 and counts["qp_iteration_limit"] == 0 and counts["qp_failures"] == 0
+    ticks.node.controller.qp.solver_settings.max_iter = 1  # one outer iteration never meets eps_abs
+    sent = ticks.tick(0.002, q, qd, JOINT_NAMES, p_base, np.array([1e6, 0.0, 0.0]))
+    assert counts["qp_iteration_limit"] == 1 and counts["qp_failures"] == 1 and counts["limited_inputs"] == 2
+    assert ticks.node.last_qp.fallback and ticks.node.last_qp.status == "PROXQP_MAX_ITER_REACHED"
+    assert np.all(np.isfinite(np.array(sent.effort)))
+    ticks.close()
 
 
 def test_planner_maps_shuffled_joint_states_by_name(ctx):
