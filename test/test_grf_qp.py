@@ -1,10 +1,11 @@
 """Tests for quad_stability.grf_qp (paper Eq. 15-23)."""
 import numpy as np
+import pinocchio as pin
 import pytest
 import quadprog
 
-from quad_stability.grf_qp import (GrfQp, desired_accelerations, desired_wrench,
-                                   wrap_angle, wrench_matrix)
+from quad_stability.grf_qp import GrfQp, desired_accelerations, desired_wrench, wrench_matrix
+from quad_stability.rotations import wrap_angle
 
 # Table 2
 S_DIAG = np.array([5.0, 5.0, 10.0, 10.0, 10.0, 10.0])
@@ -77,6 +78,16 @@ def assert_constraints(qp, f_world, contact):
     assert np.all(np.isfinite(f))
 
 
+def wrench_by_pinocchio(r_feet, f_world):
+    """The oracle of Eq. 16's A f, sharing no code with wrench_matrix: each force f_i acts at r_i
+    (CoM -> foot, world axes) and is moved to the CoM by pinocchio's SE3 action on a Force;
+    returns the sum (force N, moment N m)."""
+    total = pin.Force.Zero()
+    for r, f in zip(r_feet, f_world):
+        total += pin.SE3(np.eye(3), np.asarray(r, float)).act(pin.Force(np.asarray(f, float), np.zeros(3)))
+    return np.concatenate([total.linear, total.angular])
+
+
 def weighted_wrench_error(f_world, r, b):
     e = wrench_matrix(r) @ f_world.reshape(12) - b
     return float(e @ (S_DIAG * e))
@@ -96,14 +107,11 @@ def test_wrap_angle_range():
     assert np.all(w >= -np.pi) and np.all(w < np.pi)
 
 
-def test_desired_accelerations_pd_and_yaw_wrap():
+def test_desired_accelerations_pd():
     kp, kd = np.full(3, 50.0), np.full(3, 10.0)
-    a, wdot = desired_accelerations(
-        p_com_d=[1.0, 0.0, 0.3], p_com=[0.9, 0.0, 0.3], v_com_d=[0.2, 0, 0], v_com=[0.0, 0, 0],
-        rpy_d=[0.0, 0.0, np.pi - 0.05], rpy=[0.0, 0.0, -np.pi + 0.05],
-        omega_d=np.zeros(3), omega=[0.0, 0.0, 0.1], kp_lin=kp, kd_lin=kd, kp_ang=kp, kd_ang=kd)
-    assert np.allclose(a, [50 * 0.1 + 10 * 0.2, 0, 0])
-    # yaw error is -0.1 rad across the +-pi seam, not 2 pi - 0.1
+    a, wdot = desired_accelerations(p_com_error=[0.1, 0.0, -0.02], v_com_error=[0.2, 0, 0], rpy_error_rad=[0.0, 0.0, -0.1],
+                                    omega_error=[0.0, 0.0, -0.1], kp_lin=kp, kd_lin=kd, kp_ang=kp, kd_ang=kd)
+    assert np.allclose(a, [50 * 0.1 + 10 * 0.2, 0, 50 * -0.02])
     assert np.allclose(wdot, [0, 0, 50 * -0.1 + 10 * -0.1])
 
 
@@ -114,6 +122,38 @@ def test_desired_wrench_standing_and_rotated_inertia():
     b = desired_wrench(MASS_KG, np.zeros(3), [1.0, 0.0, 0.0], INERTIA_IN_BASE, yaw90)
     # world x is the base's -y axis after a 90 deg yaw, so it sees I_yy
     assert np.allclose(b[3:], [1.09, 0.0, 0.0])
+
+
+def test_wrench_matrix_equals_the_wrench_by_pinocchio():
+    rng = np.random.default_rng(16)
+    for _ in range(200):
+        r = rng.uniform(-0.5, 0.5, size=(4, 3))
+        f = rng.uniform(-100.0, 100.0, size=(4, 3))
+        np.testing.assert_allclose(wrench_matrix(r) @ f.reshape(12), wrench_by_pinocchio(r, f), rtol=0, atol=1e-10)
+
+
+def test_a_hand_checked_moment_arm():
+    """One foot 0.2 m ahead of the CoM and 0.3 m below, pushing up 100 N and back 10 N: the moment
+    about the CoM is r x f = (y fz - z fy, z fx - x fz, x fy - y fx) = (0, 3 - 20, 0)."""
+    r = np.zeros((4, 3))
+    r[0] = [0.2, 0.0, -0.3]
+    f = np.zeros((4, 3))
+    f[0] = [-10.0, 0.0, 100.0]
+    np.testing.assert_allclose(wrench_matrix(r) @ f.reshape(12), [-10.0, 0.0, 100.0, 0.0, -17.0, 0.0], atol=1e-12)
+
+
+def test_the_qp_meets_a_reachable_wrench_summed_by_pinocchio():
+    """b = the wrench of feasible forces f*, summed by pinocchio; with a small delta the QP's forces
+    give it back (summed by pinocchio again), whatever A the QP builds itself."""
+    rng = np.random.default_rng(17)
+    qp = make_qp(delta=1e-4, eps_abs=1e-10)
+    for k in range(200):
+        contact = CONTACTS[k % len(CONTACTS)]
+        r = R_NOMINAL + rng.normal(0.0, [0.03, 0.02, 0.02], size=(4, 3))
+        b = wrench_by_pinocchio(r, random_feasible_force(rng, contact))
+        res = qp.solve(r, contact, b)
+        assert res.ok, res.status
+        np.testing.assert_allclose(wrench_by_pinocchio(r, res.f_world), b, rtol=0, atol=0.01)
 
 
 # --- Eq. 17-23 ------------------------------------------------------------
@@ -161,9 +201,9 @@ def test_random_states_constraints_quadprog_and_wrench():
 
 def test_eco_lowers_energy_and_raises_wrench_error():
     rng = np.random.default_rng(7)
-    reg = 1e-6
-    qp_eco = make_qp(eco=True)
-    qp_off = make_qp(eco=False, regularization=reg)
+    reg = 1e-6  # tiny, for tight optimality bounds below; ProxQP then needs up to ~200 outer
+    qp_eco = make_qp(eco=True)  # iterations, so this test lifts the controller's bound (grf_qp.MAX_ITER)
+    qp_off = make_qp(eco=False, regularization=reg, max_iter=1000, max_iter_in=1500)
     strictly_lower = 0
     for k in range(100):
         contact = CONTACTS[k % len(CONTACTS)]

@@ -198,6 +198,218 @@ def test_estimator_rejects_a_malformed_joint_state(ctx):
     driver.destroy_node()
 
 
+# A fixed shuffle of the 12 joints: the README says /joint_states and /joint_commands may come in any order.
+SHUFFLED = [JOINT_NAMES[i] for i in np.random.default_rng(12).permutation(12)]
+assert SHUFFLED != list(JOINT_NAMES)
+
+
+def by_name(names, values):
+    """Values given in `names` order, in JOINT_NAMES order."""
+    lookup = dict(zip(names, values))
+    return np.array([lookup[n] for n in JOINT_NAMES])
+
+
+def test_estimator_maps_shuffled_joint_states_by_name(ctx):
+    """The /odom of joint states sent in a shuffled order is the core's on the same joints in
+    JOINT_NAMES order (LegOdometry, the same parameters): each joint a different angle and rate."""
+    from nav_msgs.msg import Odometry
+
+    from quad_stability.estimator import LegOdometry
+    from quad_stability.kinematics import nominal_joint_positions
+    node = StateEstimatorNode(context=ctx, parameter_overrides=SIM_TIME)
+    oracle = LegOdometry.from_params(node.p)
+    driver = Driver(ctx)
+    driver.record("/odom", Odometry)
+    joints = driver.create_publisher(JointState, "/joint_states", common.QOS_STREAM)
+    imu = driver.create_publisher(Imu, "/imu/data", common.QOS_STREAM)
+    gait = driver.create_publisher(JointState, "/gait/state", common.QOS_STREAM)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    executor.add_node(driver)
+    assert spin_until(executor, lambda: joints.get_subscription_count() and imu.get_subscription_count()
+                      and gait.get_subscription_count())
+    rng = np.random.default_rng(5)
+    q0 = nominal_joint_positions()
+    for k in range(1, 6):
+        t = 0.002 * k
+        q, qd = q0 + rng.uniform(-0.1, 0.1, 12), rng.uniform(-1.0, 1.0, 12)  # JOINT_NAMES order
+        order = [JOINT_NAMES.index(n) for n in SHUFFLED]
+        joints.publish(joint_state_msg(stamp_of(t), q[order], qd[order], names=SHUFFLED))
+        m = Imu()
+        m.header.stamp = stamp_of(t)
+        m.orientation.w = 1.0
+        m.linear_acceleration.z = 9.81
+        imu.publish(m)
+        gait.publish(joint_state_msg(stamp_of(t), [0.5] * 4, [0.0] * 4, [1.0] * 4, names=LEG_NAMES))  # standing
+        assert spin_until(executor, lambda: len(driver.received["/odom"]) == k)
+        expected = oracle.update(t, q, qd, np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3), np.ones(4, bool))
+        odom = driver.received["/odom"][-1]
+        p = odom.pose.pose.position
+        v = odom.twist.twist.linear  # base frame = world here (level, no yaw)
+        np.testing.assert_allclose([p.x, p.y, p.z], expected.p_com_in_world, rtol=0, atol=1e-12)
+        np.testing.assert_allclose([v.x, v.y, v.z], expected.v_com_in_world, rtol=0, atol=1e-12)
+    assert np.linalg.norm(expected.v_com_in_world) > 0.01  # the rates moved it: the check has teeth
+    assert node.rejected == 0
+    node.destroy_node()
+    driver.destroy_node()
+
+
+class ControllerTicks:
+    """A grf_controller node fed by hand, one lockstep tick at a time: standing, level, the joints
+    given in JOINT_NAMES order and sent under `names`."""
+
+    P_DESIRED, V_DESIRED, YAW_DESIRED = np.array([0.0, 0.0, 0.315]), np.array([0.1, 0.0, 0.0]), 0.1
+
+    def __init__(self, ctx):
+        from nav_msgs.msg import Odometry
+        from trajectory_msgs.msg import JointTrajectory
+
+        from quad_stability.kinematics import feet_positions_in_base, nominal_joint_positions
+        self.node = GrfControllerNode(context=ctx, parameter_overrides=SIM_TIME)
+        self.driver = Driver(ctx)
+        self.driver.record("/joint_commands", JointCommand)
+        self.pubs = {topic: self.driver.create_publisher(kind, topic, common.QOS_STREAM) for topic, kind in (
+            ("/joint_states", JointState), ("/odom", Odometry), ("/plan/reference", JointTrajectory),
+            ("/gait/state", JointState), ("/imu/data", Imu))}
+        self.executor = SingleThreadedExecutor(context=ctx)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.driver)
+        assert spin_until(self.executor, lambda: all(pub.get_subscription_count() for pub in self.pubs.values()))
+        self.p_feet_d = self.P_DESIRED + feet_positions_in_base(nominal_joint_positions())
+
+    def tick(self, t, q, qd, names, p_base, v_base):
+        """Sends the five inputs of tick t; returns the /joint_commands answering it."""
+        from quad_stability.nodes.conversions import odometry_msg, plan_msg
+        stamp = stamp_of(t)
+        order = [JOINT_NAMES.index(n) for n in names]
+        self.pubs["/joint_states"].publish(joint_state_msg(stamp, q[order], qd[order], names=names))
+        self.pubs["/odom"].publish(odometry_msg(stamp, p_base, [0.0, 0.0, 0.0, 1.0], v_base, np.zeros(3)))
+        self.pubs["/plan/reference"].publish(plan_msg(stamp, self.P_DESIRED, self.V_DESIRED, np.zeros(3),
+                                                      self.YAW_DESIRED, 0.0, self.p_feet_d, np.zeros((4, 3)),
+                                                      np.zeros((4, 3))))
+        self.pubs["/gait/state"].publish(joint_state_msg(stamp, [0.5] * 4, [0.0] * 4, [1.0] * 4, names=LEG_NAMES))
+        imu = Imu()
+        imu.header.stamp = stamp
+        imu.orientation.w = 1.0
+        self.pubs["/imu/data"].publish(imu)
+        received = self.driver.received["/joint_commands"]
+        assert spin_until(self.executor, lambda: any(common.stamp_ns(c.header.stamp) == round(t * 1e9)
+                                                     for c in received))
+        return received[-1]
+
+    def reference(self):
+        from quad_stability.controller import Reference
+        return Reference(self.P_DESIRED, self.V_DESIRED, self.YAW_DESIRED, 0.0, self.p_feet_d, np.zeros((4, 3)))
+
+    def close(self):
+        self.node.destroy_node()
+        self.driver.destroy_node()
+
+
+def random_joints(seed):
+    from quad_stability.kinematics import nominal_joint_positions
+    rng = np.random.default_rng(seed)
+    return nominal_joint_positions() + rng.uniform(-0.1, 0.1, 12), rng.uniform(-1.0, 1.0, 12)  # JOINT_NAMES order
+
+
+def test_controller_maps_shuffled_joint_states_by_name(ctx):
+    """The command of a tick whose /joint_states come shuffled is the core's (GrfController, the
+    same parameters) on those joints in JOINT_NAMES order."""
+    from quad_stability.controller import BaseState, GrfController
+    ticks = ControllerTicks(ctx)
+    oracle = GrfController(ticks.node.p, ticks.node.effort_limit)
+    q, qd = random_joints(6)
+    p_base, v_base = np.array([0.01, -0.02, 0.30]), np.array([0.05, 0.0, 0.0])
+    sent = ticks.tick(0.0, q, qd, SHUFFLED, p_base, v_base)
+    out = oracle.compute(BaseState(p_base, v_base, np.eye(3), np.zeros(3)), q, qd, np.ones(4, bool), ticks.reference())
+    assert out.qp.ok and np.abs(out.tau_ff).max() > 1.0
+    for field, expected in (("position", out.q_d), ("velocity", out.qd_d), ("effort", out.tau_ff), ("kp", out.kp),
+                            ("kd", out.kd)):
+        np.testing.assert_allclose(by_name(sent.name, getattr(sent, field)), expected, rtol=0, atol=1e-9,
+                                   err_msg=field)
+    assert ticks.node.counts["rejected_inputs"] == 0
+    ticks.close()
+
+
+def test_controller_counts_limited_inputs_and_qp_iteration_limits(ctx):
+    """An estimate 1e6 m/s off is limited (counted, the QP solves it); a QP stopped by its iteration
+    bound gives the fallback forces (counted; the command stays finite)."""
+    ticks = ControllerTicks(ctx)
+    q, qd = random_joints(8)
+    p_base = np.array([0.0, 0.0, 0.31])
+    ticks.tick(0.0, q, qd, JOINT_NAMES, p_base, np.array([1e6, 0.0, 0.0]))
+    counts = ticks.node.counts
+    assert counts["limited_inputs"] == 1 and counts["qp_iteration_limit"] == 0 and counts["qp_failures"] == 0
+    ticks.node.controller.qp.solver_settings.max_iter = 1  # one outer iteration never meets eps_abs
+    sent = ticks.tick(0.002, q, qd, JOINT_NAMES, p_base, np.array([1e6, 0.0, 0.0]))
+    assert counts["qp_iteration_limit"] == 1 and counts["qp_failures"] == 1 and counts["limited_inputs"] == 2
+    assert ticks.node.last_qp.fallback and ticks.node.last_qp.status == "PROXQP_MAX_ITER_REACHED"
+    assert np.all(np.isfinite(np.array(sent.effort)))
+    ticks.close()
+
+
+def test_planner_maps_shuffled_joint_states_by_name(ctx):
+    """The plan of a tick whose /joint_states come shuffled is the core's (the same planner, feet by
+    Eq. 8 from the joints in JOINT_NAMES order): standing, the stance feet are planned where they stand."""
+    from nav_msgs.msg import Odometry
+    from trajectory_msgs.msg import JointTrajectory
+
+    from quad_stability.kinematics import feet_positions_in_world, nominal_joint_positions
+    from quad_stability.nodes.com_planner import make_planner
+    from quad_stability.nodes.conversions import odometry_msg, plan_arrays
+    node = ComPlannerNode(context=ctx, parameter_overrides=SIM_TIME)
+    oracle = make_planner(node.p)
+    driver = Driver(ctx)
+    driver.record("/plan/reference", JointTrajectory)
+    pubs = {topic: driver.create_publisher(kind, topic, common.QOS_STREAM) for topic, kind in (
+        ("/joint_states", JointState), ("/odom", Odometry), ("/gait/state", JointState))}
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    executor.add_node(driver)
+    assert spin_until(executor, lambda: all(pub.get_subscription_count() for pub in pubs.values()))
+    q = nominal_joint_positions() + np.random.default_rng(7).uniform(-0.15, 0.15, 12)  # JOINT_NAMES order
+    p_com = np.array([0.02, -0.01, 0.31])
+    stamp = stamp_of(0.0)
+    order = [JOINT_NAMES.index(n) for n in SHUFFLED]
+    pubs["/joint_states"].publish(joint_state_msg(stamp, q[order], np.zeros(12), names=SHUFFLED))
+    gait = joint_state_msg(stamp, [0.5] * 4, [0.0] * 4, [1.0] * 4, names=LEG_NAMES)  # standing
+    pubs["/gait/state"].publish(gait)
+    pubs["/odom"].publish(odometry_msg(stamp, p_com, [0.0, 0.0, 0.0, 1.0], np.zeros(3), np.zeros(3)))
+    assert spin_until(executor, lambda: len(driver.received["/plan/reference"]) == 1)
+    p_feet = feet_positions_in_world(p_com, np.eye(3), q)
+    expected = oracle.update(0.0, p_com, np.zeros(3), 0.0, p_feet, np.zeros(3),
+                             gait=gait_state_from_phases(0.0, *gait_arrays(gait)))
+    got = plan_arrays(driver.received["/plan/reference"][0])
+    np.testing.assert_allclose(got[4], expected.p_feet_d, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got[0], expected.p_com_d, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got[4], p_feet, rtol=0, atol=1e-12)  # standing: where they stand
+    assert node.rejected == 0
+    node.destroy_node()
+    driver.destroy_node()
+
+
+def test_simulator_maps_shuffled_joint_commands_by_name(ctx):
+    """A pure torque command in a shuffled order: each joint's applied torque (the next
+    /joint_states' effort, read by name) is the one sent for its name."""
+    sim = PybulletSimNode(context=ctx, parameter_overrides=[Parameter("mode", value="lockstep")])
+    driver = Driver(ctx)
+    driver.record("/joint_states", JointState)
+    commands = driver.create_publisher(JointCommand, "/joint_commands", common.QOS_STREAM)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(sim)
+    executor.add_node(driver)
+    assert spin_until(executor, lambda: commands.get_subscription_count())
+    tau_shuffled = np.linspace(-1.2, 1.0, 12)  # N m, one value per name of SHUFFLED, within every limit
+    commands.publish(joint_command_msg(stamp_of(0.0), ZEROS, ZEROS, tau_shuffled, ZEROS, ZEROS, names=SHUFFLED))
+    assert spin_until(executor, lambda: sim.tick == 1 and any(
+        common.stamp_ns(m.header.stamp) == 2_000_000 for m in driver.received["/joint_states"]))
+    after = next(m for m in driver.received["/joint_states"] if common.stamp_ns(m.header.stamp) == 2_000_000)
+    np.testing.assert_allclose(by_name(after.name, after.effort), by_name(SHUFFLED, tau_shuffled), rtol=0, atol=1e-9)
+    assert sim.rejected_commands == 0
+    sim.destroy_node()
+    driver.destroy_node()
+
+
 def test_simulator_rejects_bad_commands_resets_and_takes_pushes(ctx):
     sim = PybulletSimNode(context=ctx, parameter_overrides=[Parameter("mode", value="lockstep")])
     driver = Driver(ctx)
