@@ -416,12 +416,16 @@ def run_multi_process(args, params_file: str) -> int:
         executor.add_node(monitor)
         clock = _RunClock(monitor)
         env = child_env(log_dir)
-        if args.record:  # first, so that it is listening when the simulation starts
+        # the recorder first: subscribed up front to the stack's topics (recorder.STACK_TOPICS),
+        # and waited for with the other nodes, so that it hears the simulator's first tick
+        waited = [n for n in NODE_MODULES if n != "pybullet_sim"]
+        if args.record:
             children.start("bag_recorder", recorder_argv(args.record), env)
             log(f"recording every topic into {os.path.abspath(args.record)}")
+            waited.append("bag_recorder")
         for name in NODE_MODULES:
             if name == "pybullet_sim":
-                wait_for_nodes(monitor, executor, children, [n for n in NODE_MODULES if n != name])
+                wait_for_nodes(monitor, executor, children, waited)
             if _stop or children.dead():
                 break  # the main loop below reports it
             children.start(name, child_argv(name, params_file, args), env)

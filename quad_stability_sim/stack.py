@@ -31,6 +31,9 @@ NODE_CLASSES = {"pybullet_sim": PybulletSimNode, "gait_scheduler": GaitScheduler
                 "grf_controller": GrfControllerNode}
 
 
+RECORDER_MATCH_TIMEOUT_S = 10.0
+
+
 def default_params_file() -> str:
     return share_path("config", "tuned.yaml")
 
@@ -41,7 +44,8 @@ class InProcessStack:
     executor: "events" (rclpy's EventsExecutor, about twice as fast here) or "single"
     (SingleThreadedExecutor). Either way one executor runs every node in this thread.
     record_dir: record every topic into this bag directory (a BagRecorderNode on the
-    same executor, closed with the stack).
+    same executor, created first and matched with every publisher before the first spin, so
+    the bag holds every tick; closed with the stack).
     """
 
     def __init__(self, params_file=None, overrides=None, gait=None, mode="lockstep", schedule=(), nodes=None,
@@ -56,7 +60,12 @@ class InProcessStack:
         if gait:
             overrides.setdefault("gait_scheduler", {})["gait"] = gait
         self.nodes = {}
+        self.recorder = None
         try:
+            if record_dir:  # first: subscribed before anything publishes
+                from quad_stability_sim.bag.recorder import BagRecorderNode
+                self.recorder = BagRecorderNode(record_dir, context=self.context,
+                                                parameter_overrides=[Parameter("use_sim_time", value=True)])
             for name in nodes or NODE_CLASSES:
                 sim_time = name != "pybullet_sim"  # the simulator is the clock
                 params = [Parameter("use_sim_time", value=sim_time)]
@@ -66,17 +75,29 @@ class InProcessStack:
                     parameter_overrides=params)
             self.monitor = Monitor(schedule, context=self.context,
                                    parameter_overrides=[Parameter("use_sim_time", value=True)])
-            self.recorder = None
-            if record_dir:
-                from quad_stability_sim.bag.recorder import BagRecorderNode
-                self.recorder = BagRecorderNode(record_dir, context=self.context,
-                                                parameter_overrides=[Parameter("use_sim_time", value=True)])
         except Exception:
             self.close()
             raise
         self.executor = EventsExecutor(context=self.context) if executor == "events" else SingleThreadedExecutor(context=self.context)
         for node in self._all_nodes():
             self.executor.add_node(node)
+        if self.recorder is not None:
+            try:
+                self.wait_for_recorder()
+            except Exception:
+                self.close()
+                raise
+
+    def wait_for_recorder(self, wall_timeout_s: float = RECORDER_MATCH_TIMEOUT_S) -> None:
+        """Before the first spin (nothing has stepped): until the recorder's subscriptions have
+        matched every publisher of the stack, so that the bag holds every tick from the first.
+        Matching is DDS's work in its own threads; nothing needs to spin meanwhile."""
+        deadline = time.monotonic() + wall_timeout_s
+        while (unmatched := self.recorder.unmatched()) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        if unmatched:
+            raise RuntimeError(f"the bag recorder did not match the publishers of {', '.join(unmatched)} "
+                               f"within {wall_timeout_s:g} s")
 
     def _all_nodes(self):
         extra = [getattr(self, "monitor", None), getattr(self, "recorder", None)]

@@ -4,7 +4,8 @@ recover, replay timing, bad input, and the two replay uses of the issue:
 the state estimator alone, its /odom against the recorded /ground_truth/odom.
 
 Every ROS participant here (this process and the subprocesses) stays on loopback
-(ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) in a domain of its own, 160-170.
+(ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) in a domain of its own, 160-170, or taken in turn
+from $QUAD_STABILITY_TEST_DOMAINS (e.g. "230,231,232"; the tests run one after another).
 """
 import array
 import os
@@ -13,6 +14,7 @@ import struct
 import subprocess
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +50,9 @@ from quad_stability_sim.stack import InProcessStack, default_params_file
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DOMAINS = {"roundtrip": 160, "sigkill": 161, "SIGINT": 162, "SIGTERM": 163, "timing": 164, "stack": 165,
            "estimator": 166, "cmd_vel": 167, "tools": 168}
+if os.environ.get("QUAD_STABILITY_TEST_DOMAINS"):
+    _ids = [int(v) for v in os.environ["QUAD_STABILITY_TEST_DOMAINS"].split(",")]
+    DOMAINS = {name: _ids[k % len(_ids)] for k, name in enumerate(DOMAINS)}
 TIMING_TOLERANCE_S = 0.010  # replay: each message within 10 ms of its schedule (measured: see the print)
 
 
@@ -508,16 +513,33 @@ def stack_bag(tmp_path_factory):
     out = tmp_path_factory.mktemp("stack") / "walk"
     with pytest.MonkeyPatch.context() as mp:
         use_domain(mp, "stack")
-        with InProcessStack(schedule=[CommandStep(0.0, 0.2, 0.0, 0.0, "walk")]) as stack:
-            recorder = BagRecorderNode(out, context=stack.context, flush_period_s=0.5,
-                                       parameter_overrides=[Parameter("use_sim_time", value=True)])
-            stack.executor.add_node(recorder)
+        with InProcessStack(schedule=[CommandStep(0.0, 0.2, 0.0, 0.0, "walk")], record_dir=out) as stack:
             summary = stack.run(2.0)
-            recorder.close()
-            stack.executor.remove_node(recorder)
-            recorder.destroy_node()
     assert not summary["fell"]
     return out
+
+
+def assert_every_tick(bag_dir) -> int:
+    """The bag holds the /joint_states of every simulated tick from the first: header stamps 0,
+    dt, 2 dt ... without a gap, each tick once (tick 0 may come more than once: the simulator
+    offers it again until the first command), at least up to the last tick the simulator's
+    /diagnostics reported; dt from those reports (sim_time_s / ticks). Returns the last tick."""
+    bag = BagReader(bag_dir)
+    stamps = Counter(common.header_stamp_ns(m.data) for m in bag.messages(topics=["/joint_states"], decode=False))
+    reports = [{kv.key: kv.value for kv in status.values} for m in bag.messages(topics=["/diagnostics"])
+               for status in m.msg.status if status.name == "pybullet_sim"]
+    reported = [(int(r["ticks"]), float(r["sim_time_s"])) for r in reports if int(r["ticks"]) > 0]
+    assert reported, "no /diagnostics of the simulator after tick 0 in the bag"
+    ticks, sim_time_s = reported[-1]
+    tick_ns = round(sim_time_s * 1e9 / ticks)
+    last = max(stamps) // tick_ns
+    assert last >= ticks, (last, ticks)
+    missing = [k for k in range(last + 1) if stamps.get(k * tick_ns, 0) == 0]
+    assert not missing, f"{len(missing)} of {last + 1} ticks missing, the first {missing[:5]}"
+    assert len(stamps) == last + 1, sorted(set(stamps) - {k * tick_ns for k in range(last + 1)})[:5]
+    repeated = [s // tick_ns for s, n in stamps.items() if n > 1 and s > 0]
+    assert not repeated, f"ticks recorded more than once: {repeated[:5]}"
+    return last
 
 
 def test_recording_a_stack_run_gets_every_topic(stack_bag):
@@ -526,7 +548,7 @@ def test_recording_a_stack_run_gets_every_topic(stack_bag):
     for topic in ("/clock", "/joint_states", "/imu/data", "/gait/state", "/ground_truth/odom", "/odom",
                   "/joint_commands", "/plan/reference", "/cmd_vel", "/diagnostics"):
         assert counts.get(topic, 0) > 0, (topic, counts)
-    assert counts["/joint_states"] >= 900  # 500 Hz for 2 s of sim time
+    assert assert_every_tick(stack_bag) >= 1000  # 500 Hz for 2 s of sim time
     assert 1.9e9 < bag.duration_ns < 2.2e9  # log times are sim time
     r = bag_cli("info", stack_bag)
     assert r.returncode == 0 and "Topic: /joint_states" in r.stdout, r.stderr

@@ -146,7 +146,8 @@ def test_launcher_separate_processes_short_run(tmp_path):
     counts = reader.topic_counts()
     for topic in ("/joint_states", "/joint_commands", "/odom", "/ground_truth/odom", "/cmd_vel"):
         assert counts.get(topic, 0) > 0, (topic, counts)
-    assert counts["/joint_commands"] > 500  # most of the 1000 ticks of 2 s (the recorder starts late)
+    from test_bag import assert_every_tick
+    assert assert_every_tick(str(bag)) >= 950  # every tick from the first, of about 1000 (2 s at 500 Hz)
     print(f"2 s launcher run: {wall:.1f} s wall, real-time factor {summary['real_time_factor']:.2f}")
 
 

@@ -174,21 +174,63 @@ def default_bag_name() -> str:
     return time.strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
 
 
+# The stack's topics and their types: the one list of them. Relative names resolve in the
+# recorder's namespace (only /clock is absolute: rclpy's time source reads it). The recorder
+# subscribes to these when it starts, before anything publishes, so that a bag started before
+# the simulator holds every tick of the run; other topics are found by discovery.
+STACK_TOPICS = {
+    "/clock": "rosgraph_msgs/msg/Clock",
+    "joint_states": "sensor_msgs/msg/JointState",
+    "imu/data": "sensor_msgs/msg/Imu",
+    "ground_truth/odom": "nav_msgs/msg/Odometry",
+    "joint_commands": "quad_stability_msgs/msg/JointCommand",
+    "gait/state": "sensor_msgs/msg/JointState",
+    "odom": "nav_msgs/msg/Odometry",
+    "grf_controller/forces": "sensor_msgs/msg/JointState",
+    "grf_controller/qp": "diagnostic_msgs/msg/DiagnosticArray",
+    "plan/reference": "trajectory_msgs/msg/JointTrajectory",
+    "plan/support_triangle": "visualization_msgs/msg/MarkerArray",
+    "cmd_vel": "geometry_msgs/msg/Twist",
+    "sim/push": "geometry_msgs/msg/WrenchStamped",
+    "diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+    "tf": "tf2_msgs/msg/TFMessage",
+    "tf_static": "tf2_msgs/msg/TFMessage",
+    "robot_description": "std_msgs/msg/String",
+}
+# Published transient local (latched): subscribed so too, or what was sent before is not received.
+TRANSIENT_LOCAL_TOPICS = frozenset({"tf_static", "robot_description"})
+
+
+def subscription_qos(offered, depth: int) -> QoSProfile:
+    """What a raw subscription that takes everything the publishers send uses: reliable when every
+    publisher offers reliable (else best effort), transient local when every one offers it."""
+    reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+    transient = bool(offered) and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE)
+
+
 class BagRecorderNode(Node):
     """Records topics into the bag directory `out_dir`; add it to any executor, then close().
 
+    known_topics ({name: type}, STACK_TOPICS by default; relative names resolve in this node's
+    namespace) are subscribed at once, before any publisher exists: reliable, volatile (transient
+    local for TRANSIENT_LOCAL_TOPICS), so that a recorder started before the stack gets its first
+    message. A known topic whose type is not installed here is left to discovery.
     topics: None = every topic (but hidden ones) with a publisher other than this node,
-    discovered every discovery_period_s (wall time); or a list of names, each subscribed
-    once its type is known from the graph. Subscriptions are raw (the exact bytes that
-    arrived), reliable when every publisher offers reliable (else best effort), transient
-    local when every publisher offers it, keep last `qos_depth`. log_time (and publish_time)
-    is the node clock's now() at receipt: sim time with use_sim_time:=true. A chunk is
-    written at least every flush_period_s (wall time). node_kwargs go to rclpy's Node
-    (context=, parameter_overrides=, node_name= ...).
+    discovered every discovery_period_s (wall time); or a list of names (these and no others).
+    Discovered topics are subscribed reliable when every publisher offers reliable (else best
+    effort), transient local when every publisher offers it; a known topic's subscription is made
+    again so when a publisher would not match it. All subscriptions are raw (the exact bytes
+    that arrived), keep last `qos_depth`; a topic's channel is written with its first message.
+    log_time (and publish_time) is the node clock's now() at receipt: sim time with
+    use_sim_time:=true. A chunk is written at least every flush_period_s (wall time).
+    node_kwargs go to rclpy's Node (context=, parameter_overrides=, node_name= ...).
     """
 
     def __init__(self, out_dir, topics=None, compression="zstd", flush_period_s=1.0, discovery_period_s=0.5,
-                 qos_depth=1000, chunk_size=1 << 20, exclude=(), **node_kwargs):
+                 qos_depth=1000, chunk_size=1 << 20, exclude=(), known_topics=STACK_TOPICS, **node_kwargs):
         if flush_period_s <= 0:
             raise BagError(f"flush period must be > 0 s, got {flush_period_s}")
         super().__init__(node_kwargs.pop("node_name", "bag_recorder"), **node_kwargs)
@@ -199,14 +241,16 @@ class BagRecorderNode(Node):
             raise
         self.flush_period_s = float(flush_period_s)
         self.qos_depth = int(qos_depth)
-        self.requested = None if topics is None else list(dict.fromkeys(topics))
-        self.exclude = set(exclude)
-        self.subscribed = {}  # topic -> subscription
+        self.requested = None if topics is None else list(dict.fromkeys(self.resolve_topic_name(t) for t in topics))
+        self.exclude = {self.resolve_topic_name(t) for t in exclude}
+        self.subscribed = {}  # topic -> (subscription, type, qos)
+        self.known = set()  # topics subscribed up front (their QoS is checked against the publishers')
         self.skipped = {}  # topic -> reason (warned once)
         self.closed = False
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._timers = [self.create_timer(self.flush_period_s, self._on_flush_timer, clock=self._steady),
+        self._own_timers = [self.create_timer(self.flush_period_s, self._on_flush_timer, clock=self._steady),
                         self.create_timer(discovery_period_s, self.discover, clock=self._steady)]
+        self._subscribe_known(known_topics or {})
         self.discover()
         self.get_logger().info(f"recording into {self.writer.path} "
                                f"({'all topics' if self.requested is None else ', '.join(self.requested)}; "
@@ -223,51 +267,94 @@ class BagRecorderNode(Node):
     def _own(self, info) -> bool:
         return info.node_name == self.get_name() and info.node_namespace == self.get_namespace()
 
+    def _wanted(self, topic) -> bool:
+        return topic not in self.exclude and (self.requested is None or topic in self.requested)
+
+    def _publishers_of(self, topic):
+        return [p for p in self.get_publishers_info_by_topic(topic) if not self._own(p)]
+
+    def _subscribe_known(self, known_topics):
+        for name, type_name in known_topics.items():
+            topic = self.resolve_topic_name(name)
+            if not self._wanted(topic):
+                continue
+            try:
+                get_message_class(type_name)
+            except BagError as e:  # e.g. tf2_msgs not installed: discovery will say so if it appears
+                self.get_logger().debug(f"{topic} not subscribed up front: {e}")
+                continue
+            transient = name.lstrip("/") in TRANSIENT_LOCAL_TOPICS
+            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.qos_depth,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE)
+            if self._subscribe(topic, type_name, qos):
+                self.known.add(topic)
+
     def discover(self):
         if self.closed:
             return
         for topic, types in self.get_topic_names_and_types():
-            if topic in self.subscribed or topic in self.exclude:
+            if not self._wanted(topic) or topic in self.skipped:
                 continue
-            if self.requested is not None and topic not in self.requested:
+            if topic in self.subscribed:
+                if topic in self.known:
+                    self._check_known(topic)
                 continue
             if self.requested is None and any(part.startswith("_") for part in topic.split("/")):
                 continue  # hidden topics (rosbag2 leaves them out too unless asked)
-            publishers = [p for p in self.get_publishers_info_by_topic(topic) if not self._own(p)]
+            publishers = self._publishers_of(topic)
             if not publishers:
                 continue  # only subscribers so far, or only this node (its /rosout, /parameter_events)
-            self._subscribe(topic, types, publishers)
+            if len(types) != 1:
+                self._skip(topic, f"it has {len(types)} types ({', '.join(types)})")
+                continue
+            self._subscribe(topic, types[0], subscription_qos([p.qos_profile for p in publishers], self.qos_depth))
+
+    def _check_known(self, topic):
+        """A known topic's reliable (or transient local) subscription does not match a best-effort
+        (or volatile) publisher: subscribe again as the publishers offer."""
+        _, type_name, qos = self.subscribed[topic]
+        offered = [p.qos_profile for p in self._publishers_of(topic)]
+        best_effort = any(q.reliability == ReliabilityPolicy.BEST_EFFORT for q in offered)
+        volatile = any(q.durability == DurabilityPolicy.VOLATILE for q in offered)
+        if (best_effort and qos.reliability == ReliabilityPolicy.RELIABLE) or (
+                volatile and qos.durability == DurabilityPolicy.TRANSIENT_LOCAL):
+            self.destroy_subscription(self.subscribed.pop(topic)[0])
+            self.known.discard(topic)
+            self._subscribe(topic, type_name, subscription_qos(offered, self.qos_depth))
 
     def _skip(self, topic, reason):
         if topic not in self.skipped:
             self.skipped[topic] = reason
             self.get_logger().warn(f"not recording {topic}: {reason}")
 
-    def _subscribe(self, topic, types, publishers):
-        if len(types) != 1:
-            self._skip(topic, f"it has {len(types)} types ({', '.join(types)})")
-            return
-        type_name = types[0]
+    def _subscribe(self, topic, type_name, qos) -> bool:
         try:
             msg_class = get_message_class(type_name)
-            schema_text = bag_schema.ros2msg_schema(type_name)
+            bag_schema.ros2msg_schema(type_name)  # checked now, written with the first message
         except (BagError, bag_schema.SchemaError) as e:
             self._skip(topic, str(e))
-            return
-        offered = [p.qos_profile for p in publishers]
-        reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
-        transient = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.qos_depth,
-                         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE)
-        self.writer.add_topic(topic, type_name, offered, schema_text=schema_text)
-        self.subscribed[topic] = self.create_subscription(
-            msg_class, topic, lambda data, t=topic: self._on_message(t, data), qos, raw=True)
+            return False
+        sub = self.create_subscription(msg_class, topic, lambda data, t=topic: self._on_message(t, data), qos,
+                                       raw=True)
+        self.subscribed[topic] = (sub, type_name, qos)
         self.get_logger().info(f"recording {topic} [{type_name}]")
+        return True
+
+    def unmatched(self):
+        """Subscribed topics with a publisher in the graph that this node's subscription has not
+        matched yet (in-process: wait until this is empty before the first step)."""
+        return [topic for topic, (sub, _, _) in self.subscribed.items()
+                if sub.get_publisher_count() < len(self._publishers_of(topic))]
 
     def _on_message(self, topic, data):
         if self.closed:
             return
+        if topic not in self.writer.topics:
+            _, type_name, qos = self.subscribed[topic]
+            # the publishers' offered QoS; if the graph does not know them yet, what was asked for
+            offered = [p.qos_profile for p in self._publishers_of(topic)] or [qos]
+            self.writer.add_topic(topic, type_name, offered)
         now = self.get_clock().now().nanoseconds
         self.writer.write(topic, now, data, publish_time_ns=now)
         self.writer.maybe_flush(self.flush_period_s)
@@ -281,9 +368,9 @@ class BagRecorderNode(Node):
         if self.closed:
             return
         self.closed = True
-        for timer in self._timers:
+        for timer in self._own_timers:
             self.destroy_timer(timer)
-        for sub in self.subscribed.values():
+        for sub, _, _ in self.subscribed.values():
             self.destroy_subscription(sub)
         self.writer.close()
         self.get_logger().info(f"bag closed: {self.writer.message_count} messages on "
