@@ -24,6 +24,7 @@ EXECUTABLES = {
     "quad-stability-bag": "quad_stability_sim.bag.cli:main",
     "quad-stability-report": "quad_stability_sim.report:main",
     "quad-stability-experiment": "quad_stability_sim.experiment:main",
+    "quad-stability-foxglove": "quad_stability_sim.foxglove_bridge:main",
 }
 
 WRAPPER_DIR = os.path.join("build", "ros2_run_wrappers")

@@ -311,17 +311,26 @@ class BagRecorderNode(Node):
             self._subscribe(topic, types[0], subscription_qos([p.qos_profile for p in publishers], self.qos_depth))
 
     def _check_known(self, topic):
-        """A known topic's reliable (or transient local) subscription does not match a best-effort
-        (or volatile) publisher: subscribe again as the publishers offer."""
+        """A known topic published with another type, or whose reliable (or transient local)
+        subscription does not match a best-effort (or volatile) publisher: subscribe again as
+        the publishers offer."""
         _, type_name, qos = self.subscribed[topic]
-        offered = [p.qos_profile for p in self._publishers_of(topic)]
+        publishers = self._publishers_of(topic)
+        if not publishers:
+            return
+        offered = [p.qos_profile for p in publishers]
+        types = sorted({p.topic_type for p in publishers})  # not the graph's: that has this node's too
         best_effort = any(q.reliability == ReliabilityPolicy.BEST_EFFORT for q in offered)
         volatile = any(q.durability == DurabilityPolicy.VOLATILE for q in offered)
-        if (best_effort and qos.reliability == ReliabilityPolicy.RELIABLE) or (
+        other_type = [t for t in types if t != type_name]
+        if other_type or (best_effort and qos.reliability == ReliabilityPolicy.RELIABLE) or (
                 volatile and qos.durability == DurabilityPolicy.TRANSIENT_LOCAL):
             self.destroy_subscription(self.subscribed.pop(topic)[0])
             self.known.discard(topic)
-            self._subscribe(topic, type_name, subscription_qos(offered, self.qos_depth))
+            if len(types) != 1:
+                self._skip(topic, f"it has {len(types)} types ({', '.join(types)})")
+                return
+            self._subscribe(topic, types[0], subscription_qos(offered, self.qos_depth))
 
     def _skip(self, topic, reason):
         if topic not in self.skipped:
@@ -335,8 +344,12 @@ class BagRecorderNode(Node):
         except (BagError, bag_schema.SchemaError) as e:
             self._skip(topic, str(e))
             return False
-        sub = self.create_subscription(msg_class, topic, lambda data, t=topic: self._on_message(t, data), qos,
-                                       raw=True)
+        try:
+            sub = self.create_subscription(msg_class, topic, lambda data, t=topic: self._on_message(t, data), qos,
+                                           raw=True)
+        except Exception as e:  # e.g. this process has the topic with another type already
+            self.get_logger().warn(f"cannot subscribe to {topic} [{type_name}] now: {e}")
+            return False
         self.subscribed[topic] = (sub, type_name, qos)
         self.get_logger().info(f"recording {topic} [{type_name}]")
         return True
