@@ -37,6 +37,7 @@ from quad_stability_sim.bag.recorder import subscription_qos
 DEFAULT_PORT = 8765
 DEFAULT_HOST = "127.0.0.1"
 DISCOVERY_PERIOD_S = 0.5
+SYNC_PERIOD_S = 0.05  # a client's subscribe reaches ROS within this
 QOS_DEPTH = 10
 
 
@@ -70,8 +71,9 @@ class FoxgloveBridgeNode(Node):
         self.skipped = {}  # topic -> reason (warned once)
         self._lock = threading.Lock()
         self.closed = False
-        # the server's thread only marks and wakes; subscriptions are made in the executor's
-        self._wake = self.create_guard_condition(self.sync_subscriptions)
+        # the server's thread only marks; subscriptions are made in the executor's, within
+        # SYNC_PERIOD_S (a timer, not a guard condition: rclpy's EventsExecutor has none)
+        self._changed = threading.Event()
         self.sim_time = self.get_parameter("use_sim_time").value
         try:
             self.server = foxglove.start_server(
@@ -86,7 +88,9 @@ class FoxgloveBridgeNode(Node):
             self._clock_sub = self.create_subscription(
                 ClockMsg, "/clock", lambda data: self.server.broadcast_time(header_stamp_ns(data)),
                 subscription_qos([], 1), raw=True)
-        self.create_timer(discovery_period_s, self.discover, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(discovery_period_s, self.discover, clock=steady)
+        self.create_timer(SYNC_PERIOD_S, self._on_sync_timer, clock=steady)
         self.discover()
         self.get_logger().info(f"Foxglove WebSocket server on ws://{host}:{self.port}")
 
@@ -149,7 +153,12 @@ class FoxgloveBridgeNode(Node):
         with self._lock:
             clients = self.subscribers.setdefault(channel_id, set())
             (clients.add if subscribed else clients.discard)(client_id)
-        self._wake.trigger()
+        self._changed.set()
+
+    def _on_sync_timer(self):
+        if self._changed.is_set():
+            self._changed.clear()
+            self.sync_subscriptions()
 
     def sync_subscriptions(self):
         """A raw ROS subscription for each channel with a client, none for the others."""

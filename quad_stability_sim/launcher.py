@@ -3,7 +3,7 @@
     quad-stability-launch [--params FILE] [--gait walk|trot|stand] [--mode lockstep|realtime]
                           [--in-process] [--domain-id N] [--allow-remote] [--duration S]
                           [--out DIR] [--cmd T:VX,VY,WZ[,GAIT] ...] [--log-dir DIR] [--gui]
-                          [--progress S]
+                          [--progress S] [--record DIR] [--foxglove [PORT]]
 
 Multi-process (default): every node runs in a child process of its own
 (`python -c "from <module> import main; ..."` with this interpreter, so a venv
@@ -148,6 +148,8 @@ def parse_args(argv):
                    help="timed /cmd_vel step at sim time T (repeatable); without any, nothing is sent")
     p.add_argument("--log-dir", help="node logs (default: OUT/logs with --out, else a new temp dir)")
     p.add_argument("--record", metavar="DIR", help="record every topic into the MCAP bag directory DIR (new or empty)")
+    p.add_argument("--foxglove", type=int, nargs="?", const=8765, metavar="PORT",
+                   help="serve every topic to Foxglove on ws://127.0.0.1:PORT (default 8765; quad-stability-foxglove)")
     p.add_argument("--gui", action="store_true", help="open the pybullet GUI")
     p.add_argument("--grace", type=float, default=DEATH_GRACE_S, metavar="S",
                    help=f"when a node dies, keep the others running this long (wall s, default {DEATH_GRACE_S:g})")
@@ -259,6 +261,14 @@ def recorder_argv(bag_dir: str) -> list:
     code = ("import sys; from quad_stability.nodes.stopping import run_main; "
             "sys.exit(run_main('quad_stability_sim.bag.cli', raising=False))")
     return [sys.executable, "-c", code, "record", "-o", os.path.abspath(bag_dir), "--use-sim-time"]
+
+
+def foxglove_argv(port: int, allow_remote: bool) -> list:
+    """quad-stability-foxglove as one more child, on sim time (the domain is in its environment)."""
+    code = ("import sys; from quad_stability.nodes.stopping import run_main; "
+            "sys.exit(run_main('quad_stability_sim.foxglove_bridge', raising=False))")
+    return [sys.executable, "-c", code, "--port", str(port), "--use-sim-time",
+            "--domain-id", os.environ["ROS_DOMAIN_ID"]] + (["--allow-remote"] if allow_remote else [])
 
 
 def child_env(log_dir: str) -> dict:
@@ -423,6 +433,9 @@ def run_multi_process(args, params_file: str) -> int:
             children.start("bag_recorder", recorder_argv(args.record), env)
             log(f"recording every topic into {os.path.abspath(args.record)}")
             waited.append("bag_recorder")
+        if args.foxglove is not None:
+            children.start("foxglove_bridge", foxglove_argv(args.foxglove, args.allow_remote), env)
+            log(f"Foxglove: ws://127.0.0.1:{args.foxglove} (layout config/foxglove_layout.json)")
         for name in NODE_MODULES:
             if name == "pybullet_sim":
                 wait_for_nodes(monitor, executor, children, waited)
@@ -481,6 +494,15 @@ def run_in_process(args, params_file: str) -> int:
                         record_dir=args.record) as stack:
         if args.record:
             log(f"recording every topic into {os.path.abspath(args.record)}")
+        if args.foxglove is not None:
+            from rclpy.parameter import Parameter
+
+            from quad_stability_sim.foxglove_bridge import FoxgloveBridgeNode
+            bridge = FoxgloveBridgeNode(port=args.foxglove, context=stack.context,
+                                        parameter_overrides=[Parameter("use_sim_time", value=True)])
+            stack.executor.add_node(bridge)
+            stack.extra_nodes.append(bridge)  # closed with the stack
+            log(f"Foxglove: ws://127.0.0.1:{bridge.port} (layout config/foxglove_layout.json)")
         clock = _RunClock(stack.monitor)
         progress = _ProgressLog(stack.monitor, clock, args.progress)
         log("all nodes in this process; " + (f"running {args.duration:g} s of sim time" if args.duration

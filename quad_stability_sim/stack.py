@@ -61,6 +61,7 @@ class InProcessStack:
             overrides.setdefault("gait_scheduler", {})["gait"] = gait
         self.nodes = {}
         self.recorder = None
+        self.extra_nodes = []  # nodes a caller added to the executor, destroyed with the stack
         try:
             if record_dir:  # first: subscribed before anything publishes
                 from quad_stability_sim.bag.recorder import BagRecorderNode
@@ -100,7 +101,7 @@ class InProcessStack:
                                f"within {wall_timeout_s:g} s")
 
     def _all_nodes(self):
-        extra = [getattr(self, "monitor", None), getattr(self, "recorder", None)]
+        extra = [getattr(self, "monitor", None), getattr(self, "recorder", None)] + self.extra_nodes
         return list(self.nodes.values()) + [n for n in extra if n is not None]
 
     def spin_until(self, condition, wall_timeout_s: float) -> bool:

@@ -256,3 +256,12 @@ def test_the_recorder_subscribes_up_front_to_every_topic_of_the_readme_table():
     known = {name.lstrip("/"): type_name for name, type_name in STACK_TOPICS.items()}
     missing = {t: ty for t, ty in table.items() if known.get(t) != ty}
     assert not missing, f"README topics not (or with another type) in recorder.STACK_TOPICS: {missing}"
+
+
+def test_the_layout_file_is_what_its_script_makes():
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("foxglove_layout", REPO / "scripts" / "foxglove_layout.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    assert (REPO / "config" / "foxglove_layout.json").read_text() == script.text(), \
+        "config/foxglove_layout.json is stale: run scripts/foxglove_layout.py --write"
