@@ -187,6 +187,35 @@ def test_schema_text_is_rosbag2s_layout_and_hashes_match_the_definition():
 
 # -- round trip --------------------------------------------------------------------------------------
 
+def test_the_recorder_gets_a_latched_topic_published_before_it_started(tmp_path, monkeypatch):
+    """/robot_description is sent once, transient local: the recorder's up-front subscription
+    (STACK_TOPICS) asks for transient local too, so it gets what was sent before it existed."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+    domain = use_domain(monkeypatch, "roundtrip")
+    ctx = ros_context(domain)
+    urdf = "<robot name='quad_stability'/>"
+    try:
+        node = Node("bag_test_latched", context=ctx)
+        pub = node.create_publisher(String, "robot_description", QoSProfile(
+            depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        pub.publish(String(data=urdf))
+        recorder = BagRecorderNode(tmp_path / "latched", context=ctx, discovery_period_s=3600.0)
+        executor = SingleThreadedExecutor(context=ctx)
+        executor.add_node(recorder)
+        assert spin_until(executor, lambda: "/robot_description" in recorder.writer.topics, timeout_s=10.0), \
+            "/robot_description not recorded"
+        recorder.close()
+        executor.shutdown()
+        recorder.destroy_node()
+        node.destroy_node()
+    finally:
+        ctx.shutdown()
+    bag = BagReader(tmp_path / "latched")
+    assert [m.msg.data for m in bag.messages(topics=["/robot_description"])] == [urdf]
+    assert bag.topics["/robot_description"].offered_qos_profiles[0]["durability"] == "transient_local"
+
+
 def test_round_trip_of_every_project_type_is_byte_exact_and_two_other_readers_agree(tmp_path, monkeypatch):
     domain = use_domain(monkeypatch, "roundtrip")
     messages = project_messages()
