@@ -363,18 +363,23 @@ class _StallWatch:
                 "(a node not answering in lockstep?); see the node logs")
 
 
-def wait_for_nodes(monitor: Monitor, executor, children: Children, names, timeout_s: float = NODE_WAIT_S) -> None:
-    """Waits (bounded) until `names` are in the ROS graph with their subscriptions.
+def wait_for_nodes(monitor: Monitor, executor, children: Children, names, timeout_s: float = NODE_WAIT_S,
+                   min_subscriptions=None) -> None:
+    """Waits (bounded) until `names` are in the ROS graph with their subscriptions (at least
+    min_subscriptions[name] topics, else one).
 
     In lockstep the gait scheduler publishes the gait state of a tick once; a
     node that subscribes after the simulator's first tick would wait for it
     forever. So the simulator is started only when the other nodes are up.
     """
+    min_subscriptions = min_subscriptions or {}
+
     def subscribed(name):
         try:
-            return bool(monitor.get_subscriber_names_and_types_by_node(name, "/"))
+            topics = monitor.get_subscriber_names_and_types_by_node(name, "/")
         except Exception:  # NodeNameNonExistentError: not (or no longer) in the graph
             return False
+        return len(topics) >= min_subscriptions.get(name, 1)
 
     def spin_for(seconds):
         end = time.monotonic() + seconds
@@ -426,19 +431,22 @@ def run_multi_process(args, params_file: str) -> int:
         executor.add_node(monitor)
         clock = _RunClock(monitor)
         env = child_env(log_dir)
-        # the recorder first: subscribed up front to the stack's topics (recorder.STACK_TOPICS),
-        # and waited for with the other nodes, so that it hears the simulator's first tick
+        # the recorder first: subscribed up front to the stack's topics, and waited for with the
+        # other nodes until it has all those subscriptions, so that it hears the simulator's first tick
         waited = [n for n in NODE_MODULES if n != "pybullet_sim"]
+        min_subscriptions = {}
         if args.record:
+            from quad_stability_sim.bag.recorder import installed_topics
             children.start("bag_recorder", recorder_argv(args.record), env)
             log(f"recording every topic into {os.path.abspath(args.record)}")
             waited.append("bag_recorder")
+            min_subscriptions["bag_recorder"] = len(installed_topics())
         if args.foxglove is not None:
             children.start("foxglove_bridge", foxglove_argv(args.foxglove, args.allow_remote), env)
             log(f"Foxglove: ws://127.0.0.1:{args.foxglove} (layout config/foxglove_layout.json)")
         for name in NODE_MODULES:
             if name == "pybullet_sim":
-                wait_for_nodes(monitor, executor, children, waited)
+                wait_for_nodes(monitor, executor, children, waited, min_subscriptions=min_subscriptions)
             if _stop or children.dead():
                 break  # the main loop below reports it
             children.start(name, child_argv(name, params_file, args), env)

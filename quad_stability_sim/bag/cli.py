@@ -143,6 +143,21 @@ def _context():
     return ctx
 
 
+DRAIN_QUIET_S = 0.1
+DRAIN_MAX_S = 1.0  # a recorder stopped while the stack runs records this much longer at most
+
+
+def drain(executor, node) -> None:
+    """After the stop: records what has arrived but not yet been taken (a loaded recorder lags
+    the stack), until nothing came for DRAIN_QUIET_S, at most DRAIN_MAX_S."""
+    end = time.monotonic() + DRAIN_MAX_S
+    quiet_since, count = time.monotonic(), node.message_count
+    while time.monotonic() < end and time.monotonic() - quiet_since < DRAIN_QUIET_S:
+        executor.spin_once(timeout_sec=0.02)
+        if node.message_count != count:
+            quiet_since, count = time.monotonic(), node.message_count
+
+
 def cmd_record(args) -> int:
     _ros_environment(args.allow_remote)
     if args.flush_period <= 0:
@@ -163,6 +178,7 @@ def cmd_record(args) -> int:
         print(f"recording into {node.bag_dir} (Ctrl-C to stop)", file=sys.stderr, flush=True)
         while stop.requested is None:
             executor.spin_once(timeout_sec=0.1)
+        drain(executor, node)
         node.close()
         print(f"recorded {node.message_count} messages on {len(node.writer.topics)} topics into {node.bag_dir}",
               file=sys.stderr)

@@ -201,6 +201,19 @@ STACK_TOPICS = {
 TRANSIENT_LOCAL_TOPICS = frozenset({"tf_static", "robot_description"})
 
 
+def installed_topics(known_topics=STACK_TOPICS) -> dict:
+    """The known topics whose message types are installed here: those a recorder subscribes
+    to up front (the launcher waits for as many subscriptions); the others are left to discovery."""
+    out = {}
+    for name, type_name in known_topics.items():
+        try:
+            get_message_class(type_name)
+        except BagError:
+            continue
+        out[name] = type_name
+    return out
+
+
 def subscription_qos(offered, depth: int) -> QoSProfile:
     """What a raw subscription that takes everything the publishers send uses: reliable when every
     publisher offers reliable (else best effort), transient local when every one offers it."""
@@ -217,7 +230,7 @@ class BagRecorderNode(Node):
     known_topics ({name: type}, STACK_TOPICS by default; relative names resolve in this node's
     namespace) are subscribed at once, before any publisher exists: reliable, volatile (transient
     local for TRANSIENT_LOCAL_TOPICS), so that a recorder started before the stack gets its first
-    message. A known topic whose type is not installed here is left to discovery.
+    message. A known topic whose type is not installed here is left to discovery (installed_topics).
     topics: None = every topic (but hidden ones) with a publisher other than this node,
     discovered every discovery_period_s (wall time); or a list of names (these and no others).
     Discovered topics are subscribed reliable when every publisher offers reliable (else best
@@ -274,14 +287,9 @@ class BagRecorderNode(Node):
         return [p for p in self.get_publishers_info_by_topic(topic) if not self._own(p)]
 
     def _subscribe_known(self, known_topics):
-        for name, type_name in known_topics.items():
+        for name, type_name in installed_topics(known_topics).items():
             topic = self.resolve_topic_name(name)
             if not self._wanted(topic):
-                continue
-            try:
-                get_message_class(type_name)
-            except BagError as e:  # e.g. tf2_msgs not installed: discovery will say so if it appears
-                self.get_logger().debug(f"{topic} not subscribed up front: {e}")
                 continue
             transient = name.lstrip("/") in TRANSIENT_LOCAL_TOPICS
             qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.qos_depth,
