@@ -14,6 +14,10 @@ raw, and each message goes out as the CDR bytes that arrived, stamped with the r
 the node clock (sim time with --use-sim-time: then the server also sends /clock's time, the
 protocol's Time capability). A topic whose last publisher went away is unadvertised.
 
+Seen with foxglove-sdk 0.30.3: a client that subscribes the very moment a channel is
+advertised can get the status "Unknown channel ID" (the advertisement went out before the
+server registered the channel for that client); subscribing again works (test_foxglove does).
+
 ROS traffic stays on this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) unless --allow-remote;
 ROS_DOMAIN_ID is --domain-id (default: $ROS_DOMAIN_ID, else 42), as with the launcher.
 """
