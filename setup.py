@@ -25,6 +25,7 @@ EXECUTABLES = {
     "quad-stability-report": "quad_stability_sim.report:main",
     "quad-stability-experiment": "quad_stability_sim.experiment:main",
     "quad-stability-param": "quad_stability_sim.param_cli:main",
+    "quad-stability-foxglove": "quad_stability_sim.foxglove_bridge:main",
 }
 
 WRAPPER_DIR = os.path.join("build", "ros2_run_wrappers")

@@ -22,6 +22,7 @@ SLOTS = {
     "experiment": 17,  # and 18
     "push_cli": 19,  # and 20
     "live_params_cli": 21,
+    "foxglove": 22,
 }
 
 
