@@ -16,19 +16,19 @@ pick_python() {
 }
 stamp_of() { cat "$ROOT/requirements.txt" "$ROOT/requirements-interfaces.txt" "$ROOT/setup.py" "$ROOT/setup.cfg" \
   "$ROOT/package.xml" | sha256sum | cut -d' ' -f1; }
-interfaces_stamp_of() { cat "$ROOT"/quad_stability_msgs/CMakeLists.txt "$ROOT"/quad_stability_msgs/package.xml \
-  "$ROOT"/quad_stability_msgs/msg/*.msg | sha256sum | cut -d' ' -f1; }
-# quad_stability_msgs (the joint-drive command) is an ament_cmake interface package: built with
-# the rosidl wheels and cmake and installed into the venv prefix, where the ROS wheels keep their
-# own libraries, Python modules and share/ files, so nothing else needs setting at run time.
-build_interfaces() {
-  local build="$VENV/build/quad_stability_msgs"
-  echo "bootstrap: building quad_stability_msgs into $VENV (cmake, about 15 s)"
+interfaces_stamp_of() { cat "$1"/CMakeLists.txt "$1"/package.xml "$1"/msg/*.msg | sha256sum | cut -d' ' -f1; }
+# The interface packages (quad_stability_msgs: the joint-drive command; interfaces/tf2_msgs: /tf's
+# message where no ROS install provides it) are ament_cmake packages: built with the rosidl wheels
+# and cmake and installed into the venv prefix, where the ROS wheels keep their own libraries,
+# Python modules and share/ files, so nothing else needs setting at run time.
+build_interface() {
+  local name=$1 src=$2 build="$VENV/build/$1"
+  echo "bootstrap: building $name into $VENV (cmake, about 15 s)"
   rm -rf "$build" && mkdir -p "$build"
-  if ! (cd "$build" && AMENT_PREFIX_PATH="$VENV" CMAKE_PREFIX_PATH="$VENV" cmake "$ROOT/quad_stability_msgs" \
+  if ! (cd "$build" && AMENT_PREFIX_PATH="$VENV" CMAKE_PREFIX_PATH="$VENV" cmake "$src" \
           -DCMAKE_INSTALL_PREFIX="$VENV" -DPython3_EXECUTABLE="$VENV/bin/python" -DBUILD_TESTING=OFF \
           -DQUAD_STABILITY_FIX_WHEEL_PYTHON_INCLUDES=ON && make -j2 && make install) > "$build.log" 2>&1; then
-    echo "bootstrap: building quad_stability_msgs failed; the build log:" >&2
+    echo "bootstrap: building $name failed; the build log:" >&2
     tail -40 "$build.log" >&2
     return 1
   fi
@@ -45,10 +45,20 @@ if [ "$(cat "$VENV/.quad_stability_stamp" 2>/dev/null)" != "$stamp" ]; then
   "$VENV/bin/python" -m pip install --quiet -r "$ROOT/requirements.txt" -r "$ROOT/requirements-interfaces.txt"
   echo "$stamp" > "$VENV/.quad_stability_stamp.pending"
 fi
-istamp=$(interfaces_stamp_of)
+istamp=$(interfaces_stamp_of "$ROOT/quad_stability_msgs")
 if [ "$(cat "$VENV/.quad_stability_msgs_stamp" 2>/dev/null)" != "$istamp" ]; then
-  build_interfaces
+  build_interface quad_stability_msgs "$ROOT/quad_stability_msgs"
   echo "$istamp" > "$VENV/.quad_stability_msgs_stamp"
+fi
+# tf2_msgs: a ROS install's own is used when importable (its stamp absent: not built here);
+# ours is built once, and again only when its sources change.
+tstamp=$(interfaces_stamp_of "$ROOT/interfaces/tf2_msgs")
+if [ -f "$VENV/.tf2_msgs_stamp" ] || ! "$VENV/bin/python" -c \
+    'import importlib.util, sys; sys.exit(importlib.util.find_spec("tf2_msgs") is None)' 2>/dev/null; then
+  if [ "$(cat "$VENV/.tf2_msgs_stamp" 2>/dev/null)" != "$tstamp" ]; then
+    build_interface tf2_msgs "$ROOT/interfaces/tf2_msgs"
+    echo "$tstamp" > "$VENV/.tf2_msgs_stamp"
+  fi
 fi
 # The package itself: reinstalled every time (a few seconds) so that the
 # lib/quad_stability executables and share/ files match the checkout.
