@@ -4,8 +4,12 @@ A thin ROS node wraps this later; nothing here imports rclpy or reads the wall c
 
 Frames and units: world is z up (REP 103), SI units, quaternions (x, y, z, w).
 Joint vectors are 12 long in legs.JOINT_NAMES order (LF, RF, RH, LH; HAA, HFE, KFE).
-The base_link origin is its centre of mass (the URDF puts the inertial origin
-there), so pybullet's base CoM state is the base_link state.
+The URDF's links without an <inertial> are frames (base_link, the massless root that
+KDL wants, and imu_link): pybullet would give each 1 kg, and take a massless root for a
+fixed base, so it loads the URDF without them (pybullet_urdf_text): its base is the
+trunk, which coincides with base_link, and the multibody is the same as with the
+trunk as the URDF's root. pybullet's base pose is that of the base's inertial
+frame (its CoM); everything here is converted to the base_link frame.
 
 The motor drives. Each joint's drive holds the last command (set_joint_command: q_d,
 qd_d, tau_ff, kp, kd) and closes its PD loop itself at every physics step, as real
@@ -41,6 +45,9 @@ Determinism: the same config and the same sequence of calls (commands, steps,
 sensor reads: noise is drawn at each read_sensors) give bit-identical results.
 """
 import math
+import os
+import tempfile
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from typing import Optional, Sequence
 
@@ -58,6 +65,43 @@ _TERRAIN_STREAM = 1  # the heightfield's random stream: SeedSequence((1, seed)),
 # fell(): thresholds on the base
 FALL_BASE_HEIGHT_M = 0.12
 FALL_TILT_RAD = math.radians(60.0)
+
+
+def pybullet_urdf_text(urdf_text: str) -> str:
+    """The URDF without its frame links (no <inertial>), as pybullet must load it: a massless leaf
+    on a fixed joint (imu_link) is dropped; a massless root (base_link) is replaced by its one
+    massive child fixed at its origin (the trunk), which takes over the root's other children.
+    (pybullet's URDF_MERGE_FIXED_LINKS would merge the feet into the shanks too, with their
+    centre of mass misplaced.)"""
+    robot = ET.fromstring(urdf_text)
+    links = {link.get("name"): link for link in robot.findall("link")}
+    frames = {name for name, link in links.items() if link.find("inertial") is None}
+    joints = robot.findall("joint")
+    parents = {j.find("parent").get("link") for j in joints}
+    children = {j.find("child").get("link"): j for j in joints}
+    for name in sorted(frames - parents):
+        if name in children and children[name].get("type") == "fixed":
+            robot.remove(children.pop(name))
+            robot.remove(links.pop(name))
+    roots = [name for name in links if name not in children]
+    if len(roots) != 1:
+        raise ValueError(f"URDF must have one root link, has {roots}")
+    root = roots[0]
+    if root in frames:
+        fixed = [j for j in robot.findall("joint") if j.find("parent").get("link") == root
+                 and j.get("type") == "fixed" and j.find("child").get("link") not in frames]
+        origin = fixed[0].find("origin") if len(fixed) == 1 else None
+        at_origin = origin is None or all(
+            float(v) == 0.0 for key in ("xyz", "rpy") for v in origin.get(key, "0 0 0").split())
+        if not at_origin:
+            raise ValueError(f"massless root {root!r} needs one massive link fixed at its origin")
+        new_root = fixed[0].find("child").get("link")
+        robot.remove(fixed[0])
+        robot.remove(links.pop(root))
+        for joint in robot.findall("joint"):
+            if joint.find("parent").get("link") == root:
+                joint.find("parent").set("link", new_root)
+    return ET.tostring(robot, encoding="unicode")
 
 
 @dataclass(frozen=True)
@@ -246,9 +290,14 @@ class PybulletBackend:
         return shape, 0.5 * (heights_m.min() + heights_m.max())
 
     def _load_robot(self):
-        urdf_path = self.config.urdf_path or default_urdf_path()
-        self.robot_id = self.client.loadURDF(
-            urdf_path, basePosition=[0.0, 0.0, 1.0], flags=pybullet.URDF_USE_INERTIA_FROM_FILE)
+        with open(self.config.urdf_path or default_urdf_path()) as f:
+            text = pybullet_urdf_text(f.read())
+        with tempfile.TemporaryDirectory() as tmp:  # loadURDF reads a file
+            path = os.path.join(tmp, "robot.urdf")
+            with open(path, "w") as f:
+                f.write(text)
+            self.robot_id = self.client.loadURDF(
+                path, basePosition=[0.0, 0.0, 1.0], flags=pybullet.URDF_USE_INERTIA_FROM_FILE)
         joint_index_by_name, link_index_by_name = {}, {}
         effort_by_joint, velocity_by_joint = {}, {}
         for j in range(self.client.getNumJoints(self.robot_id)):

@@ -6,6 +6,7 @@ the mechanics do not depend on it); the drive tests use the default rate."""
 import time
 
 import numpy as np
+import pytest
 
 from quad_stability.kinematics import nominal_joint_positions
 from quad_stability.legs import FOOT_RADIUS, JOINT_NAMES, N_JOINTS
@@ -37,6 +38,21 @@ def test_joints_found_by_name_in_leg_order():
         np.testing.assert_array_equal(sim.velocity_limits, [30.0, 30.0, 20.0] * 4)
         np.testing.assert_allclose(sim.read_sensors().q, Q_STAND, atol=1e-12)
     assert sim.client is None  # closed by the context manager
+
+
+def test_pybullet_has_the_urdf_masses_and_a_free_base():
+    """The URDF's frame links (massless base_link root, imu_link) are left out: pybullet would make
+    each 1 kg and a massless root a fixed base. The trunk is pybullet's base, with its CoM offset."""
+    with PybulletBackend(SimConfig(physics_dt=DT_1KHZ)) as sim:
+        links = [-1] + list(range(sim.client.getNumJoints(sim.robot_id)))
+        masses = [sim.client.getDynamicsInfo(sim.robot_id, link)[0] for link in links]
+        assert sum(masses) == pytest.approx(TOTAL_MASS_KG, abs=1e-9)
+        assert masses[0] == 8.0  # the trunk (make_urdf.BASE_MASS)
+        np.testing.assert_allclose(sim.client.getDynamicsInfo(sim.robot_id, -1)[3], [0.01241, 0.0, 0.02078])
+        for _ in range(200):
+            sim.set_torque_command(np.zeros(N_JOINTS))
+            sim.step()
+        assert sim.base_truth()[0][2] < sim.initial_base_z_m - 0.05  # not fixed: it drops
 
 
 def test_zero_torque_falls():

@@ -4,10 +4,14 @@
 Run it after changing a number below; test_urdf checks that the committed URDF
 is what this script writes, so the two cannot drift apart.
 
-Frames: base_link at the base centre (its CoM). Each leg: HAA about +x at
+Frames: base_link at the base centre, a massless root (KDL, used by
+robot_state_publisher and RViz, drops a root link's inertia), with the trunk (the
+body's mass, box and collision) and imu_link (where the simulator's IMU is, at
+base_link's origin) fixed to it at its origin. Each leg: HAA about +x at
 (+-L2, +-L1, 0); HFE about -y at L3 further out; KFE about -y at L4 below the
-HFE; {LEG}_FOOT at L5 below the KFE, at the bottom of the foot sphere. The -y
-axes make Eq. 9 hold as printed (x = L4 s2 + L5 s23 ...).
+HFE; {LEG}_FOOT at L5 below the KFE, at the centre of the foot sphere. The -y
+axes make Eq. 9 hold as printed (x = L4 s2 + L5 s23 ...). Every body has a
+coloured visual.
 """
 import os
 import sys
@@ -31,6 +35,10 @@ VELOCITY = {"HAA": 30.0, "HFE": 30.0, "KFE": 20.0}
 # so the analytic IK has one branch.
 LIMITS = {"HAA": (-0.8, 0.8), "HFE": (-2.0, 1.6), "KFE": (0.3, 2.7)}
 FOOT_FRICTION = 1.0
+IMU_SIZE = (0.03, 0.03, 0.01)  # m, the visual of the IMU board
+# material name -> rgba of the visuals
+COLOURS = {"trunk": (0.25, 0.28, 0.32, 1.0), "hip": (0.85, 0.45, 0.10, 1.0), "thigh": (0.20, 0.45, 0.80, 1.0),
+           "shank": (0.70, 0.72, 0.75, 1.0), "foot": (0.10, 0.10, 0.10, 1.0), "imu": (0.10, 0.70, 0.30, 1.0)}
 
 
 def box_inertia(m, a, b, c):
@@ -53,12 +61,33 @@ def inertial(m, xyz, diag, extra=0.0):
     )
 
 
-def cylinder_visual(length, radius, z_center):
+def visual(geometry, colour, xyz=(0, 0, 0), rpy=(0, 0, 0)):
+    origin = f'xyz="{xyz[0]:g} {xyz[1]:g} {xyz[2]:g}"'
+    if any(rpy):
+        origin += f' rpy="{rpy[0]:g} {rpy[1]:g} {rpy[2]:g}"'
     return (
-        f'    <visual>\n      <origin xyz="0 0 {z_center:g}"/>\n'
-        f'      <geometry><cylinder length="{length:g}" radius="{radius:g}"/></geometry>\n'
+        f'    <visual>\n      <origin {origin}/>\n'
+        f'      <geometry>{geometry}</geometry>\n'
+        f'      <material name="{colour}"/>\n'
         "    </visual>\n"
     )
+
+
+def cylinder_visual(length, radius, z_center, colour):
+    return visual(f'<cylinder length="{length:g}" radius="{radius:g}"/>', colour, (0, 0, z_center))
+
+
+def fixed_joint(name, parent, child, xyz=(0, 0, 0)):
+    return (
+        f'  <joint name="{name}" type="fixed">\n'
+        f'    <parent link="{parent}"/>\n    <child link="{child}"/>\n'
+        f'    <origin xyz="{xyz[0]:g} {xyz[1]:g} {xyz[2]:g}"/>\n  </joint>\n'
+    )
+
+
+def materials():
+    return "".join(f'  <material name="{name}"><color rgba="{" ".join(f"{c:g}" for c in rgba)}"/></material>\n'
+                   for name, rgba in COLOURS.items())
 
 
 def joint(name, parent, child, xyz, axis, suffix):
@@ -80,16 +109,18 @@ def leg(i):
     # hip: the HAA motor housing, between the HAA axis and the HFE axis
     out.append(f'  <link name="{name}_hip">\n')
     out.append(inertial(HIP_MASS, (0, sy * G.l3 / 2, 0), rod_inertia(HIP_MASS, 0.06, 0.04), ROTOR_INERTIA))
+    # the housing as a cylinder along y, from the HAA axis to the HFE axis
+    out.append(visual(f'<cylinder length="{G.l3:g}" radius="0.04"/>', "hip", (0, sy * G.l3 / 2, 0), (1.5708, 0, 0)))
     out.append("  </link>\n")
     out.append(joint(f"{name}_HAA", "base_link", f"{name}_hip", (sx * G.l2, sy * G.l1, 0), "1 0 0", "HAA"))
     out.append(f'  <link name="{name}_thigh">\n')
     out.append(inertial(THIGH_MASS, (0, 0, -G.l4 / 2), rod_inertia(THIGH_MASS, G.l4, 0.02), ROTOR_INERTIA))
-    out.append(cylinder_visual(G.l4, 0.02, -G.l4 / 2))
+    out.append(cylinder_visual(G.l4, 0.02, -G.l4 / 2, "thigh"))
     out.append("  </link>\n")
     out.append(joint(f"{name}_HFE", f"{name}_hip", f"{name}_thigh", (0, sy * G.l3, 0), "0 -1 0", "HFE"))
     out.append(f'  <link name="{name}_shank">\n')
     out.append(inertial(SHANK_MASS, (0, 0, -G.l5 / 2), rod_inertia(SHANK_MASS, G.l5, 0.01), ROTOR_INERTIA))
-    out.append(cylinder_visual(G.l5, 0.01, -G.l5 / 2))
+    out.append(cylinder_visual(G.l5, 0.01, -G.l5 / 2, "shank"))
     out.append("  </link>\n")
     out.append(joint(f"{name}_KFE", f"{name}_thigh", f"{name}_shank", (0, 0, -G.l4), "0 -1 0", "KFE"))
     r = FOOT_RADIUS
@@ -97,19 +128,15 @@ def leg(i):
     out.append(f'  <link name="{name}_FOOT">\n')
     out.append(inertial(FOOT_MASS, (0, 0, 0), (sphere_i, sphere_i, sphere_i)))
     out.append(
-        f'    <visual>\n      <geometry><sphere radius="{r:g}"/></geometry>\n    </visual>\n'
-        f'    <collision>\n'
+        visual(f'<sphere radius="{r:g}"/>', "foot")
+        + f'    <collision>\n'
         f'      <geometry><sphere radius="{r:g}"/></geometry>\n    </collision>\n'
         f'    <contact>\n      <lateral_friction value="{FOOT_FRICTION:g}"/>\n'
         '      <rolling_friction value="0"/>\n      <spinning_friction value="0"/>\n'
         "    </contact>\n"
     )
     out.append("  </link>\n")
-    out.append(
-        f'  <joint name="{name}_FOOT_FIXED" type="fixed">\n'
-        f'    <parent link="{name}_shank"/>\n    <child link="{name}_FOOT"/>\n'
-        f'    <origin xyz="0 0 {-G.l5:g}"/>\n  </joint>\n'
-    )
+    out.append(fixed_joint(f"{name}_FOOT_FIXED", f"{name}_shank", f"{name}_FOOT", (0, 0, -G.l5)))
     return "".join(out)
 
 
@@ -140,11 +167,18 @@ def urdf_text():
         '<?xml version="1.0"?>\n'
         "<!-- Generated by make_urdf.py: edit that script, not this file. -->\n"
         '<robot name="quad_stability">\n'
-        '  <link name="base_link">\n'
+        + materials()
+        + '  <link name="base_link"/>\n'
+        '  <link name="trunk">\n'
         + inertial(BASE_MASS, tuple(round(v, 5) for v in base_com_offset()), box_inertia(BASE_MASS, a, b, c))
-        + f'    <visual>\n      <geometry><box size="{a:g} {b:g} {c:g}"/></geometry>\n    </visual>\n'
-        f'    <collision>\n      <geometry><box size="{a:g} {b:g} {c:g}"/></geometry>\n    </collision>\n'
+        + visual(f'<box size="{a:g} {b:g} {c:g}"/>', "trunk")
+        + f'    <collision>\n      <geometry><box size="{a:g} {b:g} {c:g}"/></geometry>\n    </collision>\n'
         "  </link>\n"
+        + fixed_joint("trunk_fixed", "base_link", "trunk")
+        + '  <link name="imu_link">\n'
+        + visual(f'<box size="{" ".join(f"{v:g}" for v in IMU_SIZE)}"/>', "imu")
+        + "  </link>\n"
+        + fixed_joint("imu_fixed", "base_link", "imu_link")
     )
     return head + "".join(leg(i) for i in range(4)) + "</robot>\n"
 
