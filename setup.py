@@ -17,6 +17,7 @@ EXECUTABLES = {
     "state_estimator": "quad_stability.nodes.state_estimator:main",
     "com_planner": "quad_stability.nodes.com_planner:main",
     "grf_controller": "quad_stability.nodes.grf_controller:main",
+    "state_publisher": "quad_stability.nodes.state_publisher:main",
     "pybullet_sim": "quad_stability_sim.sim_node:main",
     "quad-stability-launch": "quad_stability_sim.launcher:main",
     "quad-stability-cmd-vel": "quad_stability_sim.cmd_vel:main",

@@ -33,6 +33,7 @@ CORES = {
     "state_estimator": (("odometry.update", "cached"),),
     "com_planner": (("planner.update", "cached"),),
     "grf_controller": (("controller.compute", "cached"),),
+    "state_publisher": (("robot.link_transforms", "cached"),),
 }
 
 
@@ -116,6 +117,10 @@ def main_com_planner(args=None):
 
 def main_grf_controller(args=None):
     return run_node("grf_controller", args)
+
+
+def main_state_publisher(args=None):
+    return run_node("state_publisher", args)
 
 
 def launcher_modules() -> dict:

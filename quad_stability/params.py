@@ -163,6 +163,12 @@ GRF_CONTROLLER = (
       "the watchdog trips (s).", 0.01, 60.0),
 )
 
+STATE_PUBLISHER = (
+    P("tf_rate_hz", 50.0, "Rate of tf: the leg joints from /joint_states, odom -> base_link from /odom, "
+      "world -> base_link_truth from /ground_truth/odom, each at the first sample of each period (Hz, sim time).",
+      1.0, 1000.0),
+)
+
 SIMULATOR = (
     CONTROL_RATE,
     P("mode", "lockstep", "lockstep: step when the command for the tick arrived; realtime: step on a wall timer.",
@@ -209,6 +215,7 @@ NODE_PARAMS = {
     "com_planner": COM_PLANNER,
     "state_estimator": STATE_ESTIMATOR,
     "grf_controller": GRF_CONTROLLER,
+    "state_publisher": STATE_PUBLISHER,
     "pybullet_sim": SIMULATOR,
 }
 

@@ -17,7 +17,7 @@ class RobotModel:
     def __init__(self, model):
         self.model = model
         self.data = model.createData()
-        joint_ids = [model.getJointId(name) for name in JOINT_NAMES]
+        self.joint_ids = joint_ids = [model.getJointId(name) for name in JOINT_NAMES]
         missing = [n for n, j in zip(JOINT_NAMES, joint_ids) if j >= model.njoints]
         if missing:
             raise ValueError(f"URDF lacks joints {missing}")
@@ -72,6 +72,30 @@ class RobotModel:
             J = pin.getFrameJacobian(self.model, self.data, f, pin.LOCAL_WORLD_ALIGNED)
             jacobians[i] = J[:3, self.v_index[leg_slice(i)]]
         return jacobians
+
+    def link_transforms(self, q12, link_pairs):
+        """Each (parent, child) URDF link pair's transform at joints q12: ((n, 3) translations (m),
+        (n, 4) quaternions x, y, z, w), the child link's frame in the parent's."""
+        pin.framesForwardKinematics(self.model, self.data, self._q_base_at_identity(q12))
+        placements = [self.data.oMf[self._body_frame(parent)].actInv(self.data.oMf[self._body_frame(child)])
+                      for parent, child in link_pairs]
+        return (np.array([M.translation for M in placements]),
+                np.array([pin.Quaternion(M.rotation).coeffs() for M in placements]))
+
+    def joint_transforms(self, q12):
+        """Each leg joint's (JOINT_NAMES order) child link in its parent link at joints q12, as
+        link_transforms; cheaper (a URDF joint's frame is its child link's, so this is pinocchio's
+        placement of the joint in its parent joint)."""
+        pin.forwardKinematics(self.model, self.data, self._q_base_at_identity(q12))
+        placements = [self.data.liMi[j] for j in self.joint_ids]
+        return (np.array([M.translation for M in placements]),
+                np.array([pin.Quaternion(M.rotation).coeffs() for M in placements]))
+
+    def _body_frame(self, link):
+        frame = self.model.getFrameId(link, pin.BODY)
+        if frame >= self.model.nframes:
+            raise ValueError(f"URDF has no link {link!r}")
+        return frame
 
     def com_in_base(self, q12):
         """Whole-robot centre of mass in the base frame (m)."""

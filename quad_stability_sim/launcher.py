@@ -1,4 +1,4 @@
-"""quad-stability-launch: the simulator and the four controller nodes, without ROS launch.
+"""quad-stability-launch: the simulator, the four controller nodes and the state publisher (tf), without ROS launch.
 
     quad-stability-launch [--params FILE] [--gait walk|trot|stand] [--mode lockstep|realtime]
                           [--in-process] [--domain-id N] [--allow-remote] [--duration S]
@@ -75,6 +75,7 @@ NODE_MODULES = {
     "state_estimator": "quad_stability.nodes.state_estimator",
     "com_planner": "quad_stability.nodes.com_planner",
     "grf_controller": "quad_stability.nodes.grf_controller",
+    "state_publisher": "quad_stability.nodes.state_publisher",
     "pybullet_sim": "quad_stability_sim.sim_node",
 }
 

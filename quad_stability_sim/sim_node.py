@@ -42,8 +42,8 @@ from std_srvs.srv import Trigger
 
 from quad_stability.nodes import common
 from quad_stability.legs import JOINT_NAMES
-from quad_stability.nodes.conversions import (BASE_FRAME, MalformedMessage, joint_command_arrays, joint_state_msg,
-                                              odometry_msg, set_quaternion, set_vector3, vec)
+from quad_stability.nodes.conversions import (SIM_WORLD_FRAME, TRUTH_BASE_FRAME, MalformedMessage, joint_command_arrays,
+                                              joint_state_msg, odometry_msg, set_quaternion, set_vector3, vec)
 from quad_stability_msgs.msg import JointCommand
 from quad_stability_sim.pybullet_backend import DriveCommand, PybulletBackend, SimConfig
 
@@ -98,13 +98,13 @@ class PybulletSimNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
         self.joint_msg = JointState(name=list(JOINT_NAMES))
         self.imu_msg = Imu()
-        self.imu_msg.header.frame_id = "imu_link"  # coincides with base_link
+        self.imu_msg.header.frame_id = "imu_link"  # the URDF's, fixed at base_link's origin
         cfg = self.backend.config
         self.imu_msg.orientation_covariance = _covariance(cfg.orientation_noise_std)
         self.imu_msg.angular_velocity_covariance = _covariance(cfg.gyro_noise_std)
         self.imu_msg.linear_acceleration_covariance = _covariance(cfg.accel_noise_std)
         self.clock_msg = Clock()
-        self.truth_msg = Odometry(child_frame_id=BASE_FRAME)
+        self.truth_msg = Odometry(child_frame_id=TRUTH_BASE_FRAME)  # the truth in world (state_publisher's tf)
         self.create_subscription(JointCommand, "/joint_commands", self.on_command, common.QOS_STREAM)
         self.create_subscription(WrenchStamped, "/sim/push", self.on_push, common.QOS_COMMAND)
         self.create_service(Trigger, "/sim/reset", self.on_reset)
@@ -154,7 +154,8 @@ class PybulletSimNode(Node):
         self.imu_pub.publish(imu)
         self.clock_msg.clock = stamp
         self.clock_pub.publish(self.clock_msg)
-        self.truth_pub.publish(odometry_msg(stamp, *self.backend.base_truth(), out=self.truth_msg))
+        self.truth_pub.publish(odometry_msg(stamp, *self.backend.base_truth(), out=self.truth_msg,
+                                            frame=SIM_WORLD_FRAME))
         self.last_publish_wall = time.monotonic()
         if first_time:
             self.tick_published_wall = self.last_publish_wall

@@ -1,5 +1,5 @@
 """The whole stack in one process on one executor: the simulator, the four
-controller nodes and the monitor, each its own rclpy node. The path the tests
+controller nodes, the state publisher (tf) and the monitor, each its own rclpy node. The path the tests
 and `quad-stability-launch --in-process` use.
 
 Signals: while the stack spins (spin_until, run) and while it closes, SIGINT and
@@ -20,6 +20,7 @@ from quad_stability.nodes.com_planner import ComPlannerNode
 from quad_stability.nodes.gait_scheduler import GaitSchedulerNode
 from quad_stability.nodes.grf_controller import GrfControllerNode
 from quad_stability.nodes.state_estimator import StateEstimatorNode
+from quad_stability.nodes.state_publisher import StatePublisherNode
 from quad_stability.nodes import stopping
 from quad_stability.paths import share_path
 from quad_stability_sim.launcher import NEWEST_INPUTS_NODES
@@ -28,7 +29,7 @@ from quad_stability_sim.sim_node import PybulletSimNode
 
 NODE_CLASSES = {"pybullet_sim": PybulletSimNode, "gait_scheduler": GaitSchedulerNode,
                 "state_estimator": StateEstimatorNode, "com_planner": ComPlannerNode,
-                "grf_controller": GrfControllerNode}
+                "grf_controller": GrfControllerNode, "state_publisher": StatePublisherNode}
 
 
 def default_params_file() -> str:

@@ -24,6 +24,7 @@ from quad_stability.nodes.conversions import gait_arrays, joint_command_msg, joi
 from quad_stability.nodes.gait_scheduler import GaitSchedulerNode
 from quad_stability.nodes.grf_controller import GrfControllerNode
 from quad_stability.nodes.state_estimator import StateEstimatorNode
+from quad_stability.nodes.state_publisher import StatePublisherNode
 from quad_stability.params import NODE_PARAMS, ParameterError, load_yaml
 from quad_stability_msgs.msg import JointCommand
 from quad_stability_sim.sim_node import PybulletSimNode
@@ -31,7 +32,8 @@ from quad_stability_sim.sim_node import PybulletSimNode
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIG_FILES = sorted(glob.glob(os.path.join(ROOT, "config", "*.yaml")))
 NODE_CLASSES = {"gait_scheduler": GaitSchedulerNode, "state_estimator": StateEstimatorNode,
-                "com_planner": ComPlannerNode, "grf_controller": GrfControllerNode, "pybullet_sim": PybulletSimNode}
+                "com_planner": ComPlannerNode, "grf_controller": GrfControllerNode, "pybullet_sim": PybulletSimNode,
+                "state_publisher": StatePublisherNode}
 SIM_TIME = [Parameter("use_sim_time", value=True)]
 ZEROS = np.zeros(12)
 

@@ -16,8 +16,11 @@ from visualization_msgs.msg import Marker, MarkerArray
 from quad_stability.legs import FOOT_NAMES, JOINT_NAMES, LEG_NAMES, N_LEGS
 from quad_stability.rotations import quat_to_rotation, rotation_to_rpy
 
-WORLD_FRAME = "odom"
+WORLD_FRAME = "odom"  # the estimate's world (REP 105)
 BASE_FRAME = "base_link"
+# The simulator's truth: its world (odom coincides with it at the start) and its base_link.
+SIM_WORLD_FRAME = "world"
+TRUTH_BASE_FRAME = "base_link_truth"
 # /plan/reference's coordinates: the CoM position and heading, then each foot's position
 PLAN_COORDINATES = tuple(f"{BASE_FRAME}/{c}" for c in ("x", "y", "z", "yaw")) + tuple(
     f"{foot}/{c}" for foot in FOOT_NAMES for c in "xyz")
@@ -138,12 +141,13 @@ def imu_arrays(msg: Imu):
     return quat / norm, gyro, accel
 
 
-def odometry_msg(stamp, p_in_world, quat, v_in_world, omega_in_base, child=BASE_FRAME, out=None) -> Odometry:
-    """nav_msgs/Odometry: pose in odom; twist in the child frame (base_link), as the message defines.
-    `out` as for joint_command_msg."""
+def odometry_msg(stamp, p_in_world, quat, v_in_world, omega_in_base, child=BASE_FRAME, out=None,
+                 frame=WORLD_FRAME) -> Odometry:
+    """nav_msgs/Odometry: pose in `frame` (odom); twist in the child frame (base_link), as the message
+    defines. `out` as for joint_command_msg."""
     msg = out if out is not None else Odometry(child_frame_id=child)
     msg.header.stamp = stamp
-    msg.header.frame_id = WORLD_FRAME
+    msg.header.frame_id = frame
     set_vector3(msg.pose.pose.position, p_in_world)
     set_quaternion(msg.pose.pose.orientation, quat)
     R = quat_to_rotation(quat)
