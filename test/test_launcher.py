@@ -197,7 +197,8 @@ def test_launcher_stops_everything_when_a_child_dies(running_launcher):
     launcher = running_launcher
     launcher.wait_running()
     pids = launcher.pids()
-    assert set(pids) == {"pybullet_sim", "gait_scheduler", "state_estimator", "com_planner", "grf_controller"}
+    assert set(pids) == {"pybullet_sim", "gait_scheduler", "state_estimator", "com_planner", "grf_controller",
+                         "state_publisher"}
     os.kill(pids["grf_controller"], signal.SIGKILL)
     rc = launcher.proc.wait(timeout=40)
     output = launcher.output()
