@@ -33,7 +33,7 @@ CORES = {
     "state_estimator": (("odometry.update", "cached"),),
     "com_planner": (("planner.update", "cached"),),
     "grf_controller": (("controller.compute", "cached"),),
-    "state_publisher": (("robot.link_transforms", "cached"),),
+    "state_publisher": (("robot.joint_transforms", "cached"),),
 }
 
 
