@@ -27,6 +27,12 @@ QOS_NEWEST = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=Re
                         durability=DurabilityPolicy.VOLATILE)
 # Commands from users (/cmd_vel): reliable.
 QOS_COMMAND = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# Inputs a node only samples (the state publisher's, for tf at 50 Hz): best effort, keep last 1.
+# Measured here: a reliable reader in another process costs the publisher about 27 us of CPU a
+# message, a best-effort one about 4 (the reliability protocol's traffic), which the 500 Hz
+# publishers would pay every tick.
+QOS_SAMPLED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
+                         durability=DurabilityPolicy.VOLATILE)
 # tf: as tf2's broadcaster (reliable, keep last 100).
 QOS_TF = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                     durability=DurabilityPolicy.VOLATILE)

@@ -16,10 +16,15 @@ kinematics, plus the two base poses:
   sample it comes from. The estimate's drift is the distance between base_link and
   base_link_truth in a viewer whose fixed frame is world.
 
-The 500 Hz tick pays little for it: the three inputs are taken raw (not deserialised) and
-only a joint_states header stamp is read; the rest is done at tf_rate_hz. (The estimator
-could publish odom -> base_link itself, a few microseconds a tick cheaper in one process,
-but on its own thread the state publisher keeps the control chain's nodes as they were.)
+The 500 Hz tick pays little for it: the three inputs are best effort (a reliable reader in
+another process costs each publisher about 27 us a message, a best-effort one about 4) and
+taken raw (not deserialised); only a joint_states header stamp is read, the rest is done at
+tf_rate_hz. Why odom -> base_link is made here and not by the estimator: in the
+multi-process stack the estimator, on the control chain, would pay for tf's reliable
+delivery to every viewer and recorder; here the chain pays about 4 us a tick for odom, and
+the viewers are this process's cost. (In one process the estimator's own tf would be about
+10 us a tick cheaper: the odom callback here costs about 7 us a tick plus a deserialisation
+at tf_rate_hz.)
 """
 import xml.etree.ElementTree as ET
 
@@ -99,7 +104,7 @@ class StatePublisherNode(Node):
         self.newest = {}  # base pose topic -> its newest raw sample not yet published
         self.last_period = -1
         self.rejected = 0
-        qos = common.QOS_NEWEST  # only the newest sample matters
+        qos = common.QOS_SAMPLED  # best effort, keep last 1: the publishers pay least, the newest is enough
         self.create_subscription(JointState, "joint_states", self.on_joints, qos, raw=True)
         for topic in self.base_poses:
             self.create_subscription(Odometry, topic, lambda raw, t=topic: self.newest.__setitem__(t, raw), qos,
