@@ -91,8 +91,8 @@ def pybullet_urdf_text(urdf_text: str) -> str:
         fixed = [j for j in robot.findall("joint") if j.find("parent").get("link") == root
                  and j.get("type") == "fixed" and j.find("child").get("link") not in frames]
         origin = fixed[0].find("origin") if len(fixed) == 1 else None
-        at_origin = origin is None or all(
-            float(v) == 0.0 for key in ("xyz", "rpy") for v in origin.get(key, "0 0 0").split())
+        at_origin = len(fixed) == 1 and (origin is None or all(
+            float(v) == 0.0 for key in ("xyz", "rpy") for v in origin.get(key, "0 0 0").split()))
         if not at_origin:
             raise ValueError(f"massless root {root!r} needs one massive link fixed at its origin")
         new_root = fixed[0].find("child").get("link")

@@ -10,7 +10,7 @@ import pytest
 
 from quad_stability.kinematics import nominal_joint_positions
 from quad_stability.legs import FOOT_RADIUS, JOINT_NAMES, N_JOINTS
-from quad_stability_sim.pybullet_backend import PybulletBackend, SimConfig
+from quad_stability_sim.pybullet_backend import PybulletBackend, SimConfig, pybullet_urdf_text
 
 Q_STAND = nominal_joint_positions(height=0.315)  # rad (12,)
 KP, KD = 80.0, 2.0  # N m/rad, N m s/rad
@@ -53,6 +53,23 @@ def test_pybullet_has_the_urdf_masses_and_a_free_base():
             sim.set_torque_command(np.zeros(N_JOINTS))
             sim.step()
         assert sim.base_truth()[0][2] < sim.initial_base_z_m - 0.05  # not fixed: it drops
+
+
+def test_a_massless_root_needs_one_massive_link_fixed_at_its_origin():
+    def urdf(trunk_xyz, second_body=False):
+        body = '<link name="{}"><inertial><mass value="1"/><inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="1"/>' \
+               '</inertial></link>'
+        fixed = '<joint name="{0}_fixed" type="fixed"><parent link="base_link"/><child link="{0}"/>' \
+                '<origin xyz="{1}"/></joint>'
+        extra = body.format("box") + fixed.format("box", "0 0 0") if second_body else ""
+        return (f'<robot name="r"><link name="base_link"/>{body.format("trunk")}{fixed.format("trunk", trunk_xyz)}'
+                f'{extra}</robot>')
+
+    assert "base_link" not in pybullet_urdf_text(urdf("0 0 0"))
+    with pytest.raises(ValueError, match="fixed at its origin"):
+        pybullet_urdf_text(urdf("0.1 0 0"))  # the trunk's frame would not be base_link's
+    with pytest.raises(ValueError, match="fixed at its origin"):
+        pybullet_urdf_text(urdf("0 0 0", second_body=True))
 
 
 def test_zero_torque_falls():
