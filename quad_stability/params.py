@@ -90,6 +90,12 @@ CMD_TIMEOUT = P("cmd_timeout_s", 0.5, "Without a /cmd_vel for this long the robo
 JOINT_STATES_MAX_AGE = P("joint_states_max_age_s", 0.05, "Newest /joint_states older than this (sim time) is "
                          "not used: the tick waits (s).", 0.001, 10.0)
 
+# Rate of tf, of sim time: the state publisher's leg joints, the estimator's odom -> base_link and
+# the simulator's world -> base_link_truth (set it for all three in a params file's '/**').
+TF_RATE = P("tf_rate_hz", 50.0, "Rate of tf (Hz, sim time): the first tick of each period is published "
+            "(state_publisher: the leg joints; state_estimator: odom -> base_link; pybullet_sim: "
+            "world -> base_link_truth).", 1.0, 1000.0)
+
 # The estimator, planner and controller: how a tick's inputs are taken (the launcher sets it
 # from --mode).
 NEWEST_INPUTS = P("newest_inputs", False, "Real time: only the newest sensor sample is taken (a backlog is "
@@ -134,6 +140,7 @@ STATE_ESTIMATOR = (
     JOINT_STATES_MAX_AGE,
     P("lowpass_cutoff_hz", 30.0, "Cut-off of the first-order low-pass on the leg-odometry velocity (Hz).", 0.5, 250.0),
     P("initial_height_m", 0.315, "Base height at start-up (m).", 0.05, 1.0),
+    TF_RATE,
 )
 
 GRF_CONTROLLER = (
@@ -164,9 +171,7 @@ GRF_CONTROLLER = (
 )
 
 STATE_PUBLISHER = (
-    P("tf_rate_hz", 50.0, "Rate of tf: the leg joints from /joint_states, odom -> base_link from /odom, "
-      "world -> base_link_truth from /ground_truth/odom, each at the first sample of each period (Hz, sim time).",
-      1.0, 1000.0),
+    TF_RATE,
 )
 
 SIMULATOR = (
@@ -208,6 +213,7 @@ SIMULATOR = (
     P("gui", False, "Open the pybullet GUI."),
     P("push_point_in_base_m", [0.0, 0.0, 0.0], "Where a /sim/push acts, base frame (m).", -1.0, 1.0, length=3),
     P("push_duration_s", 0.1, "How long a /sim/push lasts (s).", 0.001, 10.0),
+    TF_RATE,
 )
 
 NODE_PARAMS = {

@@ -104,7 +104,8 @@ class PybulletSimNode(Node):
         self.imu_msg.angular_velocity_covariance = _covariance(cfg.gyro_noise_std)
         self.imu_msg.linear_acceleration_covariance = _covariance(cfg.accel_noise_std)
         self.clock_msg = Clock()
-        self.truth_msg = Odometry(child_frame_id=TRUTH_BASE_FRAME)  # the truth in world (state_publisher's tf)
+        self.truth_msg = Odometry(child_frame_id=TRUTH_BASE_FRAME)  # the truth in world, also on tf:
+        self.truth_tf = common.TfAtRate(self, SIM_WORLD_FRAME, TRUTH_BASE_FRAME, self.p["tf_rate_hz"])
         self.create_subscription(JointCommand, "/joint_commands", self.on_command, common.QOS_STREAM)
         self.create_subscription(WrenchStamped, "/sim/push", self.on_push, common.QOS_COMMAND)
         self.create_service(Trigger, "/sim/reset", self.on_reset)
@@ -156,6 +157,7 @@ class PybulletSimNode(Node):
         self.clock_pub.publish(self.clock_msg)
         self.truth_pub.publish(odometry_msg(stamp, *self.backend.base_truth(), out=self.truth_msg,
                                             frame=SIM_WORLD_FRAME))
+        self.truth_tf.offer(self.tick * self.tick_ns, stamp, self.truth_msg.pose.pose)
         self.last_publish_wall = time.monotonic()
         if first_time:
             self.tick_published_wall = self.last_publish_wall

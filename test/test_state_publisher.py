@@ -1,5 +1,6 @@
 """tf, tf_static and robot_description: the state publisher's frames against the closed-form
-kinematics (not pinocchio), the tree, the latched topics for late joiners, and a bag of them."""
+kinematics (not pinocchio), the latched topics for late joiners, the whole tree of a running
+stack, and a bag of them."""
 import math
 import time
 
@@ -19,11 +20,11 @@ from tf2_msgs.msg import TFMessage
 from quad_stability.kinematics import feet_positions_in_base
 from quad_stability.legs import FOOT_NAMES, SIGN_X, SIGN_Y, LegGeometry
 from quad_stability.nodes import common
-from quad_stability.nodes.conversions import joint_state_msg, odometry_msg
+from quad_stability.nodes.conversions import joint_state_arrays, joint_state_msg
 from quad_stability.nodes.state_publisher import StatePublisherNode
 from quad_stability.paths import default_urdf_path
 from quad_stability.robot_model import RobotModel
-from quad_stability.rotations import quat_to_rotation, yaw_rotation
+from quad_stability.rotations import quat_to_rotation
 from quad_stability_sim.bag.reader import BagReader
 from quad_stability_sim.bag.recorder import BagRecorderNode
 
@@ -133,7 +134,7 @@ class Listener(Node):
                                  common.QOS_LATCHED)
 
 
-def test_state_publisher_tree_latched_topics_rate_and_a_foot_in_world(ctx):
+def test_state_publisher_latched_topics_for_a_late_joiner_rate_and_a_foot(ctx):
     node = StatePublisherNode(context=ctx, parameter_overrides=[Parameter("use_sim_time", value=True)])
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)
@@ -141,27 +142,17 @@ def test_state_publisher_tree_latched_topics_rate_and_a_foot_in_world(ctx):
         executor.spin_once(timeout_sec=0.01)
     listener = Listener(ctx)
     driver = Node("test_tf_driver", context=ctx)
-    pubs = {topic: driver.create_publisher(cls, topic, common.QOS_STREAM)
-            for topic, cls in (("joint_states", JointState), ("odom", Odometry), ("ground_truth/odom", Odometry))}
+    joints = driver.create_publisher(JointState, "joint_states", common.QOS_STREAM)
     executor.add_node(listener)
     executor.add_node(driver)
     assert spin_until(executor, lambda: listener.got["tf_static"] and listener.got["robot_description"]
-                      and all(p.get_subscription_count() >= 1 for p in pubs.values()))
+                      and joints.get_subscription_count() >= 1)
 
     with open(default_urdf_path()) as f:
         assert listener.got["robot_description"][0].data == f.read()
-    rng = np.random.default_rng(7)
-    q12 = rng.uniform(-0.6, 0.6, 12)
-    p_odom, yaw_odom = np.array([0.30, -0.05, 0.31]), 0.4
-    quat_odom = [0.0, 0.0, math.sin(yaw_odom / 2), math.cos(yaw_odom / 2)]
-    p_truth = p_odom + [0.02, 0.01, 0.0]  # the estimate drifted 2 cm and 1 cm
-    ticks = 50  # 0.1 s at 500 Hz: 5 periods of tf at 50 Hz
-    for k in range(ticks):
-        stamp = common.time_msg(k * TICK_NS)
-        pubs["odom"].publish(odometry_msg(stamp, p_odom, quat_odom, np.zeros(3), np.zeros(3)))
-        pubs["ground_truth/odom"].publish(odometry_msg(stamp, p_truth, quat_odom, np.zeros(3), np.zeros(3),
-                                                       child="base_link_truth", frame="world"))
-        pubs["joint_states"].publish(joint_state_msg(stamp, q12, np.zeros(12), np.zeros(12)))
+    q12 = np.random.default_rng(7).uniform(-0.6, 0.6, 12)
+    for k in range(50):  # 0.1 s at 500 Hz: 5 periods of tf at 50 Hz
+        joints.publish(joint_state_msg(common.time_msg(k * TICK_NS), q12, np.zeros(12), np.zeros(12)))
         if k % 10 == 0:  # a period's first sample: its tf before the next sample can replace it
             assert spin_until(executor, lambda: len(listener.got["tf"]) == k // 10 + 1), k
         else:
@@ -174,22 +165,60 @@ def test_state_publisher_tree_latched_topics_rate_and_a_foot_in_world(ctx):
     assert [common.stamp_ns(m.transforms[0].header.stamp) for m in tf] == [0, 20_000_000, 40_000_000,
                                                                            60_000_000, 80_000_000]
     assert len(listener.got["tf_static"]) == 1
-
-    tree = tree_of(listener.got["tf_static"][0], *tf)
-    assert set(tree) | {"world"} == FRAMES
-    for frame in FRAMES - {"world"}:  # connected: every frame reaches world, each child has one parent
-        pose_in(tree, frame, "world")
+    tree = tree_of(listener.got["tf_static"][0], tf[-1])
     np.testing.assert_allclose(pose_in(tree, "odom", "world"), np.eye(4))
     np.testing.assert_allclose(pose_in(tree, "imu_link", "base_link"), np.eye(4))
-    R = yaw_rotation(yaw_odom)
-    feet_in_world = p_odom + feet_positions_in_base(q12) @ R.T  # Eq. 8
-    for i, foot in enumerate(FOOT_NAMES):
-        np.testing.assert_allclose(pose_in(tree, foot, "world")[:3, 3], feet_in_world[i], atol=1e-9)
-    drift = pose_in(tree, "base_link_truth", "world")[:3, 3] - pose_in(tree, "base_link", "world")[:3, 3]
-    np.testing.assert_allclose(drift, [0.02, 0.01, 0.0], atol=1e-12)
+    feet = np.array([pose_in(tree, foot, "base_link")[:3, 3] for foot in FOOT_NAMES])
+    np.testing.assert_allclose(feet, feet_positions_in_base(q12), atol=1e-12)
     executor.shutdown()
     for n in (node, listener, driver):
         n.destroy_node()
+
+
+def test_the_stack_tree_is_connected_and_a_foot_in_world_is_where_estimate_and_kinematics_say():
+    """The in-process stack (one executor, sim time), a viewer joining after start-up: tf from three
+    nodes (legs: state_publisher; odom -> base_link: the estimator; world -> base_link_truth: the
+    simulator) at 50 Hz, one tree; a foot in world = the /odom pose and Eq. 9 of that tick's joints."""
+    from quad_stability_sim.monitor import CommandStep
+    from quad_stability_sim.stack import InProcessStack
+
+    with InProcessStack(schedule=[CommandStep(0.0, 0.2, 0.0, 0.0, "walk")]) as stack:
+        listener = Listener(stack.context)
+        odom, joint_states = {}, {}
+        listener.create_subscription(Odometry, "odom", lambda m: odom.__setitem__(
+            common.stamp_ns(m.header.stamp), m), common.QOS_STREAM)
+        listener.create_subscription(JointState, "joint_states", lambda m: joint_states.__setitem__(
+            common.stamp_ns(m.header.stamp), m), common.QOS_STREAM)
+        stack.executor.add_node(listener)
+        stack.run(0.5)
+        stack.executor.remove_node(listener)
+    got = listener.got
+    assert len(got["tf_static"]) == 1 and len(got["robot_description"]) == 1
+    by_child = {}
+    for m in got["tf"]:
+        for t in m.transforms:
+            by_child.setdefault(t.child_frame_id, []).append(t)
+    assert 20 <= len(by_child["base_link"]) <= 26  # odom -> base_link at 50 Hz over 0.5 s
+    assert 20 <= len(by_child["base_link_truth"]) <= 26
+    tree = tree_of(got["tf_static"][0], *got["tf"])
+    assert set(tree) | {"world"} == FRAMES
+    for frame in FRAMES - {"world"}:  # connected: every frame reaches world (each child one parent)
+        pose_in(tree, frame, "world")
+
+    # a period whose estimate and legs share a stamp: compose that tick's transforms
+    legs_at = {common.stamp_ns(m.transforms[0].header.stamp): m for m in got["tf"]
+               if m.transforms[0].child_frame_id == "LF_hip"}
+    base_at = {common.stamp_ns(t.header.stamp): t for t in by_child["base_link"]}
+    ns = max(set(legs_at) & set(base_at) & set(odom) & set(joint_states))
+    base_msg = TFMessage(transforms=[base_at[ns]])
+    tree = tree_of(got["tf_static"][0], legs_at[ns], base_msg)
+    o = odom[ns].pose.pose
+    R = quat_to_rotation([o.orientation.x, o.orientation.y, o.orientation.z, o.orientation.w])
+    q12 = joint_state_arrays(joint_states[ns], ("position",))[0]
+    expected = np.array([o.position.x, o.position.y, o.position.z]) + feet_positions_in_base(q12) @ R.T  # Eq. 8
+    for i, foot in enumerate(FOOT_NAMES):
+        np.testing.assert_allclose(pose_in(tree, foot, "world")[:3, 3], expected[i], atol=1e-9)
+    print(f"\nstack tf: {len(got['tf'])} messages in 0.5 s of sim time, {len(tree) + 1} frames")
 
 
 def test_recorder_started_later_records_tf_static_and_robot_description(ctx, tmp_path):

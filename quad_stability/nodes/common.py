@@ -7,6 +7,7 @@ import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
 from rclpy.experimental import EventsExecutor
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from tf2_msgs.msg import TFMessage
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.clock_type import ClockType
 from rclpy.exceptions import ParameterException
@@ -199,6 +200,34 @@ class SimClockFromStamps:
         if self.active and ns > self.newest_ns:
             self.newest_ns = ns
             self.clock.set_ros_time_override(Time(nanoseconds=ns, clock_type=ClockType.ROS_TIME))
+
+
+class TfAtRate:
+    """One transform, parent -> child, on tf at rate_hz of sim time: `offer(ns, stamp, pose)` every
+    tick with the tick's geometry_msgs/Pose; the first tick of each period is published (its own
+    stamp). What the estimator (odom -> base_link) and the simulator (world -> base_link_truth) use:
+    a publish every tf period costs the 500 Hz tick less than another node taking the pose every
+    tick (README, Frames)."""
+
+    def __init__(self, node, parent: str, child: str, rate_hz: float):
+        from quad_stability.nodes.conversions import transform_msg
+        self.pub = node.create_publisher(TFMessage, "tf", QOS_TF)
+        self.msg = TFMessage(transforms=[transform_msg(parent, child)])
+        self.period_ns = round(1e9 / rate_hz)
+        self.last_period = -1
+
+    def offer(self, ns: int, stamp, pose) -> bool:
+        if ns // self.period_ns <= self.last_period:
+            return False
+        self.last_period = ns // self.period_ns
+        t = self.msg.transforms[0]
+        t.header.stamp = stamp
+        position, target = pose.position, t.transform.translation
+        target.x, target.y, target.z = position.x, position.y, position.z
+        q, r = pose.orientation, t.transform.rotation
+        r.x, r.y, r.z, r.w = q.x, q.y, q.z, q.w
+        self.pub.publish(self.msg)
+        return True
 
 
 def diagnostic_status(name: str, hardware_id: str, level: int, message: str, values: dict) -> DiagnosticStatus:

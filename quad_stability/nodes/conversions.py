@@ -6,7 +6,7 @@ import functools
 from array import array
 
 import numpy as np
-from geometry_msgs.msg import Point, Quaternion, Vector3
+from geometry_msgs.msg import Point, Quaternion, TransformStamped, Vector3
 from nav_msgs.msg import Odometry
 from quad_stability_msgs.msg import JointCommand
 from sensor_msgs.msg import Imu, JointState
@@ -128,6 +128,19 @@ def to_point(a) -> Point:
 
 def to_quaternion(q) -> Quaternion:
     return Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
+
+
+def transform_msg(parent: str, child: str, translation=(0.0, 0.0, 0.0), quat=(0.0, 0.0, 0.0, 1.0)):
+    """geometry_msgs/TransformStamped: the child frame's pose in the parent's (m; x, y, z, w)."""
+    t = TransformStamped(child_frame_id=child)
+    t.header.frame_id = parent
+    set_transform(t, translation, quat)
+    return t
+
+
+def set_transform(t: TransformStamped, translation, quat) -> None:
+    set_vector3(t.transform.translation, translation)
+    set_quaternion(t.transform.rotation, quat)
 
 
 def imu_arrays(msg: Imu):

@@ -1,4 +1,5 @@
-"""state_estimator node: leg odometry (Sec. 3.4) from /joint_states, /imu/data, /gait/state -> /odom."""
+"""state_estimator node: leg odometry (Sec. 3.4) from /joint_states, /imu/data, /gait/state -> /odom,
+and the same pose as odom -> base_link on tf at tf_rate_hz (REP 105)."""
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -7,8 +8,8 @@ from sensor_msgs.msg import Imu, JointState
 from quad_stability.estimator import LegOdometry
 from quad_stability.gait_scheduler import gait_state_from_phases
 from quad_stability.nodes import common
-from quad_stability.nodes.conversions import (BASE_FRAME, MalformedMessage, gait_arrays, imu_arrays, joint_state_arrays,
-                                              odometry_msg)
+from quad_stability.nodes.conversions import (BASE_FRAME, WORLD_FRAME, MalformedMessage, gait_arrays, imu_arrays,
+                                              joint_state_arrays, odometry_msg)
 
 
 class StateEstimatorNode(Node):
@@ -25,6 +26,7 @@ class StateEstimatorNode(Node):
         self.sim_clock = common.SimClockFromStamps(self)
         self.pub = self.create_publisher(Odometry, "/odom", common.QOS_STREAM)
         self.odom_msg = Odometry(child_frame_id=BASE_FRAME)  # filled again every tick
+        self.tf = common.TfAtRate(self, WORLD_FRAME, BASE_FRAME, self.p["tf_rate_hz"])
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
         self.create_subscription(JointState, "/joint_states", lambda m: self.on_input("joints", m), common.QOS_STREAM)
         self.create_subscription(Imu, "/imu/data", lambda m: self.on_input("imu", m),
@@ -61,6 +63,7 @@ class StateEstimatorNode(Node):
         self.pub.publish(odometry_msg(m["imu"].header.stamp, p_now, quat_now if late else state.quat_xyzw,
                                       state.v_com_in_world, gyro_now if late else state.omega_in_base,
                                       out=self.odom_msg))
+        self.tf.offer(ns, self.odom_msg.header.stamp, self.odom_msg.pose.pose)
         self.published += 1
         if self.published % 50 == 1:
             level = DiagnosticStatus.OK if state.healthy else DiagnosticStatus.WARN

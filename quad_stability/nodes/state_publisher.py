@@ -1,36 +1,28 @@
 """state_publisher node: the robot for viewers (RViz, Foxglove): tf, tf_static, robot_description.
 
-What robot_state_publisher does (it is not installable here), with pinocchio for the
-kinematics, plus the two base poses:
+What robot_state_publisher does (it is not installable here), with pinocchio for the kinematics:
 
 - robot_description (std_msgs/String, transient local): the URDF text, once.
 - tf_static (transient local, keep last 1): one message with every fixed joint of the URDF
   (base_link -> trunk, base_link -> imu_link, {LEG}_shank -> {LEG}_FOOT) and world -> odom,
   the identity: the estimator starts at the world's x-y origin, where the simulator puts the
   robot, with z above the same ground and the IMU's absolute orientation.
-- tf, at tf_rate_hz of sim time: at the first joint_states sample of each period one
-  message with each leg joint's parent -> child link (from that sample), odom -> base_link
-  from the newest odom (the estimate, REP 105) and world -> base_link_truth from the newest
-  ground_truth/odom (the simulator's truth; none on a real robot), each of these two only
-  when a new sample came since the last message. Each transform carries the stamp of the
-  sample it comes from. The estimate's drift is the distance between base_link and
-  base_link_truth in a viewer whose fixed frame is world.
+- tf, at tf_rate_hz of sim time: at the first joint_states sample of each period, each leg
+  joint's parent -> child link, stamped with that sample.
 
-The 500 Hz tick pays little for it: the three inputs are best effort (a reliable reader in
-another process costs each publisher about 27 us a message, a best-effort one about 4) and
-taken raw (not deserialised); only a joint_states header stamp is read, the rest is done at
-tf_rate_hz. Why odom -> base_link is made here and not by the estimator: in the
-multi-process stack the estimator, on the control chain, would pay for tf's reliable
-delivery to every viewer and recorder; here the chain pays about 4 us a tick for odom, and
-the viewers are this process's cost. (In one process the estimator's own tf would be about
-10 us a tick cheaper: the odom callback here costs about 7 us a tick plus a deserialisation
-at tf_rate_hz.)
+The rest of the tree comes from where the poses are made, at the same rate: odom -> base_link
+from the estimator, world -> base_link_truth from the simulator (common.TfAtRate). Taking
+/odom and /ground_truth/odom here instead would cost every tick: measured in the
+multi-process stack, this node at 500 Hz of three inputs took about 6 % of a core, most of it
+waking up for each message, against a 50 Hz publish in the two nodes that have the poses.
+
+The 500 Hz tick pays little: joint_states is taken best effort (a reliable reader in another
+process costs the publisher about 27 us a message, a best-effort one about 4) and raw (not
+deserialised); only its header stamp is read, the rest is done at tf_rate_hz.
 """
 import xml.etree.ElementTree as ET
 
 import numpy as np
-from geometry_msgs.msg import TransformStamped
-from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
@@ -39,9 +31,8 @@ from tf2_msgs.msg import TFMessage
 
 from quad_stability.nodes import common
 from quad_stability.legs import JOINT_NAMES
-from quad_stability.nodes.conversions import (BASE_FRAME, SIM_WORLD_FRAME, TRUTH_BASE_FRAME, WORLD_FRAME,
-                                              MalformedMessage, joint_state_arrays, quat_xyzw, set_quaternion,
-                                              set_vector3, vec)
+from quad_stability.nodes.conversions import (SIM_WORLD_FRAME, WORLD_FRAME, MalformedMessage, joint_state_arrays,
+                                              set_transform, transform_msg)
 from quad_stability.paths import default_urdf_path
 from quad_stability.robot_model import RobotModel
 
@@ -52,18 +43,6 @@ def urdf_joints(urdf_text: str):
     """(name, type, parent link, child link) of each joint of a URDF, in file order."""
     return [(j.get("name"), j.get("type"), j.find("parent").get("link"), j.find("child").get("link"))
             for j in ET.fromstring(urdf_text).findall("joint")]
-
-
-def transform_msg(parent: str, child: str, translation=(0.0, 0.0, 0.0), quat=(0.0, 0.0, 0.0, 1.0)):
-    t = TransformStamped(child_frame_id=child)
-    t.header.frame_id = parent
-    set_transform(t, translation, quat)
-    return t
-
-
-def set_transform(t: TransformStamped, translation, quat) -> None:
-    set_vector3(t.transform.translation, translation)
-    set_quaternion(t.transform.rotation, quat)
 
 
 class StatePublisherNode(Node):
@@ -97,18 +76,10 @@ class StatePublisherNode(Node):
             t.header.stamp = stamp
         self.static_pub.publish(TFMessage(transforms=static))
 
-        # the transforms published, filled again at each period
-        self.legs = [transform_msg(*moving[name]) for name in JOINT_NAMES]
-        self.base_poses = {"odom": transform_msg(WORLD_FRAME, BASE_FRAME),
-                           "ground_truth/odom": transform_msg(SIM_WORLD_FRAME, TRUTH_BASE_FRAME)}
-        self.newest = {}  # base pose topic -> its newest raw sample not yet published
+        self.legs_msg = TFMessage(transforms=[transform_msg(*moving[name]) for name in JOINT_NAMES])  # reused
         self.last_period = -1
         self.rejected = 0
-        qos = common.QOS_SAMPLED  # best effort, keep last 1: the publishers pay least, the newest is enough
-        self.create_subscription(JointState, "joint_states", self.on_joints, qos, raw=True)
-        for topic in self.base_poses:
-            self.create_subscription(Odometry, topic, lambda raw, t=topic: self.newest.__setitem__(t, raw), qos,
-                                     raw=True)
+        self.create_subscription(JointState, "joint_states", self.on_joints, common.QOS_SAMPLED, raw=True)
 
     def on_joints(self, raw: bytes):
         ns = common.header_stamp_ns(raw)
@@ -124,27 +95,10 @@ class StatePublisherNode(Node):
             self.get_logger().warn(f"joint_states rejected: {e}", throttle_duration_sec=1.0)
             return
         translations, quats = self.robot.joint_transforms(q12)
-        for t, p, q in zip(self.legs, translations, quats):
+        for t, p, q in zip(self.legs_msg.transforms, translations, quats):
             t.header.stamp = msg.header.stamp
             set_transform(t, p, q)
-        out = TFMessage(transforms=self.legs + [t for t in map(self.base_pose, list(self.newest)) if t])
-        self.newest.clear()
-        self.tf_pub.publish(out)
-
-    def base_pose(self, topic: str):
-        """The transform of the newest nav_msgs/Odometry on `topic`, or None for a bad pose."""
-        msg = deserialize_message(self.newest[topic], Odometry)
-        p, quat = vec(msg.pose.pose.position), quat_xyzw(msg.pose.pose.orientation)
-        norm = np.linalg.norm(quat)
-        if not (np.all(np.isfinite(p)) and np.isfinite(norm) and norm > 0.5):
-            self.rejected += 1
-            self.get_logger().warn(f"{topic}: a non-finite or degenerate pose, not published",
-                                   throttle_duration_sec=1.0)
-            return None
-        t = self.base_poses[topic]
-        t.header.stamp = msg.header.stamp
-        set_transform(t, p, quat / norm)
-        return t
+        self.tf_pub.publish(self.legs_msg)
 
 
 def main(args=None):
