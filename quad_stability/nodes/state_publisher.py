@@ -12,9 +12,11 @@ What robot_state_publisher does (it is not installable here), with pinocchio for
 
 The rest of the tree comes from where the poses are made, at the same rate: odom -> base_link
 from the estimator, world -> base_link_truth from the simulator (common.TfAtRate). Taking
-/odom and /ground_truth/odom here instead would cost every tick: measured in the
-multi-process stack, this node at 500 Hz of three inputs took about 6 % of a core, most of it
-waking up for each message, against a 50 Hz publish in the two nodes that have the poses.
+/odom and /ground_truth/odom here as well would cost every tick: in the multi-process stack
+(2 cores, loaded, 2026-12-15) this node took 5.8 % of a core with the three 500 Hz inputs and
+2.4 % with joint_states alone (the gait scheduler: 7.1 % and 5.5 % in the same runs), mostly
+waking up for each message; a publish once a tf period in the nodes that have the poses
+costs them about 1-3 us a tick.
 
 The 500 Hz tick pays little: joint_states is taken best effort (a reliable reader in another
 process costs the publisher about 27 us a message, a best-effort one about 4) and raw (not
