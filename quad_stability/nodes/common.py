@@ -16,6 +16,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from quad_stability.nodes import stopping
+from quad_stability.nodes.conversions import transform_msg
 from quad_stability.params import NODE_PARAMS, ParameterError
 
 # Sensor streams and per-tick plans: reliable, keep the last few. Reliable so that
@@ -210,7 +211,6 @@ class TfAtRate:
     tick (README, Frames)."""
 
     def __init__(self, node, parent: str, child: str, rate_hz: float):
-        from quad_stability.nodes.conversions import transform_msg
         self.pub = node.create_publisher(TFMessage, "tf", QOS_TF)
         self.msg = TFMessage(transforms=[transform_msg(parent, child)])
         self.period_ns = round(1e9 / rate_hz)
