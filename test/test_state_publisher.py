@@ -66,7 +66,7 @@ def leg_tfs(q12):
     robot = RobotModel.load()
     translations, quats = robot.joint_transforms(q12)
     moving = [("base_link", "{}_hip"), ("{}_hip", "{}_thigh"), ("{}_thigh", "{}_shank")]
-    legs = [leg for leg in ("LF", "RF", "RH", "LH")]
+    legs = ("LF", "RF", "RH", "LH")  # JOINT_NAMES order
     msg = TFMessage()
     k = 0
     for leg in legs:
