@@ -102,6 +102,12 @@ CMD_TIMEOUT = P("cmd_timeout_s", 0.5, "Without a /cmd_vel for this long the robo
 JOINT_STATES_MAX_AGE = P("joint_states_max_age_s", 0.05, "Newest /joint_states older than this (sim time) is "
                          "not used: the tick waits (s).", 0.001, 10.0, live=NEXT_TICK)
 
+# Rate of tf, of sim time: the state publisher's leg joints, the estimator's odom -> base_link and
+# the simulator's world -> base_link_truth (set it for all three in a params file's '/**').
+TF_RATE = P("tf_rate_hz", 50.0, "Rate of tf (Hz, sim time): the first tick of each period is published "
+            "(state_publisher: the leg joints; state_estimator: odom -> base_link; pybullet_sim: "
+            "world -> base_link_truth).", 1.0, 1000.0)
+
 # The estimator, planner and controller: how a tick's inputs are taken (the launcher sets it
 # from --mode).
 NEWEST_INPUTS = P("newest_inputs", False, "Real time: only the newest sensor sample is taken (a backlog is "
@@ -162,6 +168,7 @@ STATE_ESTIMATOR = (
     JOINT_STATES_MAX_AGE,
     P("lowpass_cutoff_hz", 30.0, "Cut-off of the first-order low-pass on the leg-odometry velocity (Hz).", 0.5, 250.0, live=NEXT_TICK),
     P("initial_height_m", 0.315, "Base height at start-up (m).", 0.05, 1.0),
+    TF_RATE,
 )
 
 GRF_CONTROLLER = (
@@ -189,6 +196,10 @@ GRF_CONTROLLER = (
     P("safe_mode_kd", 1.0, "Joint damping in safe mode (N m s/rad).", 0.0, 50.0, live=NEXT_TICK),
     P("stall_timeout_s", 0.5, "No input at all for this long (wall time): the simulator or the drivers stalled; "
       "the watchdog trips (s).", 0.01, 60.0, live=NEXT_TICK),
+)
+
+STATE_PUBLISHER = (
+    TF_RATE,
 )
 
 SIMULATOR = (
@@ -230,6 +241,7 @@ SIMULATOR = (
     P("gui", False, "Open the pybullet GUI."),
     P("push_point_in_base_m", [0.0, 0.0, 0.0], "Where a /sim/push acts, base frame (m).", -1.0, 1.0, length=3, live=NEXT_TICK),
     P("push_duration_s", 0.1, "How long a /sim/push lasts (s).", 0.001, 10.0, live=NEXT_TICK),
+    TF_RATE,
 )
 
 NODE_PARAMS = {
@@ -237,6 +249,7 @@ NODE_PARAMS = {
     "com_planner": COM_PLANNER,
     "state_estimator": STATE_ESTIMATOR,
     "grf_controller": GRF_CONTROLLER,
+    "state_publisher": STATE_PUBLISHER,
     "pybullet_sim": SIMULATOR,
 }
 

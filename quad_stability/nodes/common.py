@@ -9,6 +9,7 @@ from builtin_interfaces.msg import Time as TimeMsg
 from rclpy.experimental import EventsExecutor
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
+from tf2_msgs.msg import TFMessage
 from rclpy.clock_type import ClockType
 from rclpy.exceptions import ParameterNotDeclaredException
 from rclpy.node import Node
@@ -18,6 +19,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from quad_stability.nodes import stopping
+from quad_stability.nodes.conversions import transform_msg
 from quad_stability.params import NODE_PARAMS, READ_ONLY, ParameterError
 
 # Sensor streams and per-tick plans: reliable, keep the last few. Reliable so that
@@ -30,6 +32,18 @@ QOS_NEWEST = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=Re
                         durability=DurabilityPolicy.VOLATILE)
 # Commands from users (/cmd_vel): reliable.
 QOS_COMMAND = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# Inputs a node only samples (the state publisher's, for tf at 50 Hz): best effort, keep last 1.
+# Measured here: a reliable reader in another process costs the publisher about 27 us of CPU a
+# message, a best-effort one about 4 (the reliability protocol's traffic), which the 500 Hz
+# publishers would pay every tick.
+QOS_SAMPLED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
+                         durability=DurabilityPolicy.VOLATILE)
+# tf: as tf2's broadcaster (reliable, keep last 100).
+QOS_TF = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                    durability=DurabilityPolicy.VOLATILE)
+# Published once for whoever comes later (tf_static, robot_description): transient local, keep last 1.
+QOS_LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # Diagnostics: reliable, a short history.
 QOS_DIAGNOSTICS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -264,6 +278,33 @@ class SimClockFromStamps:
         if self.active and ns > self.newest_ns:
             self.newest_ns = ns
             self.clock.set_ros_time_override(Time(nanoseconds=ns, clock_type=ClockType.ROS_TIME))
+
+
+class TfAtRate:
+    """One transform, parent -> child, on tf at rate_hz of sim time: `offer(ns, stamp, pose)` every
+    tick with the tick's geometry_msgs/Pose; the first tick of each period is published (its own
+    stamp). What the estimator (odom -> base_link) and the simulator (world -> base_link_truth) use:
+    a publish every tf period costs the 500 Hz tick less than another node taking the pose every
+    tick (README, Frames)."""
+
+    def __init__(self, node, parent: str, child: str, rate_hz: float):
+        self.pub = node.create_publisher(TFMessage, "tf", QOS_TF)
+        self.msg = TFMessage(transforms=[transform_msg(parent, child)])
+        self.period_ns = round(1e9 / rate_hz)
+        self.last_period = -1
+
+    def offer(self, ns: int, stamp, pose) -> bool:
+        if ns // self.period_ns <= self.last_period:
+            return False
+        self.last_period = ns // self.period_ns
+        t = self.msg.transforms[0]
+        t.header.stamp = stamp
+        position, target = pose.position, t.transform.translation
+        target.x, target.y, target.z = position.x, position.y, position.z
+        q, r = pose.orientation, t.transform.rotation
+        r.x, r.y, r.z, r.w = q.x, q.y, q.z, q.w
+        self.pub.publish(self.msg)
+        return True
 
 
 def diagnostic_status(name: str, hardware_id: str, level: int, message: str, values: dict) -> DiagnosticStatus:

@@ -6,7 +6,7 @@ import functools
 from array import array
 
 import numpy as np
-from geometry_msgs.msg import Point, Quaternion, Vector3
+from geometry_msgs.msg import Point, Quaternion, TransformStamped, Vector3
 from nav_msgs.msg import Odometry
 from quad_stability_msgs.msg import JointCommand
 from sensor_msgs.msg import Imu, JointState
@@ -16,8 +16,11 @@ from visualization_msgs.msg import Marker, MarkerArray
 from quad_stability.legs import FOOT_NAMES, JOINT_NAMES, LEG_NAMES, N_LEGS
 from quad_stability.rotations import quat_to_rotation, rotation_to_rpy
 
-WORLD_FRAME = "odom"
+WORLD_FRAME = "odom"  # the estimate's world (REP 105)
 BASE_FRAME = "base_link"
+# The simulator's truth: its world (odom coincides with it at the start) and its base_link.
+SIM_WORLD_FRAME = "world"
+TRUTH_BASE_FRAME = "base_link_truth"
 # /plan/reference's coordinates: the CoM position and heading, then each foot's position
 PLAN_COORDINATES = tuple(f"{BASE_FRAME}/{c}" for c in ("x", "y", "z", "yaw")) + tuple(
     f"{foot}/{c}" for foot in FOOT_NAMES for c in "xyz")
@@ -127,6 +130,19 @@ def to_quaternion(q) -> Quaternion:
     return Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
 
 
+def transform_msg(parent: str, child: str, translation=(0.0, 0.0, 0.0), quat=(0.0, 0.0, 0.0, 1.0)):
+    """geometry_msgs/TransformStamped: the child frame's pose in the parent's (m; x, y, z, w)."""
+    t = TransformStamped(child_frame_id=child)
+    t.header.frame_id = parent
+    set_transform(t, translation, quat)
+    return t
+
+
+def set_transform(t: TransformStamped, translation, quat) -> None:
+    set_vector3(t.transform.translation, translation)
+    set_quaternion(t.transform.rotation, quat)
+
+
 def imu_arrays(msg: Imu):
     """(quat_xyzw base->world, gyro in base, specific force in base); rejects non-finite data."""
     quat, gyro, accel = quat_xyzw(msg.orientation), vec(msg.angular_velocity), vec(msg.linear_acceleration)
@@ -138,12 +154,13 @@ def imu_arrays(msg: Imu):
     return quat / norm, gyro, accel
 
 
-def odometry_msg(stamp, p_in_world, quat, v_in_world, omega_in_base, child=BASE_FRAME, out=None) -> Odometry:
-    """nav_msgs/Odometry: pose in odom; twist in the child frame (base_link), as the message defines.
-    `out` as for joint_command_msg."""
+def odometry_msg(stamp, p_in_world, quat, v_in_world, omega_in_base, child=BASE_FRAME, out=None,
+                 frame=WORLD_FRAME) -> Odometry:
+    """nav_msgs/Odometry: pose in `frame` (odom); twist in the child frame (base_link), as the message
+    defines. `out` as for joint_command_msg."""
     msg = out if out is not None else Odometry(child_frame_id=child)
     msg.header.stamp = stamp
-    msg.header.frame_id = WORLD_FRAME
+    msg.header.frame_id = frame
     set_vector3(msg.pose.pose.position, p_in_world)
     set_quaternion(msg.pose.pose.orientation, quat)
     R = quat_to_rotation(quat)
