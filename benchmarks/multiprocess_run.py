@@ -105,7 +105,7 @@ class Watcher:
         self.stream_qos = QoSProfile(history=common.QOS_STREAM.history, depth=4000,
                                      reliability=common.QOS_STREAM.reliability,
                                      durability=common.QOS_STREAM.durability)
-        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, common.QOS_DIAGNOSTICS)
+        self.node.create_subscription(DiagnosticArray, "diagnostics", self._on_diagnostics, common.QOS_DIAGNOSTICS)
 
     def subscribe_streams(self) -> None:
         """Subscribes (raw) to each stream once the graph shows it, with its type there."""

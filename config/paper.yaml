@@ -9,11 +9,11 @@
     trot_duty: 0.5                  # Sec. 3.3.1: diagonal pairs alternate
     cmd_timeout_s: 0.5              # not given; half a walk cycle without a command brings the robot to a stand
 
-gait_scheduler:
+/**/gait_scheduler:
   ros__parameters:
     gait: walk
 
-com_planner:
+/**/com_planner:
   ros__parameters:
     scheme: synchronous             # the paper's scheme (Sec. 3.3.1)
     stability_margin_m: 0.05        # Table 2: d
@@ -26,12 +26,12 @@ com_planner:
     max_linear_accel: 1.0           # not given; reaches 0.4 m/s in 0.4 s, well inside the friction cone
     max_yaw_accel: 2.0              # not given; the same time scale for turning
 
-state_estimator:
+/**/state_estimator:
   ros__parameters:
     lowpass_cutoff_hz: 30.0         # not given; above the 1-2 Hz gait and below the 250 Hz Nyquist rate
     initial_height_m: 0.315         # Table 2: H_d, the initial stand
 
-grf_controller:
+/**/grf_controller:
   ros__parameters:
     mass_kg: 10.5                   # Table 1
     inertia_diag: [0.31, 1.09, 1.12]               # Table 2: I_G
@@ -54,7 +54,7 @@ grf_controller:
     sensor_timeout_s: 0.05          # not given; 25 control ticks
     safe_mode_kd: 1.0               # not given; damps a falling leg without fighting it
 
-pybullet_sim:
+/**/pybullet_sim:
   ros__parameters:
     mode: lockstep
     physics_rate_hz: 4000.0         # not given; the drives close the joint PD at every step: Table 2's swing kd needs lambda_max(M^-1 Kd) dt < 1 (README, Motor drives)

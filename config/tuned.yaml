@@ -5,18 +5,18 @@
   ros__parameters:
     trot_period_s: 0.25             # paper: not given (paper.yaml 0.5); two-foot support is an inverted pendulum (~0.17 s time constant): 0.125 s stances tip less (roll RMS 0.11 rad at 0.3 s, 0.02 at 0.25 s, trot 0.2 m/s)
 
-gait_scheduler:
+/**/gait_scheduler:
   ros__parameters:
     gait: walk
 
-com_planner:
+/**/com_planner:
   ros__parameters:
     raibert_k: 0.18                 # paper 0.1; ~sqrt(h/g), the capture-point gain: with 0.1 the trot drifted and fell in 3 s
     stability_margin_m: 0.01        # paper 0.05; a 5 cm margin at T = 1 s asks the CoM for 5-9 m/s^2, more than three feet can push (ZMP)
     com_target_rule: nearest        # paper Eq. 4-7 jumps a stride each time the diagonal changes; the walk fell within 3 s with it
     com_boundary_velocity: command  # paper: zero; stopping the CoM four times a cycle needs the same large accelerations
 
-grf_controller:
+/**/grf_controller:
   ros__parameters:
     qp_S: [5.0, 5.0, 10.0, 200.0, 200.0, 20.0]   # paper (5,5,10,10,10,10); two feet can only roll the base by pushing sideways, and with the paper's S the QP gave up 85 % of the roll moment
     qp_delta: 1.0                   # paper 10; with 10 the QP supplies 5-9 % less than m g and the attitude moments it needs

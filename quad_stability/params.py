@@ -220,7 +220,7 @@ def load_yaml(path: str, node_name: str) -> dict:
     if not isinstance(doc, dict):
         raise ParameterError(f"{path}: not a ROS parameter file (top level must be a mapping)")
     values = {}
-    for key in ("/**", node_name, "/" + node_name):
+    for key in ("/**", node_name, "/" + node_name, "/**/" + node_name):  # "/**/node": in any namespace
         section = doc.get(key) or {}
         values.update(section.get("ros__parameters") or {})
     return values

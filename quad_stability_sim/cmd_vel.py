@@ -117,7 +117,7 @@ def publish(args) -> int:
     context.init()
     node = Node("cmd_vel_cli", context=context)
     try:
-        pub = node.create_publisher(Twist, "/cmd_vel", QOS_COMMAND)
+        pub = node.create_publisher(Twist, "cmd_vel", QOS_COMMAND)
         deadline = time.monotonic() + args.wait
         while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
             time.sleep(0.02)

@@ -737,9 +737,9 @@ def _push_node_class():
             super().__init__("push_trial", **kwargs)
             self.t_push_s, self.t_end_s = t_push_s, t_push_s + duration_s
             self.force = np.asarray(force_in_world_N, float)
-            self.pub = self.create_publisher(WrenchStamped, "/sim/push", common.QOS_COMMAND)
+            self.pub = self.create_publisher(WrenchStamped, "sim/push", common.QOS_COMMAND)
             self.create_subscription(Clock, "/clock", self.on_clock, common.QOS_STREAM)
-            self.create_subscription(JointState, "/gait/state", self.on_gait, common.QOS_STREAM)
+            self.create_subscription(JointState, "gait/state", self.on_gait, common.QOS_STREAM)
             self.sent_at_s = None
             self.stance_during_push = np.ones(4, bool)  # AND over the push's ticks
             self.gait_ticks_in_push = 0

@@ -55,16 +55,16 @@ class Monitor(Node):
         super().__init__("run_monitor", **kwargs)
         self.schedule = sorted(schedule, key=lambda s: s.t_start_s)
         self.cmd_period_ns = round(1e9 / cmd_rate_hz)
-        self.cmd_pub = self.create_publisher(Twist, "/cmd_vel", common.QOS_COMMAND)
-        self.gait_client = self.create_client(SetParameters, "/gait_scheduler/set_parameters")
+        self.cmd_pub = self.create_publisher(Twist, "cmd_vel", common.QOS_COMMAND)
+        self.gait_client = self.create_client(SetParameters, "gait_scheduler/set_parameters")
         # sim time from ground truth's stamps (the simulator sends it every tick): no /clock subscription
         self.sim_clock = common.SimClockFromStamps(self)
         # raw: every tick's stamp is read from the bytes (the schedule, sim time), and only one
         # sample every SAMPLE_PERIOD_S is decoded (the summary): 500 decoded Odometry messages a
         # second cost this process more CPU than a node
-        self.create_subscription(Odometry, "/ground_truth/odom", self.on_truth_raw, common.QOS_STREAM, raw=True)
+        self.create_subscription(Odometry, "ground_truth/odom", self.on_truth_raw, common.QOS_STREAM, raw=True)
         self.next_sample_ns = 0
-        self.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, common.QOS_DIAGNOSTICS)
+        self.create_subscription(DiagnosticArray, "diagnostics", self.on_diagnostics, common.QOS_DIAGNOSTICS)
         self.sim_time_s = 0.0
         self.last_cmd_ns = None
         self.gait_sent = set()

@@ -92,10 +92,10 @@ class PybulletSimNode(Node):
 
         # reliable: matches rclpy's best-effort time source and the gait scheduler's reliable tick input
         self.clock_pub = self.create_publisher(Clock, "/clock", common.QOS_STREAM)
-        self.joint_pub = self.create_publisher(JointState, "/joint_states", common.QOS_STREAM)
-        self.imu_pub = self.create_publisher(Imu, "/imu/data", common.QOS_STREAM)
-        self.truth_pub = self.create_publisher(Odometry, "/ground_truth/odom", common.QOS_STREAM)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
+        self.joint_pub = self.create_publisher(JointState, "joint_states", common.QOS_STREAM)
+        self.imu_pub = self.create_publisher(Imu, "imu/data", common.QOS_STREAM)
+        self.truth_pub = self.create_publisher(Odometry, "ground_truth/odom", common.QOS_STREAM)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", common.QOS_DIAGNOSTICS)
         self.joint_msg = JointState(name=list(JOINT_NAMES))
         self.imu_msg = Imu()
         self.imu_msg.header.frame_id = "imu_link"  # coincides with base_link
@@ -105,9 +105,9 @@ class PybulletSimNode(Node):
         self.imu_msg.linear_acceleration_covariance = _covariance(cfg.accel_noise_std)
         self.clock_msg = Clock()
         self.truth_msg = Odometry(child_frame_id=BASE_FRAME)
-        self.create_subscription(JointCommand, "/joint_commands", self.on_command, common.QOS_STREAM)
-        self.create_subscription(WrenchStamped, "/sim/push", self.on_push, common.QOS_COMMAND)
-        self.create_service(Trigger, "/sim/reset", self.on_reset)
+        self.create_subscription(JointCommand, "joint_commands", self.on_command, common.QOS_STREAM)
+        self.create_subscription(WrenchStamped, "sim/push", self.on_push, common.QOS_COMMAND)
+        self.create_service(Trigger, "sim/reset", self.on_reset)
         if self.p["mode"] == "lockstep":
             self.create_timer(min(self.p["lockstep_timeout_s"], 0.05), self.on_lockstep_timeout, clock=self.wall)
         else:

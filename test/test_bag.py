@@ -545,7 +545,7 @@ def test_replay_into_the_estimator_alone_reproduces_the_ground_truth(stack_bag, 
     try:
         estimator = StateEstimatorNode(context=ctx, cli_args=["--ros-args", "--params-file", default_params_file()])
         listener = Node("bag_test_odom", context=ctx)
-        listener.create_subscription(Odometry, "/odom", lambda m: replayed.__setitem__(
+        listener.create_subscription(Odometry, "odom", lambda m: replayed.__setitem__(
             common.stamp_ns(m.header.stamp), m), common.QOS_STREAM)
         player = BagPlayer(bag, topics=["/joint_states", "/imu/data", "/gait/state"], context=ctx)
         executor = SingleThreadedExecutor(context=ctx)

@@ -88,7 +88,7 @@ def test_simulator_stall_trips_the_controller_watchdog_and_the_run_goes_on():
         controller = stack.nodes["grf_controller"]
         commands = []
         spy = rclpy.create_node("command_spy", context=stack.context)
-        spy.create_subscription(JointCommand, "/joint_commands", commands.append, 10)
+        spy.create_subscription(JointCommand, "joint_commands", commands.append, 10)
         stack.executor.add_node(spy)
         sim = stack.nodes["pybullet_sim"]
         stack.executor.remove_node(sim)  # the simulator stops: no clock, no sensors

@@ -246,7 +246,7 @@ def test_cmd_vel_publishes_once(monkeypatch):
     context.init(domain_id=domain)
     node = Node("cmd_vel_test", context=context)
     received = []
-    node.create_subscription(Twist, "/cmd_vel", received.append, QOS_COMMAND)
+    node.create_subscription(Twist, "cmd_vel", received.append, QOS_COMMAND)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     proc = subprocess.Popen(cmd_vel_argv("0.25", "-0.1", "0.3", "--duration", "0", "--wait", "30",

@@ -62,8 +62,11 @@ def stamp_of(t_s):
 
 @pytest.mark.parametrize("path", CONFIG_FILES, ids=os.path.basename)
 @pytest.mark.parametrize("node_name", sorted(NODE_CLASSES))
-def test_every_config_file_loads_with_params_file(ctx, path, node_name):
-    node = NODE_CLASSES[node_name](context=ctx, cli_args=["--ros-args", "--params-file", path])
+@pytest.mark.parametrize("namespace", ["/", "/robot1/front"])
+def test_every_config_file_loads_with_params_file(ctx, path, node_name, namespace):
+    # the files' "/**/<node>" sections apply in any namespace ("<node>" alone would only at the root)
+    node = NODE_CLASSES[node_name](context=ctx, cli_args=["--ros-args", "--params-file", path, "-r", f"__ns:={namespace}"])
+    assert node.get_namespace() == namespace
     try:
         expected = load_yaml(path, node_name)
         declared = {s.name for s in NODE_PARAMS[node_name]}
@@ -119,7 +122,7 @@ class Driver(Node):
     def __init__(self, ctx):
         super().__init__("test_driver", context=ctx)
         self.clock = self.create_publisher(Clock, "/clock", common.QOS_STREAM)
-        self.cmd = self.create_publisher(Twist, "/cmd_vel", common.QOS_COMMAND)
+        self.cmd = self.create_publisher(Twist, "cmd_vel", common.QOS_COMMAND)
         self.received = {}
 
     def record(self, topic, msg_type):
@@ -130,7 +133,7 @@ class Driver(Node):
 def test_gait_scheduler_walks_in_the_paper_order_when_commanded(ctx):
     node = GaitSchedulerNode(context=ctx, parameter_overrides=SIM_TIME)
     driver = Driver(ctx)
-    driver.record("/gait/state", JointState)
+    driver.record("gait/state", JointState)
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)
     executor.add_node(driver)
@@ -142,15 +145,15 @@ def test_gait_scheduler_walks_in_the_paper_order_when_commanded(ctx):
         driver.clock.publish(Clock(clock=stamp_of(t)))
         if k % 25 == 0:
             driver.cmd.publish(Twist())  # a (zero) command keeps it stepping
-        assert spin_until(executor, lambda: len(driver.received["/gait/state"]) > k, 5.0)
-        msg = driver.received["/gait/state"][-1]
+        assert spin_until(executor, lambda: len(driver.received["gait/state"]) > k, 5.0)
+        msg = driver.received["gait/state"][-1]
         assert common.stamp_ns(msg.header.stamp) == round(t * 1e9)
         state = gait_state_from_phases(t, *gait_arrays(msg))
         swinging = [LEG_NAMES[i] for i in range(4) if not state.contact[i]]
         assert len(swinging) <= 1
         if swinging and (not swing_order or swing_order[-1] != swinging[0]):
             swing_order.append(swinging[0])
-    first_msg = driver.received["/gait/state"][0]
+    first_msg = driver.received["gait/state"][0]
     assert gait_state_from_phases(0.0, *gait_arrays(first_msg)).contact.all()  # starts standing
     assert swing_order[:5] == ["LF", "RH", "RF", "LH", "LF"]
     node.destroy_node()
@@ -160,10 +163,10 @@ def test_gait_scheduler_walks_in_the_paper_order_when_commanded(ctx):
 def test_estimator_rejects_a_malformed_joint_state(ctx):
     node = StateEstimatorNode(context=ctx, parameter_overrides=SIM_TIME)
     driver = Driver(ctx)
-    driver.record("/odom", __import__("nav_msgs.msg", fromlist=["Odometry"]).Odometry)
-    joints = driver.create_publisher(JointState, "/joint_states", common.QOS_STREAM)
-    imu = driver.create_publisher(Imu, "/imu/data", common.QOS_STREAM)
-    gait = driver.create_publisher(JointState, "/gait/state", common.QOS_STREAM)
+    driver.record("odom", __import__("nav_msgs.msg", fromlist=["Odometry"]).Odometry)
+    joints = driver.create_publisher(JointState, "joint_states", common.QOS_STREAM)
+    imu = driver.create_publisher(Imu, "imu/data", common.QOS_STREAM)
+    gait = driver.create_publisher(JointState, "gait/state", common.QOS_STREAM)
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)
     executor.add_node(driver)
@@ -183,7 +186,7 @@ def test_estimator_rejects_a_malformed_joint_state(ctx):
 
     good = joint_state_msg(None, np.zeros(12), np.zeros(12), np.zeros(12))
     send(0.002, good)
-    assert spin_until(executor, lambda: len(driver.received["/odom"]) == 1)
+    assert spin_until(executor, lambda: len(driver.received["odom"]) == 1)
     bad_cases = [
         joint_state_msg(None, np.zeros(11), np.zeros(11), names=JOINT_NAMES[:11]),  # a joint missing
         joint_state_msg(None, np.zeros(12), np.zeros(12), names=JOINT_NAMES[:11] + ("XX_KFE",)),  # unknown
@@ -193,7 +196,7 @@ def test_estimator_rejects_a_malformed_joint_state(ctx):
     for k, bad in enumerate(bad_cases):
         send(0.004 + 0.002 * k, bad)
     assert spin_until(executor, lambda: node.rejected == len(bad_cases))
-    assert len(driver.received["/odom"]) == 1  # nothing published from bad input
+    assert len(driver.received["odom"]) == 1  # nothing published from bad input
     node.destroy_node()
     driver.destroy_node()
 
@@ -201,9 +204,9 @@ def test_estimator_rejects_a_malformed_joint_state(ctx):
 def test_simulator_rejects_bad_commands_resets_and_takes_pushes(ctx):
     sim = PybulletSimNode(context=ctx, parameter_overrides=[Parameter("mode", value="lockstep")])
     driver = Driver(ctx)
-    commands = driver.create_publisher(JointCommand, "/joint_commands", common.QOS_STREAM)
-    push = driver.create_publisher(WrenchStamped, "/sim/push", common.QOS_COMMAND)
-    reset = driver.create_client(Trigger, "/sim/reset")
+    commands = driver.create_publisher(JointCommand, "joint_commands", common.QOS_STREAM)
+    push = driver.create_publisher(WrenchStamped, "sim/push", common.QOS_COMMAND)
+    reset = driver.create_client(Trigger, "sim/reset")
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(sim)
     executor.add_node(driver)
@@ -237,16 +240,16 @@ def test_simulator_rejects_bad_commands_resets_and_takes_pushes(ctx):
 def test_controller_goes_to_safe_mode_when_sensor_data_is_older_than_50_ms(ctx):
     node = GrfControllerNode(context=ctx, parameter_overrides=SIM_TIME)
     driver = Driver(ctx)
-    driver.record("/joint_commands", JointCommand)
-    joints = driver.create_publisher(JointState, "/joint_states", common.QOS_STREAM)
-    imu = driver.create_publisher(Imu, "/imu/data", common.QOS_STREAM)
+    driver.record("joint_commands", JointCommand)
+    joints = driver.create_publisher(JointState, "joint_states", common.QOS_STREAM)
+    imu = driver.create_publisher(Imu, "imu/data", common.QOS_STREAM)
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)
     executor.add_node(driver)
     assert spin_until(executor, lambda: joints.get_subscription_count() and imu.get_subscription_count())
     joints.publish(joint_state_msg(stamp_of(0.0), np.zeros(12), np.full(12, 40.0), np.zeros(12)))
     assert spin_until(executor, lambda: node.newest_ns["joints"] == 0)
-    commands = driver.received["/joint_commands"]
+    commands = driver.received["joint_commands"]
     for k in range(1, 41):  # the IMU goes on, nothing else: 80 ms
         msg = Imu()
         msg.header.stamp = stamp_of(k * 0.002)
@@ -273,14 +276,14 @@ def test_realtime_simulator_counts_a_command_later_than_one_period_as_missed(ctx
               Parameter("physics_rate_hz", value=1000.0)]
     sim = PybulletSimNode(context=ctx, parameter_overrides=params)
     driver = Driver(ctx)
-    commands = driver.create_publisher(JointCommand, "/joint_commands", common.QOS_STREAM)
+    commands = driver.create_publisher(JointCommand, "joint_commands", common.QOS_STREAM)
     answering = [True]
 
     def answer(msg):  # the command of each tick, stamped like its sensors
         if answering[0]:
             commands.publish(torque_command(msg.header.stamp, ZEROS))
 
-    driver.create_subscription(JointState, "/joint_states", answer, common.QOS_STREAM)
+    driver.create_subscription(JointState, "joint_states", answer, common.QOS_STREAM)
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(sim)
     executor.add_node(driver)
@@ -300,9 +303,9 @@ def test_realtime_simulator_waits_at_tick_0_for_the_first_command(ctx):
     """Start-up: a realtime simulator does not let the robot fall before its controller is up."""
     sim = PybulletSimNode(context=ctx, parameter_overrides=[Parameter("mode", value="realtime")])
     driver = Driver(ctx)
-    commands = driver.create_publisher(JointCommand, "/joint_commands", common.QOS_STREAM)
+    commands = driver.create_publisher(JointCommand, "joint_commands", common.QOS_STREAM)
     stamps = []
-    driver.create_subscription(JointState, "/joint_states", lambda m: stamps.append(common.stamp_ns(m.header.stamp)),
+    driver.create_subscription(JointState, "joint_states", lambda m: stamps.append(common.stamp_ns(m.header.stamp)),
                                common.QOS_STREAM)
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(sim)

@@ -48,15 +48,15 @@ class ComPlannerNode(Node):
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])
         self.pulled_in = 0
         self.sim_clock = common.SimClockFromStamps(self)
-        self.pub = self.create_publisher(JointTrajectory, "/plan/reference", common.QOS_STREAM)
+        self.pub = self.create_publisher(JointTrajectory, "plan/reference", common.QOS_STREAM)
         self.plan_msg = None  # the published message, filled again every tick
-        self.triangle_pub = self.create_publisher(MarkerArray, "/plan/support_triangle", common.QOS_STREAM)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
-        self.create_subscription(Odometry, "/odom", lambda m: self.on_input("odom", m),
+        self.triangle_pub = self.create_publisher(MarkerArray, "plan/support_triangle", common.QOS_STREAM)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", common.QOS_DIAGNOSTICS)
+        self.create_subscription(Odometry, "odom", lambda m: self.on_input("odom", m),
                                  common.QOS_NEWEST if self.p["newest_inputs"] else common.QOS_STREAM)
-        self.create_subscription(JointState, "/gait/state", lambda m: self.on_input("gait", m), common.QOS_STREAM)
-        self.create_subscription(JointState, "/joint_states", lambda m: self.on_input("joints", m), common.QOS_STREAM)
-        self.create_subscription(Twist, "/cmd_vel", self.on_cmd, common.QOS_COMMAND)
+        self.create_subscription(JointState, "gait/state", lambda m: self.on_input("gait", m), common.QOS_STREAM)
+        self.create_subscription(JointState, "joint_states", lambda m: self.on_input("joints", m), common.QOS_STREAM)
+        self.create_subscription(Twist, "cmd_vel", self.on_cmd, common.QOS_COMMAND)
 
     def on_cmd(self, msg: Twist):
         note = self.command.set(self.get_clock().now().nanoseconds * 1e-9, msg.linear.x, msg.linear.y, msg.angular.z)

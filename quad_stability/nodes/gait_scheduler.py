@@ -23,11 +23,11 @@ class GaitSchedulerNode(Node):
         self.last_tick_ns = None  # the newest tick whose state was published
         self.last_clock_ns = None
         self.sent = []  # the last two states sent, offered again with a re-offered tick
-        self.pub = self.create_publisher(JointState, "/gait/state", common.QOS_STREAM)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
+        self.pub = self.create_publisher(JointState, "gait/state", common.QOS_STREAM)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", common.QOS_DIAGNOSTICS)
         self.sim_clock = common.SimClockFromStamps(self)  # its own /clock subscription sets the node's clock
         self.create_subscription(Clock, "/clock", self.on_clock, common.QOS_STREAM)
-        self.create_subscription(Twist, "/cmd_vel", self.on_cmd, common.QOS_COMMAND)
+        self.create_subscription(Twist, "cmd_vel", self.on_cmd, common.QOS_COMMAND)
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.idle = False
 

@@ -110,22 +110,22 @@ class GrfControllerNode(Node):
         self.stalled = False
         self.last_qp = None
         self.sim_clock = common.SimClockFromStamps(self)
-        self.pub = self.create_publisher(JointCommand, "/joint_commands", common.QOS_STREAM)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
-        self.forces_pub = self.create_publisher(JointState, "/grf_controller/forces", common.QOS_STREAM)
-        self.qp_pub = self.create_publisher(DiagnosticArray, "/grf_controller/qp", common.QOS_STREAM)
+        self.pub = self.create_publisher(JointCommand, "joint_commands", common.QOS_STREAM)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", common.QOS_DIAGNOSTICS)
+        self.forces_pub = self.create_publisher(JointState, "grf_controller/forces", common.QOS_STREAM)
+        self.qp_pub = self.create_publisher(DiagnosticArray, "grf_controller/qp", common.QOS_STREAM)
         # the per-tick messages, filled again every tick
         self.command_msg = JointCommand(name=list(JOINT_NAMES))
         self.forces_msg = JointState(name=list(FORCE_NAMES))
         self.qp_msg = DiagnosticArray(status=[common.diagnostic_status(
             "grf_controller/qp", "quad_stability", DiagnosticStatus.OK, "",
             dict.fromkeys(("ok", "fallback", "iterations", "solve_time_us", "eco"), 0))])
-        self.create_subscription(JointState, "/joint_states", lambda m: self.on_input("joints", m), common.QOS_STREAM)
-        self.create_subscription(Imu, "/imu/data", lambda m: self.on_input("imu", m),
+        self.create_subscription(JointState, "joint_states", lambda m: self.on_input("joints", m), common.QOS_STREAM)
+        self.create_subscription(Imu, "imu/data", lambda m: self.on_input("imu", m),
                                  common.QOS_NEWEST if self.p["newest_inputs"] else common.QOS_STREAM)
-        self.create_subscription(JointState, "/gait/state", lambda m: self.on_input("gait", m), common.QOS_STREAM)
-        self.create_subscription(Odometry, "/odom", lambda m: self.on_input("odom", m), common.QOS_STREAM)
-        self.create_subscription(JointTrajectory, "/plan/reference", lambda m: self.on_input("plan", m),
+        self.create_subscription(JointState, "gait/state", lambda m: self.on_input("gait", m), common.QOS_STREAM)
+        self.create_subscription(Odometry, "odom", lambda m: self.on_input("odom", m), common.QOS_STREAM)
+        self.create_subscription(JointTrajectory, "plan/reference", lambda m: self.on_input("plan", m),
                                  common.QOS_STREAM)
         self.create_timer(0.1, self.on_watchdog, clock=RclpyClock(clock_type=ClockType.STEADY_TIME))
 

@@ -23,13 +23,13 @@ class StateEstimatorNode(Node):
         self.state = None
         self.last_joints_ns = None
         self.sim_clock = common.SimClockFromStamps(self)
-        self.pub = self.create_publisher(Odometry, "/odom", common.QOS_STREAM)
+        self.pub = self.create_publisher(Odometry, "odom", common.QOS_STREAM)
         self.odom_msg = Odometry(child_frame_id=BASE_FRAME)  # filled again every tick
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
-        self.create_subscription(JointState, "/joint_states", lambda m: self.on_input("joints", m), common.QOS_STREAM)
-        self.create_subscription(Imu, "/imu/data", lambda m: self.on_input("imu", m),
+        self.diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", common.QOS_DIAGNOSTICS)
+        self.create_subscription(JointState, "joint_states", lambda m: self.on_input("joints", m), common.QOS_STREAM)
+        self.create_subscription(Imu, "imu/data", lambda m: self.on_input("imu", m),
                                  common.QOS_NEWEST if self.p["newest_inputs"] else common.QOS_STREAM)
-        self.create_subscription(JointState, "/gait/state", lambda m: self.on_input("gait", m), common.QOS_STREAM)
+        self.create_subscription(JointState, "gait/state", lambda m: self.on_input("gait", m), common.QOS_STREAM)
 
     def on_input(self, name, msg):
         self.sim_clock.advance(common.stamp_ns(msg.header.stamp))
