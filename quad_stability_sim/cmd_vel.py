@@ -2,7 +2,7 @@
 
     quad-stability-cmd-vel VX VY WZ [--rate HZ] [--duration S]
     quad-stability-cmd-vel --sequence "T:VX,VY,WZ;T:VX,VY,WZ;..." [--rate HZ] [--hold S]
-    common options: [--domain-id N] [--allow-remote] [--wait S]
+    common options: [--domain-id N] [--allow-remote] [--wait S] [--namespace NS]
 
 VX, VY in m/s and WZ in rad/s. The twist is repeated at --rate (default 20 Hz,
 wall clock) until Ctrl-C or --duration seconds; --duration 0 publishes once.
@@ -10,7 +10,8 @@ wall clock) until Ctrl-C or --duration seconds; --duration 0 publishes once.
 message) until the next, and ends --hold seconds (default 2) after the last
 step's start. Nothing is sent at the end: the nodes' cmd_timeout_s brings the
 robot to a stand. Before the first message the tool waits (at most --wait s,
-default 5) for a subscriber. Discovery stays on this host unless --allow-remote.
+default 5) for a subscriber. --namespace NS publishes on /NS/cmd_vel (a robot
+launched with --namespace NS). Discovery stays on this host unless --allow-remote.
 A non-finite number is an error (exit 2).
 """
 import argparse
@@ -18,6 +19,8 @@ import math
 import os
 import sys
 import time
+
+from quad_stability.nodes.namespace import normalize as normalize_namespace
 
 QOS_DEPTH = 10
 
@@ -66,6 +69,7 @@ def parse_args(argv):
     p.add_argument("--wait", default="5", help="max seconds to wait for a subscriber (default 5)")
     p.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: the environment's)")
     p.add_argument("--allow-remote", action="store_true", help="do not keep discovery on this host")
+    p.add_argument("--namespace", default="/", metavar="NS", help="the robot's namespace (default: the root)")
     args = p.parse_args(argv)
     if (args.sequence is None) == (len(args.twist) == 0):
         raise UsageError("give either VX VY WZ or --sequence")
@@ -85,6 +89,10 @@ def parse_args(argv):
     args.wait = finite(args.wait, "--wait")
     if args.hold < 0 or args.wait < 0:
         raise UsageError("--hold and --wait must be >= 0")
+    try:
+        args.namespace = normalize_namespace(args.namespace)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     if args.domain_id is not None and not 0 <= args.domain_id <= 232:
         raise UsageError(f"--domain-id must be in [0, 232], got {args.domain_id}")
     return args
@@ -115,14 +123,14 @@ def publish(args) -> int:
 
     context = Context()
     context.init()
-    node = Node("cmd_vel_cli", context=context)
+    node = Node("cmd_vel_cli", namespace=args.namespace, context=context)
     try:
         pub = node.create_publisher(Twist, "cmd_vel", QOS_COMMAND)
         deadline = time.monotonic() + args.wait
         while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
             time.sleep(0.02)
         if pub.get_subscription_count() == 0:
-            print(f"quad-stability-cmd-vel: warning: no subscriber on /cmd_vel after {args.wait:g} s "
+            print(f"quad-stability-cmd-vel: warning: no subscriber on {pub.topic_name} after {args.wait:g} s "
                   f"(ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}); publishing anyway", file=sys.stderr)
         period = 1.0 / args.rate
         stop_at = end_time(args)
@@ -136,7 +144,7 @@ def publish(args) -> int:
             msg.linear.x, msg.linear.y, msg.angular.z = step[1], step[2], step[3]
             pub.publish(msg)
             if step is not last:
-                print(f"t = {t:5.2f} s: /cmd_vel vx {step[1]:+.3f} vy {step[2]:+.3f} wz {step[3]:+.3f}", flush=True)
+                print(f"t = {t:5.2f} s: {pub.topic_name} vx {step[1]:+.3f} vy {step[2]:+.3f} wz {step[3]:+.3f}", flush=True)
                 last = step
             k += 1
             next_t = k * period

@@ -3,7 +3,7 @@
     quad-stability-launch [--params FILE] [--gait walk|trot|stand] [--mode lockstep|realtime]
                           [--in-process] [--domain-id N] [--allow-remote] [--duration S]
                           [--out DIR] [--cmd T:VX,VY,WZ[,GAIT] ...] [--log-dir DIR] [--gui]
-                          [--progress S]
+                          [--progress S] [--namespace NS]
 
 Multi-process (default): every node runs in a child process of its own
 (`python -c "from <module> import main; ..."` with this interpreter, so a venv
@@ -25,6 +25,11 @@ place, so a stop that comes while one is still starting is neither lost nor a
 KeyboardInterrupt.
 
 --in-process: the same nodes in this one process on one executor (InProcessStack).
+
+--namespace NS: every node (and the monitor and the recorder) in /NS, so that
+several robots, each with its own launcher and simulator, share one domain:
+children get `--ros-args -r __ns:=/NS -r /clock:=/NS/clock` (nodes/namespace.py);
+each robot's nodes run on its own simulator's /NS/clock.
 
 Progress: every --progress seconds of wall time (5 by default, 0: never) a line
 such as `launcher: t_sim 12.0 s, wall 10.1 s, RTF 1.19, misses 3`: sim time,
@@ -50,7 +55,7 @@ import time
 from typing import TYPE_CHECKING
 
 import quad_stability_sim
-from quad_stability.nodes import stopping
+from quad_stability.nodes import namespace as ros_namespace, stopping
 
 if TYPE_CHECKING:
     from quad_stability_sim.monitor import Monitor
@@ -132,6 +137,13 @@ def _domain_id(text: str) -> int:
     return value
 
 
+def _namespace(text: str) -> str:
+    try:
+        return ros_namespace.normalize(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
 def parse_args(argv):
     p = argparse.ArgumentParser(prog="quad-stability-launch", description=__doc__.split("\n\n")[0])
     p.add_argument("--params", help="ROS params file (default: config/tuned.yaml of the package)")
@@ -153,6 +165,8 @@ def parse_args(argv):
                    help=f"when a node dies, keep the others running this long (wall s, default {DEATH_GRACE_S:g})")
     p.add_argument("--progress", type=_non_negative_float, default=PROGRESS_S, metavar="S",
                    help=f"a progress line every S s of wall time (default {PROGRESS_S:g}; 0: none)")
+    p.add_argument("--namespace", type=_namespace, default="/", metavar="NS",
+                   help="put every node in namespace NS, with its own NS/clock (default: the root)")
     return p.parse_args(argv)
 
 
@@ -239,7 +253,7 @@ class Children:
 def child_argv(name: str, params_file: str, args) -> list:
     """This interpreter running the node's main() with its ROS arguments."""
     code = f"import sys; from quad_stability.nodes.stopping import run_main; sys.exit(run_main({NODE_MODULES[name]!r}))"
-    ros = ["--ros-args", "--params-file", params_file]
+    ros = ["--ros-args", "--params-file", params_file] + ros_namespace.ros_arguments(args.namespace)
     if name == "pybullet_sim":
         ros += ["-p", "use_sim_time:=false", "-p", f"mode:={args.mode}"]
         if args.gui:
@@ -253,12 +267,13 @@ def child_argv(name: str, params_file: str, args) -> list:
     return [sys.executable, "-c", code] + ros
 
 
-def recorder_argv(bag_dir: str) -> list:
+def recorder_argv(bag_dir: str, namespace: str = "/") -> list:
     """The bag recorder (quad-stability-bag record) as one more child, on sim time."""
     # raising=False: a stop is only ever the flag, so the recorder always finishes its file
     code = ("import sys; from quad_stability.nodes.stopping import run_main; "
             "sys.exit(run_main('quad_stability_sim.bag.cli', raising=False))")
-    return [sys.executable, "-c", code, "record", "-o", os.path.abspath(bag_dir), "--use-sim-time"]
+    return [sys.executable, "-c", code, "record", "-o", os.path.abspath(bag_dir), "--use-sim-time",
+            "--namespace", namespace]
 
 
 def child_env(log_dir: str) -> dict:
@@ -353,7 +368,8 @@ class _StallWatch:
                 "(a node not answering in lockstep?); see the node logs")
 
 
-def wait_for_nodes(monitor: Monitor, executor, children: Children, names, timeout_s: float = NODE_WAIT_S) -> None:
+def wait_for_nodes(monitor: Monitor, executor, children: Children, names, timeout_s: float = NODE_WAIT_S,
+                   namespace: str = "/") -> None:
     """Waits (bounded) until `names` are in the ROS graph with their subscriptions.
 
     In lockstep the gait scheduler publishes the gait state of a tick once; a
@@ -362,7 +378,7 @@ def wait_for_nodes(monitor: Monitor, executor, children: Children, names, timeou
     """
     def subscribed(name):
         try:
-            return bool(monitor.get_subscriber_names_and_types_by_node(name, "/"))
+            return bool(monitor.get_subscriber_names_and_types_by_node(name, namespace))
         except Exception:  # NodeNameNonExistentError: not (or no longer) in the graph
             return False
 
@@ -373,7 +389,7 @@ def wait_for_nodes(monitor: Monitor, executor, children: Children, names, timeou
 
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and not _stop and not children.dead():
-        up = set(monitor.get_node_names())
+        up = {n for n, ns in monitor.get_node_names_and_namespaces() if ns == namespace}
         if all(n in up and subscribed(n) for n in names):
             spin_for(NODE_SETTLE_S)  # time for them to match each other, too
             return
@@ -411,17 +427,19 @@ def run_multi_process(args, params_file: str) -> int:
     reason = "duration reached"
     dead_node = None
     try:
-        monitor = Monitor(args.cmd, context=context, parameter_overrides=[Parameter("use_sim_time", value=True)])
+        monitor = Monitor(args.cmd, context=context, parameter_overrides=[Parameter("use_sim_time", value=True)],
+                          cli_args=["--ros-args"] + ros_namespace.ros_arguments(args.namespace))
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(monitor)
         clock = _RunClock(monitor)
         env = child_env(log_dir)
         if args.record:  # first, so that it is listening when the simulation starts
-            children.start("bag_recorder", recorder_argv(args.record), env)
+            children.start("bag_recorder", recorder_argv(args.record, args.namespace), env)
             log(f"recording every topic into {os.path.abspath(args.record)}")
         for name in NODE_MODULES:
             if name == "pybullet_sim":
-                wait_for_nodes(monitor, executor, children, [n for n in NODE_MODULES if n != name])
+                wait_for_nodes(monitor, executor, children, [n for n in NODE_MODULES if n != name],
+                               namespace=args.namespace)
             if _stop or children.dead():
                 break  # the main loop below reports it
             children.start(name, child_argv(name, params_file, args), env)
@@ -474,7 +492,7 @@ def run_in_process(args, params_file: str) -> int:
 
     overrides = {"pybullet_sim": {"gui": True}} if args.gui else None
     with InProcessStack(params_file, overrides=overrides, gait=args.gait, mode=args.mode, schedule=args.cmd,
-                        record_dir=args.record) as stack:
+                        record_dir=args.record, namespace=args.namespace) as stack:
         if args.record:
             log(f"recording every topic into {os.path.abspath(args.record)}")
         clock = _RunClock(stack.monitor)
@@ -510,7 +528,8 @@ def main(argv=None) -> int:
         return 2
     if args.out:
         os.makedirs(args.out, exist_ok=True)
-    log(f"params {params_file}, mode {args.mode}" + (f", gait {args.gait}" if args.gait else ""))
+    log(f"params {params_file}, mode {args.mode}" + (f", gait {args.gait}" if args.gait else "")
+        + (f", namespace {args.namespace}" if args.namespace != "/" else ""))
     configure_ros_env(args.domain_id, args.allow_remote)
     if args.in_process:
         return run_in_process(args, params_file)

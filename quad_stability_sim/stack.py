@@ -20,7 +20,7 @@ from quad_stability.nodes.com_planner import ComPlannerNode
 from quad_stability.nodes.gait_scheduler import GaitSchedulerNode
 from quad_stability.nodes.grf_controller import GrfControllerNode
 from quad_stability.nodes.state_estimator import StateEstimatorNode
-from quad_stability.nodes import stopping
+from quad_stability.nodes import namespace as ros_namespace, stopping
 from quad_stability.paths import share_path
 from quad_stability_sim.launcher import NEWEST_INPUTS_NODES
 from quad_stability_sim.monitor import Monitor
@@ -42,10 +42,12 @@ class InProcessStack:
     (SingleThreadedExecutor). Either way one executor runs every node in this thread.
     record_dir: record every topic into this bag directory (a BagRecorderNode on the
     same executor, closed with the stack).
+    namespace: every node (the monitor and the recorder too) in this namespace, on its own
+    <namespace>/clock (nodes/namespace.py), so that two stacks can share one domain.
     """
 
     def __init__(self, params_file=None, overrides=None, gait=None, mode="lockstep", schedule=(), nodes=None,
-                 executor="events", record_dir=None):
+                 executor="events", record_dir=None, namespace="/"):
         self.context = Context()
         self.context.init()
         self.params_file = params_file or default_params_file()
@@ -56,20 +58,22 @@ class InProcessStack:
         if gait:
             overrides.setdefault("gait_scheduler", {})["gait"] = gait
         self.nodes = {}
+        self.namespace = ros_namespace.normalize(namespace)
+        ns_args = ros_namespace.ros_arguments(self.namespace)
         try:
             for name in nodes or NODE_CLASSES:
                 sim_time = name != "pybullet_sim"  # the simulator is the clock
                 params = [Parameter("use_sim_time", value=sim_time)]
                 params += [Parameter(k, value=v) for k, v in overrides.get(name, {}).items()]
                 self.nodes[name] = NODE_CLASSES[name](
-                    context=self.context, cli_args=["--ros-args", "--params-file", self.params_file],
+                    context=self.context, cli_args=["--ros-args", "--params-file", self.params_file] + ns_args,
                     parameter_overrides=params)
-            self.monitor = Monitor(schedule, context=self.context,
+            self.monitor = Monitor(schedule, context=self.context, cli_args=["--ros-args"] + ns_args,
                                    parameter_overrides=[Parameter("use_sim_time", value=True)])
             self.recorder = None
             if record_dir:
                 from quad_stability_sim.bag.recorder import BagRecorderNode
-                self.recorder = BagRecorderNode(record_dir, context=self.context,
+                self.recorder = BagRecorderNode(record_dir, context=self.context, cli_args=["--ros-args"] + ns_args,
                                                 parameter_overrides=[Parameter("use_sim_time", value=True)])
         except Exception:
             self.close()

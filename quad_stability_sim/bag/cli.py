@@ -1,7 +1,7 @@
 """quad-stability-bag: record, play, inspect and recover rosbag2-compatible MCAP bags.
 
     quad-stability-bag record [-o DIR] [--topics T ...] [--compression zstd|lz4|none]
-                              [--flush-period S] [--use-sim-time]
+                              [--flush-period S] [--use-sim-time] [--namespace NS]
     quad-stability-bag play BAG [--rate R] [--start-offset S] [--topics T ...] [--remap A:=B ...]
                               [--loop] [--clock] [--wait-for-subscribers S]
     quad-stability-bag info BAG
@@ -17,7 +17,7 @@ import os
 import sys
 import time
 
-from quad_stability.nodes import stopping
+from quad_stability.nodes import namespace as ros_namespace, stopping
 from quad_stability_sim.bag.reader import BagError, BagReader, UnknownTypeError, get_message_class
 
 
@@ -40,6 +40,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="write a chunk at least every S seconds (default 1.0): what a crash can lose")
     r.add_argument("--use-sim-time", action="store_true", help="log times from /clock instead of the wall clock")
     r.add_argument("--allow-remote", action="store_true", help="do not restrict DDS discovery to this host")
+    r.add_argument("--namespace", default="/", metavar="NS",
+                   help="the recorder in namespace NS: relative --topics, and by default only NS's topics and "
+                        "NS/clock (default: the root, every topic)")
 
     pl = sub.add_parser("play", help="publish a bag's messages on their recorded schedule")
     pl.add_argument("bag", help="bag directory or .mcap file")
@@ -147,6 +150,10 @@ def cmd_record(args) -> int:
     _ros_environment(args.allow_remote)
     if args.flush_period <= 0:
         raise BagError(f"--flush-period must be > 0, got {args.flush_period}")
+    try:
+        ns_args = ros_namespace.ros_arguments(args.namespace)
+    except ValueError as e:
+        raise BagError(f"--namespace: {e}") from None
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
@@ -157,7 +164,8 @@ def cmd_record(args) -> int:
     node = None
     try:
         node = BagRecorderNode(out, topics=args.topics, compression=args.compression, flush_period_s=args.flush_period,
-                               context=ctx, parameter_overrides=[Parameter("use_sim_time", value=args.use_sim_time)])
+                               context=ctx, parameter_overrides=[Parameter("use_sim_time", value=args.use_sim_time)],
+                               cli_args=["--ros-args"] + ns_args)
         executor = SingleThreadedExecutor(context=ctx)
         executor.add_node(node)
         print(f"recording into {node.bag_dir} (Ctrl-C to stop)", file=sys.stderr, flush=True)

@@ -199,7 +199,8 @@ class BagRecorderNode(Node):
             raise
         self.flush_period_s = float(flush_period_s)
         self.qos_depth = int(qos_depth)
-        self.requested = None if topics is None else list(dict.fromkeys(topics))
+        # relative names are this node's namespace's (and remaps apply), as for any subscription
+        self.requested = None if topics is None else list(dict.fromkeys(self.resolve_topic_name(t) for t in topics))
         self.exclude = set(exclude)
         self.subscribed = {}  # topic -> subscription
         self.skipped = {}  # topic -> reason (warned once)
@@ -223,6 +224,10 @@ class BagRecorderNode(Node):
     def _own(self, info) -> bool:
         return info.node_name == self.get_name() and info.node_namespace == self.get_namespace()
 
+    def _in_namespace(self, topic) -> bool:
+        ns = self.get_namespace()
+        return ns == "/" or topic.startswith(ns + "/")
+
     def discover(self):
         if self.closed:
             return
@@ -233,6 +238,8 @@ class BagRecorderNode(Node):
                 continue
             if self.requested is None and any(part.startswith("_") for part in topic.split("/")):
                 continue  # hidden topics (rosbag2 leaves them out too unless asked)
+            if self.requested is None and not self._in_namespace(topic):
+                continue  # in a namespace: that robot's topics (and its clock), not another robot's
             publishers = [p for p in self.get_publishers_info_by_topic(topic) if not self._own(p)]
             if not publishers:
                 continue  # only subscribers so far, or only this node (its /rosout, /parameter_events)
