@@ -51,6 +51,7 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", sorted(glob.glob("config/*.yaml"))),
         (f"share/{PACKAGE}/urdf", sorted(glob.glob("urdf/*.urdf"))),
+        (f"share/{PACKAGE}/launch", sorted(glob.glob("launch/*.launch.py"))),  # ros2 launch quad_stability ...
         (f"lib/{PACKAGE}", write_wrappers()),
     ],
     install_requires=["setuptools"],
