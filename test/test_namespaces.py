@@ -36,6 +36,15 @@ def test_namespace_arguments():
     for bad in ("1robot", "ro bot", "a//b"):
         with pytest.raises(ValueError, match="bad namespace"):
             normalize(bad)
+    from quad_stability_sim import launcher
+    args = launcher.parse_args(["--namespace", "robot1", "--gait", "trot"])
+    argv = launcher.child_argv("gait_scheduler", "/p.yaml", args)
+    assert argv[argv.index("--ros-args"):][:7] == ["--ros-args", "--params-file", "/p.yaml", "-r", "__ns:=/robot1",
+                                                   "-r", "/clock:=/robot1/clock"]
+    assert "--namespace" in launcher.recorder_argv("/bag", args.namespace)
+    with pytest.raises(SystemExit) as stop:
+        launcher.parse_args(["--namespace", "1robot"])
+    assert stop.value.code == 2
 
 
 def spin_both(stacks, condition, wall_timeout_s):
@@ -58,8 +67,13 @@ def names_of(node):
 
 @pytest.fixture(scope="module")
 def two_robots():
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    os.environ["ROS_DOMAIN_ID"] = domain()
+    with pytest.MonkeyPatch.context() as env:
+        env.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        env.setenv("ROS_DOMAIN_ID", domain())
+        yield from _two_robots()
+
+
+def _two_robots():
     from quad_stability_sim.stack import InProcessStack
     a = InProcessStack(namespace="robot_a", gait="walk", schedule=[CommandStep(0.0, SPEED, 0.0, 0.0)])
     b = None
