@@ -85,9 +85,23 @@ READ_TOPICS = (T_TRUTH, T_JOINTS, T_GAIT, T_TRIANGLE, T_PLAN, T_COMMANDS, T_FORC
 
 
 def read_bag(bag_dir, topics=READ_TOPICS):
-    """BagMessage (topic, type, log_time_ns, publish_time_ns, data, msg) of the topics the report uses."""
+    """BagMessage (topic, type, log_time_ns, publish_time_ns, data, msg) of the topics the report uses.
+    A run in a namespace (quad-stability-launch --namespace NS): its /NS/... topics, named as at the root."""
     from quad_stability_sim.bag.reader import BagReader  # imported only when a bag is read
-    return BagReader(bag_dir).messages(topics=list(topics))
+    reader = BagReader(bag_dir)
+    ns = bag_namespace(reader.topics)
+    if not ns:
+        return reader.messages(topics=list(topics))
+    return (m._replace(topic=m.topic[len(ns):]) for m in reader.messages(topics=[ns + t for t in topics]))
+
+
+def bag_namespace(topic_names) -> str:
+    """'' for a run at the root, '/NS' for one robot's run in namespace NS (from its ground truth's name)."""
+    truth = sorted(t for t in topic_names if t == T_TRUTH or t.endswith(T_TRUTH))
+    if len(truth) > 1:
+        raise ValueError(f"the bag holds the ground truth of several robots ({', '.join(truth)}): "
+                         f"record one robot (quad-stability-bag record --namespace NS)")
+    return truth[0][:-len(T_TRUTH)] if truth else ""
 
 
 def _named(msg_names, values, names):

@@ -153,3 +153,16 @@ def test_two_launchers_with_namespaces_share_a_domain(tmp_path):
     counts = BagReader(str(tmp_path / "a" / "bag")).topic_counts()
     assert counts.get("/robot_a/ground_truth/odom", 0) > 1000 and counts.get("/robot_a/clock", 0) > 1000, counts
     assert all(t.startswith("/robot_a/") for t in counts), counts
+    from quad_stability_sim.report import report_dir  # the report reads a namespaced run's bag too
+    metrics = report_dir(tmp_path / "a", out_dir=tmp_path / "report", plots=False, render=False)
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert metrics["ticks"] > 1000 and metrics["distance_m"] == pytest.approx(summary["distance_m"], abs=0.02)
+
+
+def test_the_report_finds_the_robots_namespace_in_a_bag():
+    from quad_stability_sim.report import bag_namespace
+    assert bag_namespace(["/ground_truth/odom", "/odom"]) == ""
+    assert bag_namespace(["/robot_a/ground_truth/odom", "/robot_a/odom", "/rosout"]) == "/robot_a"
+    assert bag_namespace(["/odom"]) == ""  # no ground truth: the report says what is missing
+    with pytest.raises(ValueError, match="several robots"):
+        bag_namespace(["/robot_a/ground_truth/odom", "/robot_b/ground_truth/odom"])
