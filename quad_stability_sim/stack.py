@@ -48,6 +48,8 @@ class InProcessStack:
 
     def __init__(self, params_file=None, overrides=None, gait=None, mode="lockstep", schedule=(), nodes=None,
                  executor="events", record_dir=None, namespace="/"):
+        self.namespace = ros_namespace.normalize(namespace)  # first: a bad name leaves nothing to close
+        ns_args = ros_namespace.ros_arguments(self.namespace)
         self.context = Context()
         self.context.init()
         self.params_file = params_file or default_params_file()
@@ -58,8 +60,6 @@ class InProcessStack:
         if gait:
             overrides.setdefault("gait_scheduler", {})["gait"] = gait
         self.nodes = {}
-        self.namespace = ros_namespace.normalize(namespace)
-        ns_args = ros_namespace.ros_arguments(self.namespace)
         try:
             for name in nodes or NODE_CLASSES:
                 sim_time = name != "pybullet_sim"  # the simulator is the clock
