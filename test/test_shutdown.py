@@ -119,7 +119,7 @@ class Children(launcher.Children):
         return self.procs[name], self.logs[name]
 
     def node(self, name):
-        args = argparse.Namespace(mode="lockstep", gui=False, gait=None)
+        args = argparse.Namespace(mode="lockstep", gui=False, gait=None, namespace="/")
         return self.start(name, launcher.child_argv(name, default_params_file(), args))
 
     def kill_all(self):
