@@ -4,8 +4,9 @@
                                                         [namespace:=NS] [use_sim_time:=true|false]
 
 Each node in a process of its own, as `quad-stability-launch` starts them (without its
-monitor, --cmd schedule and summary: drive the robot with /cmd_vel). Lockstep: the
-simulator offers tick 0 again until the first command, so the start order does not matter.
+monitor, --cmd schedule and summary: drive the robot with /cmd_vel). All start at once:
+until the first command comes (for up to the simulator's startup_timeout_s, 10 s of wall
+time) the simulator offers tick 0 again, so the order does not matter.
 namespace:=NS puts every node in /NS; as every topic name is relative, they all move,
 and /clock (absolute: rclpy's time source reads it) is remapped to /NS/clock, so that
 several robots, each with its own simulator, share a domain. ROS launch is not
