@@ -84,10 +84,10 @@ class PybulletSimNode(common.ParameterNode):
 
         # reliable: matches rclpy's best-effort time source and the gait scheduler's reliable tick input
         self.clock_pub = self.create_publisher(Clock, "/clock", common.QOS_STREAM)
-        self.joint_pub = self.create_publisher(JointState, "/joint_states", common.QOS_STREAM)
-        self.imu_pub = self.create_publisher(Imu, "/imu/data", common.QOS_STREAM)
-        self.truth_pub = self.create_publisher(Odometry, "/ground_truth/odom", common.QOS_STREAM)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
+        self.joint_pub = self.create_publisher(JointState, "joint_states", common.QOS_STREAM)
+        self.imu_pub = self.create_publisher(Imu, "imu/data", common.QOS_STREAM)
+        self.truth_pub = self.create_publisher(Odometry, "ground_truth/odom", common.QOS_STREAM)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", common.QOS_DIAGNOSTICS)
         self.joint_msg = JointState(name=list(JOINT_NAMES))
         self.imu_msg = Imu()
         self.imu_msg.header.frame_id = "imu_link"  # the URDF's, fixed at base_link's origin
@@ -98,9 +98,9 @@ class PybulletSimNode(common.ParameterNode):
         self.clock_msg = Clock()
         self.truth_msg = Odometry(child_frame_id=TRUTH_BASE_FRAME)  # the truth in world, also on tf:
         self.truth_tf = common.TfAtRate(self, SIM_WORLD_FRAME, TRUTH_BASE_FRAME, self.p["tf_rate_hz"])
-        self.create_subscription(JointCommand, "/joint_commands", self.on_command, common.QOS_STREAM)
-        self.create_subscription(WrenchStamped, "/sim/push", self.on_push, common.QOS_COMMAND)
-        self.create_service(Trigger, "/sim/reset", self.on_reset)
+        self.create_subscription(JointCommand, "joint_commands", self.on_command, common.QOS_STREAM)
+        self.create_subscription(WrenchStamped, "sim/push", self.on_push, common.QOS_COMMAND)
+        self.create_service(Trigger, "sim/reset", self.on_reset)
         if self.p["mode"] == "lockstep":
             self.create_timer(min(self.p["lockstep_timeout_s"], 0.05), self.on_lockstep_timeout, clock=self.wall)
         else:

@@ -21,7 +21,7 @@ from quad_stability.nodes.gait_scheduler import GaitSchedulerNode
 from quad_stability.nodes.grf_controller import GrfControllerNode
 from quad_stability.nodes.state_estimator import StateEstimatorNode
 from quad_stability.nodes.state_publisher import StatePublisherNode
-from quad_stability.nodes import stopping
+from quad_stability.nodes import namespace as ros_namespace, stopping
 from quad_stability.paths import share_path
 from quad_stability_sim.launcher import NEWEST_INPUTS_NODES
 from quad_stability_sim.monitor import Monitor
@@ -47,10 +47,14 @@ class InProcessStack:
     record_dir: record every topic into this bag directory (a BagRecorderNode on the
     same executor, created first and matched with every publisher before the first spin, so
     the bag holds every tick; closed with the stack).
+    namespace: every node (the monitor and the recorder too) in this namespace, on its own
+    <namespace>/clock (nodes/namespace.py), so that two stacks can share one domain.
     """
 
     def __init__(self, params_file=None, overrides=None, gait=None, mode="lockstep", schedule=(), nodes=None,
-                 executor="events", record_dir=None):
+                 executor="events", record_dir=None, namespace="/"):
+        self.namespace = ros_namespace.normalize(namespace)  # first: a bad name leaves nothing to close
+        ns_args = ros_namespace.ros_arguments(self.namespace)
         self.context = Context()
         self.context.init()
         self.params_file = params_file or default_params_file()
@@ -66,16 +70,16 @@ class InProcessStack:
         try:
             if record_dir:  # first: subscribed before anything publishes
                 from quad_stability_sim.bag.recorder import BagRecorderNode
-                self.recorder = BagRecorderNode(record_dir, context=self.context,
+                self.recorder = BagRecorderNode(record_dir, context=self.context, cli_args=["--ros-args"] + ns_args,
                                                 parameter_overrides=[Parameter("use_sim_time", value=True)])
             for name in nodes or NODE_CLASSES:
                 sim_time = name != "pybullet_sim"  # the simulator is the clock
                 params = [Parameter("use_sim_time", value=sim_time)]
                 params += [Parameter(k, value=v) for k, v in overrides.get(name, {}).items()]
                 self.nodes[name] = NODE_CLASSES[name](
-                    context=self.context, cli_args=["--ros-args", "--params-file", self.params_file],
+                    context=self.context, cli_args=["--ros-args", "--params-file", self.params_file] + ns_args,
                     parameter_overrides=params)
-            self.monitor = Monitor(schedule, context=self.context,
+            self.monitor = Monitor(schedule, context=self.context, cli_args=["--ros-args"] + ns_args,
                                    parameter_overrides=[Parameter("use_sim_time", value=True)])
         except Exception:
             self.close()

@@ -254,6 +254,7 @@ class BagRecorderNode(Node):
             raise
         self.flush_period_s = float(flush_period_s)
         self.qos_depth = int(qos_depth)
+        # relative names are this node's namespace's (and remaps apply), as for any subscription
         self.requested = None if topics is None else list(dict.fromkeys(self.resolve_topic_name(t) for t in topics))
         self.exclude = {self.resolve_topic_name(t) for t in exclude}
         self.subscribed = {}  # topic -> (subscription, type, qos)
@@ -298,6 +299,10 @@ class BagRecorderNode(Node):
             if self._subscribe(topic, type_name, qos):
                 self.known.add(topic)
 
+    def _in_namespace(self, topic) -> bool:
+        ns = self.get_namespace()
+        return ns == "/" or topic.startswith(ns + "/")
+
     def discover(self):
         if self.closed:
             return
@@ -310,6 +315,8 @@ class BagRecorderNode(Node):
                 continue
             if self.requested is None and any(part.startswith("_") for part in topic.split("/")):
                 continue  # hidden topics (rosbag2 leaves them out too unless asked)
+            if self.requested is None and not self._in_namespace(topic):
+                continue  # in a namespace: that robot's topics (and its clock), not another robot's
             publishers = self._publishers_of(topic)
             if not publishers:
                 continue  # only subscribers so far, or only this node (its /rosout, /parameter_events)
