@@ -44,3 +44,8 @@ def pytest_configure(config):
     first = _reserve_block()
     os.environ["ROS_DOMAIN_ID"] = str(first)
     os.environ["QUAD_STABILITY_TEST_DOMAINS"] = ",".join(str(first + k) for k in range(1, BLOCK_SIZE))
+
+
+def pytest_unconfigure(config):
+    if _held_lock is not None:
+        _held_lock.close()  # the block is free again

@@ -7,7 +7,7 @@ must not hear the next test).
 """
 import os
 
-BLOCK_SIZE = 24  # ids per pytest run: ROS_DOMAIN_ID and the 23 slots below
+BLOCK_SIZE = 32  # ids per pytest run: ROS_DOMAIN_ID and 31 slots (the table below uses 25)
 MAX_DOMAIN_ID = 232  # Fast DDS refuses larger ids (its port formula overflows)
 
 SLOTS = {
@@ -23,6 +23,8 @@ SLOTS = {
     "push_cli": 19,  # and 20
     "live_params_cli": 21,
     "foxglove": 22,
+    "namespaces": 23,
+    "colcon": 24,
 }
 
 

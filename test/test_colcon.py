@@ -16,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+import domains
+
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE = "quad_stability"
 VENV_BIN = os.path.dirname(sys.executable)
@@ -32,14 +34,13 @@ def setup_py_executables() -> dict:
 
 
 def domain() -> str:
-    ids = os.environ.get("QUAD_STABILITY_TEST_DOMAINS")
-    return ids.split(",")[0] if ids else str(120 + (os.getpid() % 4) * 5 + 3)
+    return str(domains.domain("colcon"))
 
 
 @pytest.fixture(scope="module")
 def workspace(tmp_path_factory):
     if COLCON is None:
-        pytest.skip(f"colcon is not installed in {VENV_BIN} (requirements.txt)")
+        pytest.fail(f"colcon is not installed in {VENV_BIN} (requirements.txt)")
     ws = tmp_path_factory.mktemp("colcon_ws")
     shutil.copytree(REPO, ws / "src" / PACKAGE, ignore=shutil.ignore_patterns(
         ".git", "build", "install", "log", "out", ".venv", "__pycache__", "*.egg-info", ".pytest_cache"))

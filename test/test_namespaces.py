@@ -14,6 +14,8 @@ import time
 import numpy as np
 import pytest
 
+import domains
+
 from quad_stability.nodes.namespace import normalize, ros_arguments
 from quad_stability_sim.monitor import CommandStep
 
@@ -24,8 +26,7 @@ SHARED = {"/rosout", "/parameter_events"}  # every rclpy node's, on purpose abso
 
 
 def domain() -> str:
-    ids = os.environ.get("QUAD_STABILITY_TEST_DOMAINS")
-    return ids.split(",")[0] if ids else str(120 + (os.getpid() % 4) * 5 + 4)
+    return str(domains.domain("namespaces"))
 
 
 def test_namespace_arguments():

@@ -29,7 +29,7 @@ ROSDEP_KEYS = {
     "pytest": ["python3-pytest"],
     "hypothesis": ["python3-hypothesis"],
 }
-PIP_ONLY = ["mcap", "osqp"]  # no rosdep key: the README says how to install them
+PIP_ONLY = ["mcap", "osqp", "foxglove-sdk", "websockets"]  # no rosdep key: the README says how to install them
 NOT_DEPENDENCIES = {"setuptools", "wheel"}  # the venv's build tools
 TOOLS = re.compile(r"^(colcon-|distlib$|coverage$|pytest-)")  # colcon and what it pulls in: not the package's
 
