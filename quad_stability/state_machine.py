@@ -6,7 +6,10 @@ Each control tick, `LocomotionPlanner.update(t, ...)` returns a `Plan`:
 - Per leg it keeps the stance/swing state S_i. On lift-off (stance -> swing)
   it computes the foothold (Eq. 2, `raibert_foothold`) and a `CubicSwing`
   from the current foot position; on touch-down the foot's reference stays
-  at the foothold.
+  at the foothold. With foothold_update 'every_tick' Eq. 2 is evaluated again
+  at every tick of the swing (newest measured body, velocity, command and time
+  left) and the spline's end moves with it, so a foot that is in the air when
+  the command changes lands where the new command needs it.
 - When the support set changes (any lift-off or touch-down, and on the first
   call) it recomputes the support triangle and the CoM target (Eq. 3-7) and
   plans a `QuinticTrajectory` from the current CoM reference to the target:
@@ -59,6 +62,7 @@ from quad_stability.legs import FOOT_RADIUS, LEG_NAMES, N_LEGS, LegGeometry
 from quad_stability.swing import CubicSwing, ground_plane_through_feet, height_on_plane, raibert_foothold
 
 SCHEMES = ("synchronous", "asynchronous", "none")
+FOOTHOLD_UPDATES = ("lift_off", "every_tick")
 _MIN_DURATION_S = 1e-6  # shorter CoM segments are not planned (the reference holds)
 _MIN_SWING_S = 1e-3     # a swing detected this close to its touch-down still gets a spline
 
@@ -101,7 +105,8 @@ class LocomotionPlanner:
     def __init__(self, pattern: GaitPattern, scheme: str = "synchronous", margin_d: float = 0.05,
                  raibert_k: float = 0.1, step_height: float = 0.06, body_height: float = 0.315,
                  hip_offsets_in_base=None, ground_z: float = 0.0, t0: float = 0.0,
-                 com_boundary_velocity: str = "zero", com_target_rule: str = "paper"):
+                 com_boundary_velocity: str = "zero", com_target_rule: str = "paper",
+                 foothold_update: str = "lift_off"):
         if scheme not in SCHEMES:
             raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
         if scheme == "asynchronous" and not has_four_leg_support(pattern):
@@ -126,6 +131,11 @@ class LocomotionPlanner:
         # 'paper': Eq. 3-7 (P0 + d along the travel direction); 'nearest': the point d
         # inside the triangle nearest to the commanded path (com_plan.nearest_target).
         self.com_target_rule = com_target_rule
+        if foothold_update not in FOOTHOLD_UPDATES:
+            raise ValueError(f"foothold_update must be one of {FOOTHOLD_UPDATES}, got {foothold_update!r}")
+        # 'lift_off': Eq. 2 once, at lift-off (Sec. 3.3.3); 'every_tick': Eq. 2 again at every
+        # tick of the swing (module docstring).
+        self.foothold_update = foothold_update
         self.margin_d = float(margin_d)
         self.raibert_k = float(raibert_k)
         self.step_height = float(step_height)
@@ -142,7 +152,8 @@ class LocomotionPlanner:
         walk = GaitPattern.walk(p["walk_period_s"], p["walk_duty"])
         return cls(walk, scheme=p["scheme"], margin_d=p["stability_margin_m"], raibert_k=p["raibert_k"],
                    step_height=p["step_height_m"], body_height=p["body_height_m"],
-                   com_boundary_velocity=p["com_boundary_velocity"], com_target_rule=p["com_target_rule"])
+                   com_boundary_velocity=p["com_boundary_velocity"], com_target_rule=p["com_target_rule"],
+                   foothold_update=p["foothold_update"])
 
     def reset(self):
         """Forget the state: the next update() starts again from the measured state."""
@@ -225,6 +236,11 @@ class LocomotionPlanner:
                 events.append(f"{LEG_NAMES[leg]} touch-down")
             support_changed = True
         self._contact = gait.contact.copy()
+        if self.foothold_update == "every_tick":
+            for leg in np.flatnonzero(~gait.contact & ~lift_off).tolist():  # swinging since an earlier tick
+                if self._swings[leg] is not None:
+                    self._plan_footholds(leg, gait, v_com_in_world, v_cmd_xy_world, wz)
+                    self._swings[leg].retarget(self._footholds[leg])
 
         if support_changed:
             self._replan_com(t, gait, p_feet, v_cmd_xy_world, events)
@@ -232,7 +248,13 @@ class LocomotionPlanner:
         return self._plan(t, gait, v_cmd_xy_world, wz, events)
 
     def _lift_off(self, leg, t, gait, p_foot, v_com_in_world, v_cmd_xy_world, wz):
-        """Stance -> swing: foothold by Eq. 2 and the cubic swing from the current foot.
+        """Stance -> swing: the footholds (Eq. 2) and the cubic swing from the current foot."""
+        self._plan_footholds(leg, gait, v_com_in_world, v_cmd_xy_world, wz)
+        duration = max(float(gait.time_left_s[leg]), _MIN_SWING_S)
+        self._swings[leg] = CubicSwing(p_foot, self._footholds[leg], t, duration, self.step_height)
+
+    def _plan_footholds(self, leg, gait, v_com_in_world, v_cmd_xy_world, wz):
+        """Eq. 2 for a swing leg, touch-down in gait.time_left_s[leg] from now.
 
         The foot goes under the measured hip (Raibert: placing it relative to the body
         is what keeps a trot upright); its twin on the commanded path, without the
@@ -250,8 +272,6 @@ class LocomotionPlanner:
                 self._footholds[leg] = foothold
             else:
                 self._footholds_nominal[leg] = foothold
-        duration = max(float(gait.time_left_s[leg]), _MIN_SWING_S)
-        self._swings[leg] = CubicSwing(p_foot, self._footholds[leg], t, duration, self.step_height)
 
     def _com_target(self, triangle, legs, gait, v_cmd_xy_world):
         """Eq. 3-7 on the triangle's diagonal (com_plan.support_edge), a trot at rest keeping

@@ -79,11 +79,18 @@ class CubicSwing:
         self.p_end = np.asarray(p_end, dtype=float).copy()
         self.t_start = float(t_start)
         self.duration_s = float(duration_s)
-        self.z_apex = max(self.p_start[2], self.p_end[2]) + float(height)
+        self.height = float(height)
+        self.z_apex = max(self.p_start[2], self.p_end[2]) + self.height
 
     @property
     def t_end(self) -> float:
         return self.t_start + self.duration_s
+
+    def retarget(self, p_end):
+        """A new touch-down point, same start and timing: the reference moves by the blend
+        times the change, so small changes per tick move it smoothly."""
+        self.p_end = np.asarray(p_end, dtype=float).copy()
+        self.z_apex = max(self.p_start[2], self.p_end[2]) + self.height
 
     def evaluate(self, t):
         """(p, v, a) at time t, each (3,), in the world frame."""
