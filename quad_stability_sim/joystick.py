@@ -20,6 +20,7 @@ import time
 from dataclasses import asdict, dataclass
 
 import numpy as np
+import yaml
 
 from quad_stability.metrics import support_polygon_margin
 from quad_stability.params import COM_PLANNER
@@ -34,8 +35,9 @@ _DEFAULTS = {p.name: p.default for p in COM_PLANNER}
 LIMITS = (_DEFAULTS["max_vx"], _DEFAULTS["max_vy"], _DEFAULTS["max_wz"])  # params.py's /cmd_vel limits
 # What each gait is driven with: the trot over the whole of params.py's limits; the walk
 # (one leg at a time, T = 1 s) within what it does from a stand (measured, README
-# "Driving it like a joystick"): it falls from a stand at |vx| 0.4-0.6 m/s and |vy| 0.2 m/s.
-ENVELOPE = {"walk": (0.3, 0.15, 0.6), "trot": LIMITS}
+# "Driving it like a joystick"): from a stand it fell at vx -0.28, -0.4 and 0.6 m/s and
+# at |vy| 0.2 m/s, and tilted 0.22 rad at vx -0.25 m/s.
+ENVELOPE = {"walk": (0.2, 0.12, 0.6), "trot": LIMITS}
 
 
 @dataclass
@@ -151,14 +153,14 @@ def run_sequence(segments, duration_s: float, params_file=None, overrides=None) 
 
 
 def campaign(n_sequences: int, duration_s: float, gaits=GAITS, seed0: int = 0, params_file=None,
-             progress=None) -> list:
+             overrides=None, progress=None) -> list:
     """n_sequences per starting gait, seeds seed0, seed0 + 1, ...; one record each."""
     records = []
     for gait in gaits:
         for k in range(n_sequences):
             seed = seed0 + k
             segments = random_sequence(seed, duration_s, gait)
-            result = run_sequence(segments, duration_s, params_file)
+            result = run_sequence(segments, duration_s, params_file, overrides)
             record = {"first_gait": gait, "seed": seed, "duration_s": duration_s, **result,
                       "segments": [asdict(s) for s in segments]}
             records.append(record)
@@ -197,21 +199,30 @@ def main(argv=None) -> int:
     ap.add_argument("--gaits", default="walk,trot", help="starting gaits, comma list (default walk,trot)")
     ap.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
     ap.add_argument("--params-file", default=None, help="parameters (default config/tuned.yaml)")
+    ap.add_argument("--param", action="append", default=[], metavar="NODE.NAME=VALUE",
+                    help="override one parameter, e.g. com_planner.foothold_update=lift_off (repeatable)")
     ap.add_argument("--json", default=None, help="write every record here")
     args = ap.parse_args(argv)
+    overrides = {}
+    for item in args.param:
+        key, sep, value = item.partition("=")
+        node, dot, name = key.partition(".")
+        if not (sep and dot and node and name):
+            ap.error(f"--param {item!r}: expected NODE.NAME=VALUE")
+        overrides.setdefault(node, {})[name] = yaml.safe_load(value)
     gaits = tuple(g.strip() for g in args.gaits.split(","))
     bad = [g for g in gaits if g not in GAITS]
     if bad or args.sequences < 1 or not args.duration > 0:
         ap.error(f"gaits must be among {GAITS}, sequences >= 1, duration > 0")
     start = time.monotonic()
-    records = campaign(args.sequences, args.duration, gaits, args.seed, args.params_file,
+    records = campaign(args.sequences, args.duration, gaits, args.seed, args.params_file, overrides,
                        progress=lambda r: print(_row(r), flush=True))
     print()
     print(table(records))
     print(f"\ntotal wall time {time.monotonic() - start:.0f} s")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"limits": LIMITS, "envelope": ENVELOPE, "hold_s": HOLD_S, "records": records}, f, indent=1)
+            json.dump({"limits": LIMITS, "overrides": overrides, "envelope": ENVELOPE, "hold_s": HOLD_S, "records": records}, f, indent=1)
     return 1 if any(r["fell"] for r in records) else 0
 
 

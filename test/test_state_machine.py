@@ -365,3 +365,26 @@ def test_external_gait_state_drives_the_planner():
     assert first == [[0, 2], [1, 3]]  # LF + RH, then RF + LH
     v_mean = (at(plans, 2.0).p_com_d[0] - at(plans, 1.0).p_com_d[0]) / 1.0
     assert v_mean == pytest.approx(0.2, rel=0.05)
+
+
+@pytest.mark.parametrize("update", ["every_tick", "lift_off"])
+def test_footholds_follow_a_reversal_within_the_swing(update):
+    """A command reversed while a foot is in the air: with 'every_tick' the foothold is Eq. 2
+    of each tick's state and command (written out here), so the foot lands where the new
+    command needs it; with 'lift_off' it keeps the lift-off's foothold, 0.1 m off."""
+    planner = LocomotionPlanner(GaitPattern.walk(), "synchronous", margin_d=D, foothold_update=update)
+    geometry = LegGeometry()
+    feet = np.array([geometry.nominal_foot_in_base(i, 0.0) for i in range(4)])
+    feet[:, 2] = FOOT_RADIUS
+    p_com, v_com, yaw = np.array([0.0, 0.0, BODY_HEIGHT]), np.zeros(3), 0.0
+    t_reverse, lf = 0.1, 0  # LF swings over [0, 0.25) s
+    for k in range(int(round(0.25 / DT))):
+        v_cmd = np.array([0.2, 0.0] if k * DT < t_reverse else [-0.2, 0.0])
+        plan = planner.update(k * DT, p_com, v_com, yaw, feet, (*v_cmd, 0.0))
+        assert not plan.contact[lf]
+        eq2 = raibert_xy(p_com[:2], lf, v_com[:2], v_cmd, plan.gait)  # this tick's state and command
+        if update == "every_tick" or k == 0:
+            np.testing.assert_allclose(plan.footholds[lf][:2], eq2, atol=1e-9)
+        p_com, v_com, yaw, feet = plan.p_com_d, plan.v_com_d, plan.yaw_d, plan.p_feet_d
+    miss = np.linalg.norm(plan.footholds[lf][:2] - eq2)  # the last tick before touch-down
+    assert miss < 1e-9 if update == "every_tick" else miss > 0.1

@@ -111,3 +111,21 @@ def test_raibert_turn_in_place_moves_footholds_tangentially():
     r_rh = -r_lf
     p_rh = raibert_foothold(r_rh, np.zeros(3), np.zeros(3), wz, r_rh, 0.5, 0.25)
     assert p_rh[0] > r_rh[0] and p_rh[1] < r_rh[1]
+
+
+def test_retarget_moves_the_end_and_the_reference_by_the_blend():
+    """A new touch-down point mid-swing: the end is the new point (at rest), and at the
+    same instant the x-y reference moves by the cubic blend times the change."""
+    swing = CubicSwing(P_START, P_END, T_START, DURATION, HEIGHT)
+    t = T_START + 0.3 * DURATION
+    before, _, _ = swing.evaluate(t)
+    new_end = P_END + np.array([-0.08, 0.03, 0.01])
+    swing.retarget(new_end)
+    after, _, _ = swing.evaluate(t)
+    blend = 3 * 0.3**2 - 2 * 0.3**3
+    np.testing.assert_allclose(after[:2] - before[:2], blend * (new_end - P_END)[:2], atol=1e-12)
+    p, v, _ = swing.evaluate(T_START + DURATION)
+    np.testing.assert_allclose(p, new_end, atol=1e-12)
+    np.testing.assert_allclose(v, 0.0, atol=1e-12)
+    p_apex, _, _ = swing.evaluate(T_START + DURATION / 2)
+    assert p_apex[2] == pytest.approx(max(P_START[2], new_end[2]) + HEIGHT)
