@@ -107,8 +107,11 @@ def segment_at(segments, t):
     return current
 
 
-def run_sequence(segments, duration_s: float, params_file=None, overrides=None) -> dict:
+def run_sequence(segments, duration_s: float, params_file=None, overrides=None, path_every_s=None) -> dict:
     """Drives the segments through the ROS-free closed loop; the figures from ground truth.
+
+    path_every_s: also return "path", ground truth's (t, x, y, yaw) rows (world frame, yaw
+    unwrapped) every this many seconds.
 
     Fallen: the base below monitor.FALL_HEIGHT_M or tilted more than FALL_TILT_RAD (the
     tests' and the monitor's rule). The support margin is the signed distance of the base
@@ -121,6 +124,7 @@ def run_sequence(segments, duration_s: float, params_file=None, overrides=None) 
     wall_start = time.monotonic()
     fell_at, max_tilt, min_z, min_margin = None, 0.0, math.inf, math.inf
     worst = {"tilt_t_s": None, "margin_t_s": None}
+    path, next_path_t, yaw_unwrapped = [], 0.0, None
     try:
         while loop.t < duration_s - 1e-9:
             seg = segment_at(segments, loop.t)
@@ -138,6 +142,12 @@ def run_sequence(segments, duration_s: float, params_file=None, overrides=None) 
                 margin = support_polygon_margin(truth.p_base_in_world, truth.p_feet_in_world, plan.contact)
                 if margin < min_margin:
                     min_margin, worst["margin_t_s"] = margin, loop.t
+            if path_every_s and loop.t >= next_path_t - 1e-9:
+                yaw_now = float(rotation_to_rpy(R)[2])
+                yaw_unwrapped = yaw_now if yaw_unwrapped is None else \
+                    yaw_unwrapped + math.remainder(yaw_now - yaw_unwrapped, 2 * math.pi)
+                path.append((loop.t, float(truth.p_base_in_world[0]), float(truth.p_base_in_world[1]), yaw_unwrapped))
+                next_path_t += path_every_s
             if z < FALL_HEIGHT_M or tilt > FALL_TILT_RAD:
                 fell_at = loop.t
                 break
@@ -145,7 +155,8 @@ def run_sequence(segments, duration_s: float, params_file=None, overrides=None) 
         p_end = truth.p_base_in_world.tolist()
     finally:
         loop.close()
-    return {"fell": fell_at is not None, "fell_at_s": fell_at, "sim_time_s": loop.t,
+    out = {"path": np.array(path)} if path_every_s else {}
+    return out | {"fell": fell_at is not None, "fell_at_s": fell_at, "sim_time_s": loop.t,
             "wall_time_s": time.monotonic() - wall_start, "max_tilt_rad": max_tilt, "min_height_m": min_z,
             "min_support_margin_m": None if math.isinf(min_margin) else min_margin,
             "worst_tilt_at_s": worst["tilt_t_s"], "worst_margin_at_s": worst["margin_t_s"],

@@ -1,0 +1,110 @@
+"""Driving the robot as a joystick does: negative commands from a stand go the right way
+(ground truth's world-frame path), and command sequences with reversals, turns, stops
+and gait switches do not make it fall. The ROS-free closed loop (config/tuned.yaml);
+two sequences through the in-process stack. The full campaign (20 x 30 s per gait) is
+`python -m quad_stability_sim.joystick` (README "Driving it like a joystick").
+"""
+import math
+
+import numpy as np
+import pytest
+
+from quad_stability_sim.joystick import GAITS, Segment, random_sequence, run_sequence
+
+SETTLE_S = 1.5  # the stand, the first steps and the ramp are left out of the mean velocities
+
+
+def straight_run(gait, vx, vy, wz, duration_s=6.0):
+    result = run_sequence([Segment(0.0, vx, vy, wz, gait, "constant")], duration_s, path_every_s=0.01)
+    assert not result["fell"], result
+    return result["path"]
+
+
+def mean_world_velocity(path):
+    """(vx, vy, wz) of ground truth, world frame, by a line fit over the settled part."""
+    settled = path[path[:, 0] >= SETTLE_S]
+    return [float(np.polyfit(settled[:, 0], settled[:, c], 1)[0]) for c in (1, 2, 3)]
+
+
+@pytest.mark.parametrize("gait", GAITS)
+@pytest.mark.parametrize("axis,command", [("vx", -0.1), ("vy", -0.1), ("wz", -0.2)])
+def test_negative_commands_from_a_stand_go_that_way(gait, axis, command):
+    """The robot starts at yaw 0, so the base frame's -x (-y) is the world's -x (-y)."""
+    cmd = {"vx": 0.0, "vy": 0.0, "wz": 0.0, axis: command}
+    path = straight_run(gait, cmd["vx"], cmd["vy"], cmd["wz"])
+    v = dict(zip(("vx", "vy", "wz"), mean_world_velocity(path)))
+    # the commanded component, with its sign, within 15 % (measured: walk 2-9 %, trot 1-7 %)
+    assert v[axis] == pytest.approx(command, rel=0.15), v
+    for other in {"vx", "vy"} - {axis}:
+        assert abs(v[other]) < 0.02, v  # m/s: no sideways drift (measured < 0.011)
+    if axis != "wz":
+        assert abs(v["wz"]) < 0.03, v  # rad/s: keeps its heading
+        displacement = path[-1, 1:3] - path[0, 1:3]
+        expected = np.array([cmd["vx"], cmd["vy"]]) / abs(command)
+        heading_error = math.acos(np.dot(displacement, expected) / np.linalg.norm(displacement))
+        assert heading_error < math.radians(10), math.degrees(heading_error)
+        assert abs(path[-1, 3]) < 0.1  # rad: the final heading
+    else:
+        assert np.linalg.norm(path[-1, 1:3] - path[0, 1:3]) < 0.1  # m: turns in place
+        assert path[-1, 3] < -0.8  # rad: yaw went down about 1 rad in 6 s
+
+
+# Reversal at 4 s after walking forward: with Eq. 2 evaluated only at lift-off
+# (foothold_update: lift_off) the walk fell 2.3 s later (measured, 6.33 s); the
+# reversed command lands at 4.0 s, 4.1 s (lateral) ... in different phases of the gait.
+REVERSALS = [
+    ("walk", [Segment(0.0, 0.12, 0.0, 0.0, "walk", "forward"), Segment(4.0, -0.1, 0.0, 0.0, "walk", "reversal")]),
+    ("walk", [Segment(0.0, 0.0, 0.1, 0.0, "walk", "lateral"), Segment(4.0, 0.0, -0.1, 0.0, "walk", "reversal")]),
+]
+
+
+@pytest.mark.parametrize("gait,segments", REVERSALS, ids=["walk-forward-back", "walk-left-right"])
+def test_reversals_do_not_make_it_fall(gait, segments):
+    result = run_sequence(segments, 8.0)
+    assert not result["fell"], result
+    assert result["max_tilt_rad"] < 0.2, result  # measured 0.06 and 0.11
+
+
+# Seeded joystick sequences: a few of the campaign's kind, shorter.
+SUBSET = [("walk", 3), ("trot", 1)]
+
+
+@pytest.mark.parametrize("gait,seed", SUBSET)
+def test_seeded_joystick_sequences_do_not_make_it_fall(gait, seed):
+    duration_s = 12.0
+    segments = random_sequence(seed, duration_s, gait)
+    result = run_sequence(segments, duration_s)
+    assert not result["fell"], (result, segments)
+    assert result["max_tilt_rad"] < 0.35, result
+
+
+def test_random_sequences_are_seeded_and_within_the_envelope():
+    from quad_stability_sim.joystick import ENVELOPE, HOLD_S, KINDS
+    a, b = random_sequence(7, 60.0, "walk"), random_sequence(7, 60.0, "walk")
+    assert a == b and a != random_sequence(8, 60.0, "walk")
+    kinds = set()
+    for seq in (random_sequence(seed, 60.0, gait) for seed in range(5) for gait in GAITS):
+        holds = np.diff([s.t_start_s for s in seq])
+        assert np.all(holds >= HOLD_S[0] - 1e-3) and np.all(holds <= HOLD_S[1] + 1e-3)
+        for s in seq:
+            assert all(abs(c) <= m + 1e-12 for c, m in zip((s.vx, s.vy, s.wz), ENVELOPE[s.gait]))
+            kinds.add(s.kind)
+        gaits = [s.gait for s in seq]
+        assert {("walk", "trot"), ("trot", "walk")} <= set(zip(gaits, gaits[1:]))
+    assert kinds == set(KINDS)
+
+
+@pytest.mark.parametrize("gait,seed", [("walk", 2), ("trot", 4)])
+def test_joystick_sequence_through_the_in_process_stack(gait, seed):
+    """The same kind of sequence as /cmd_vel and gait switches through the ROS nodes (lockstep)."""
+    from quad_stability_sim.monitor import CommandStep
+    from quad_stability_sim.stack import InProcessStack
+
+    duration_s = 10.0
+    segments = random_sequence(seed, duration_s, gait)
+    schedule = [CommandStep(s.t_start_s, s.vx, s.vy, s.wz, s.gait) for s in segments]
+    with InProcessStack(schedule=schedule, gait=gait) as stack:
+        summary = stack.run(duration_s)
+    assert not summary["fell"], (summary, segments)
+    assert summary["sim_time_s"] >= duration_s - 0.01
+    assert summary["max_tilt_rad"] < 0.35, summary
