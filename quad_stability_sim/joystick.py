@@ -114,8 +114,8 @@ def run_sequence(segments, duration_s: float, params_file=None, overrides=None, 
     unwrapped) every this many seconds.
 
     Fallen: the base below monitor.FALL_HEIGHT_M or tilted more than FALL_TILT_RAD (the
-    tests' and the monitor's rule). The support margin is the signed distance of the base
-    (the CoM) from the stance feet's hull, on ticks with three or four feet down (walk).
+    tests' and the monitor's rule). The support margin is the signed distance of the base's
+    CoM from the stance feet's hull (positive inside), on ticks with three or four feet down.
     """
     params_file = params_file or share_path("config", "tuned.yaml")
     overrides = {k: dict(v) for k, v in (overrides or {}).items()}
@@ -155,12 +155,14 @@ def run_sequence(segments, duration_s: float, params_file=None, overrides=None, 
         p_end = truth.p_base_in_world.tolist()
     finally:
         loop.close()
-    out = {"path": np.array(path)} if path_every_s else {}
-    return out | {"fell": fell_at is not None, "fell_at_s": fell_at, "sim_time_s": loop.t,
-            "wall_time_s": time.monotonic() - wall_start, "max_tilt_rad": max_tilt, "min_height_m": min_z,
-            "min_support_margin_m": None if math.isinf(min_margin) else min_margin,
-            "worst_tilt_at_s": worst["tilt_t_s"], "worst_margin_at_s": worst["margin_t_s"],
-            "final_position_m": p_end, "final_yaw_rad": yaw}
+    result = {"fell": fell_at is not None, "fell_at_s": fell_at, "sim_time_s": loop.t,
+              "wall_time_s": time.monotonic() - wall_start, "max_tilt_rad": max_tilt, "min_height_m": min_z,
+              "min_support_margin_m": None if math.isinf(min_margin) else min_margin,
+              "worst_tilt_at_s": worst["tilt_t_s"], "worst_margin_at_s": worst["margin_t_s"],
+              "final_position_m": p_end, "final_yaw_rad": yaw}
+    if path_every_s:
+        result["path"] = np.array(path)
+    return result
 
 
 def campaign(n_sequences: int, duration_s: float, gaits=GAITS, seed0: int = 0, params_file=None,
@@ -213,7 +215,15 @@ def main(argv=None) -> int:
     ap.add_argument("--param", action="append", default=[], metavar="NODE.NAME=VALUE",
                     help="override one parameter, e.g. com_planner.foothold_update=lift_off (repeatable)")
     ap.add_argument("--json", default=None, help="write every record here")
+    ap.add_argument("--table", nargs="+", metavar="JSON", help="only print the table of these earlier runs' JSON")
     args = ap.parse_args(argv)
+    if args.table:
+        records = []
+        for path in args.table:
+            with open(path) as f:
+                records += json.load(f)["records"]
+        print(table(records))
+        return 1 if any(r["fell"] for r in records) else 0
     overrides = {}
     for item in args.param:
         key, sep, value = item.partition("=")
@@ -226,14 +236,20 @@ def main(argv=None) -> int:
     if bad or args.sequences < 1 or not args.duration > 0:
         ap.error(f"gaits must be among {GAITS}, sequences >= 1, duration > 0")
     start = time.monotonic()
-    records = campaign(args.sequences, args.duration, gaits, args.seed, args.params_file, overrides,
-                       progress=lambda r: print(_row(r), flush=True))
+    done = []
+
+    def progress(record):  # a row, and the JSON so far (a long campaign can be cut short)
+        done.append(record)
+        print(_row(record), flush=True)
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump({"limits": LIMITS, "envelope": ENVELOPE, "hold_s": HOLD_S, "overrides": overrides,
+                           "records": done}, f, indent=1)
+
+    records = campaign(args.sequences, args.duration, gaits, args.seed, args.params_file, overrides, progress)
     print()
     print(table(records))
     print(f"\ntotal wall time {time.monotonic() - start:.0f} s")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"limits": LIMITS, "overrides": overrides, "envelope": ENVELOPE, "hold_s": HOLD_S, "records": records}, f, indent=1)
     return 1 if any(r["fell"] for r in records) else 0
 
 
