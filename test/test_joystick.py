@@ -116,3 +116,11 @@ def test_joystick_sequence_through_the_in_process_stack(gait, seed):
     assert not summary["fell"], (summary, segments)
     assert summary["sim_time_s"] >= duration_s - 0.01
     assert summary["max_tilt_rad"] < 0.35, summary
+
+
+@pytest.mark.xfail(strict=True, reason="open: a sideways reversal in the second half of the walk's cycle "
+                   "leaves the hind feet side by side and the CoM rolls over the support edge (README)")
+def test_walk_sideways_reversal_late_in_the_cycle():
+    segments = [Segment(0.0, 0.0, 0.12, 0.0, "walk", "lateral"), Segment(4.5, 0.0, -0.12, 0.0, "walk", "reversal")]
+    result = run_sequence(segments, 7.0)
+    assert not result["fell"], result  # measured: fell at 5.70 s
