@@ -1,0 +1,126 @@
+"""Driving the robot as a joystick does: negative commands from a stand go the right way
+(ground truth's world-frame path), and command sequences with reversals, turns, stops
+and gait switches do not make it fall. The ROS-free closed loop (config/tuned.yaml);
+two sequences through the in-process stack. The full campaign (20 x 30 s per gait) is
+`python -m quad_stability_sim.joystick` (README "Driving it like a joystick").
+"""
+import math
+
+import numpy as np
+import pytest
+
+from quad_stability_sim.joystick import GAITS, Segment, random_sequence, run_sequence
+
+SETTLE_S = 1.5  # the stand, the first steps and the ramp are left out of the mean velocities
+
+
+def straight_run(gait, vx, vy, wz, duration_s=6.0):
+    result = run_sequence([Segment(0.0, vx, vy, wz, gait, "constant")], duration_s, path_every_s=0.01)
+    assert not result["fell"], result
+    return result["path"]
+
+
+def mean_world_velocity(path):
+    """(vx, vy, wz) of ground truth, world frame, by a line fit over the settled part."""
+    settled = path[path[:, 0] >= SETTLE_S]
+    return [float(np.polyfit(settled[:, 0], settled[:, c], 1)[0]) for c in (1, 2, 3)]
+
+
+# Measured means over 1.5-6 s, as a share of the command: walk vx 1.07, vy 1.08, wz 1.00;
+# trot vx 1.32, vy 1.12, wz 1.00. The trot runs backwards 32 % faster than told (0.1 m/s;
+# 23 % at 0.2 m/s; forwards 0.98): open, with the estimator's under-reading (issue 13).
+SHARE_OF_COMMAND = (0.9, 1.45)
+
+
+@pytest.mark.parametrize("gait", GAITS)
+@pytest.mark.parametrize("axis,command", [("vx", -0.1), ("vy", -0.1), ("wz", -0.2)])
+def test_negative_commands_from_a_stand_go_that_way(gait, axis, command):
+    """The robot starts at yaw 0, so the base frame's -x (-y) is the world's -x (-y)."""
+    cmd = {"vx": 0.0, "vy": 0.0, "wz": 0.0, axis: command}
+    path = straight_run(gait, cmd["vx"], cmd["vy"], cmd["wz"])
+    v = dict(zip(("vx", "vy", "wz"), mean_world_velocity(path)))
+    assert SHARE_OF_COMMAND[0] < v[axis] / command < SHARE_OF_COMMAND[1], v
+    for other in {"vx", "vy"} - {axis}:
+        assert abs(v[other]) < 0.03, v  # m/s: little drift across the path (measured at most 0.017)
+    if axis != "wz":
+        assert abs(v["wz"]) < 0.01, v  # rad/s: keeps its heading (measured < 0.001)
+        displacement = path[-1, 1:3] - path[0, 1:3]
+        expected = np.array([cmd["vx"], cmd["vy"]]) / abs(command)
+        heading_error = math.acos(np.dot(displacement, expected) / np.linalg.norm(displacement))
+        assert heading_error < math.radians(15), math.degrees(heading_error)  # measured at most 9.8 deg
+        assert np.linalg.norm(displacement) > 0.5  # m in 6 s (measured 0.61-0.76)
+        assert abs(path[-1, 3]) < 0.05  # rad: the final heading (measured < 0.01)
+    else:
+        assert np.linalg.norm(path[-1, 1:3] - path[0, 1:3]) < 0.15  # m: turns in place (measured 0.01, 0.095)
+        # yaw: the rate over 6 s less the 0.3 s stand before the first step and half the
+        # 0.1 s ramp (max_yaw_accel 2 rad/s^2): -1.13 rad (measured -1.116 in both gaits)
+        assert path[-1, 3] == pytest.approx(command * (6.0 - 0.3 - 0.05), abs=0.05)
+
+
+# Reversal at 4 s after walking forward: with Eq. 2 evaluated only at lift-off
+# (foothold_update: lift_off) the walk fell 2.3 s later (measured, 6.33 s); the
+# reversed command lands at 4.0 s, 4.1 s (lateral) ... in different phases of the gait.
+REVERSALS = [
+    ("walk", [Segment(0.0, 0.12, 0.0, 0.0, "walk", "forward"), Segment(4.0, -0.1, 0.0, 0.0, "walk", "reversal")]),
+    ("walk", [Segment(0.0, 0.0, 0.1, 0.0, "walk", "lateral"), Segment(4.0, 0.0, -0.1, 0.0, "walk", "reversal")]),
+]
+
+
+@pytest.mark.parametrize("gait,segments", REVERSALS, ids=["walk-forward-back", "walk-left-right"])
+def test_reversals_do_not_make_it_fall(gait, segments):
+    result = run_sequence(segments, 8.0)
+    assert not result["fell"], result
+    assert result["max_tilt_rad"] < 0.2, result  # measured 0.06 and 0.11
+
+
+# Seeded joystick sequences: a few of the campaign's kind, shorter.
+SUBSET = [("walk", 1), ("walk", 3)]  # both fell with foothold_update: lift_off (at 1.74 s and 3.02 s)
+
+
+@pytest.mark.parametrize("gait,seed", SUBSET)
+def test_seeded_joystick_sequences_do_not_make_it_fall(gait, seed):
+    duration_s = 12.0
+    segments = random_sequence(seed, duration_s, gait)
+    result = run_sequence(segments, duration_s)
+    assert not result["fell"], (result, segments)
+    assert result["max_tilt_rad"] < 0.35, result
+
+
+def test_random_sequences_are_seeded_and_within_the_envelope():
+    from quad_stability_sim.joystick import ENVELOPE, HOLD_S, KINDS
+    a, b = random_sequence(7, 60.0, "walk"), random_sequence(7, 60.0, "walk")
+    assert a == b and a != random_sequence(8, 60.0, "walk")
+    kinds = set()
+    for seq in (random_sequence(seed, 60.0, gait) for seed in range(5) for gait in GAITS):
+        holds = np.diff([s.t_start_s for s in seq])
+        assert np.all(holds >= HOLD_S[0] - 1e-3) and np.all(holds <= HOLD_S[1] + 1e-3)
+        for s in seq:
+            assert all(abs(c) <= m + 1e-12 for c, m in zip((s.vx, s.vy, s.wz), ENVELOPE[s.gait]))
+            kinds.add(s.kind)
+        gaits = [s.gait for s in seq]
+        assert {("walk", "trot"), ("trot", "walk")} <= set(zip(gaits, gaits[1:]))
+    assert kinds == set(KINDS)
+
+
+@pytest.mark.parametrize("gait,seed", [("walk", 2), ("trot", 4)])
+def test_joystick_sequence_through_the_in_process_stack(gait, seed):
+    """The same kind of sequence as /cmd_vel and gait switches through the ROS nodes (lockstep)."""
+    from quad_stability_sim.monitor import CommandStep
+    from quad_stability_sim.stack import InProcessStack
+
+    duration_s = 10.0
+    segments = random_sequence(seed, duration_s, gait)
+    schedule = [CommandStep(s.t_start_s, s.vx, s.vy, s.wz, s.gait) for s in segments]
+    with InProcessStack(schedule=schedule, gait=gait) as stack:
+        summary = stack.run(duration_s, wall_timeout_s=900.0)  # a deadline: a loaded machine runs at RTF 0.03
+    assert not summary["fell"], (summary, segments)
+    assert summary["sim_time_s"] >= duration_s - 0.01
+    assert summary["max_tilt_rad"] < 0.35, summary
+
+
+@pytest.mark.xfail(strict=True, reason="open: a sideways reversal in the second half of the walk's cycle "
+                   "leaves the hind feet side by side and the CoM rolls over the support edge (README)")
+def test_walk_sideways_reversal_late_in_the_cycle():
+    segments = [Segment(0.0, 0.0, 0.12, 0.0, "walk", "lateral"), Segment(4.5, 0.0, -0.12, 0.0, "walk", "reversal")]
+    result = run_sequence(segments, 7.0)
+    assert not result["fell"], result  # measured: fell at 5.70 s
