@@ -86,13 +86,14 @@ class PybulletSimNode(Node):
         self.bus_rng = np.random.default_rng(self.p["seed"] + 1)  # not the sensor-noise stream
         self.bus_delay_ticks = int(np.ceil(self.p["joint_states_delay_s"] * self.p["control_rate_hz"] - 1e-9))
         self.bus = []  # (tick to publish at, JointState) of delayed samples
+        self.delivered = None  # the newest sample the bus delivered, sent again while no newer one comes
         self.dropped_joint_states = 0
         self.wall = RclpyClock(clock_type=ClockType.STEADY_TIME)
         self.last_publish_wall = self.start_wall = time.monotonic()
 
         # reliable: matches rclpy's best-effort time source and the gait scheduler's reliable tick input
         self.clock_pub = self.create_publisher(Clock, "/clock", common.QOS_STREAM)
-        self.joint_pub = self.create_publisher(JointState, "/joint_states", common.QOS_STREAM)
+        self.joint_pub = self.create_publisher(JointState, "/joint_states", common.QOS_JOINT_STATES)
         self.imu_pub = self.create_publisher(Imu, "/imu/data", common.QOS_STREAM)
         self.truth_pub = self.create_publisher(Odometry, "/ground_truth/odom", common.QOS_STREAM)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
@@ -144,7 +145,8 @@ class PybulletSimNode(Node):
         Each publisher fills its own message again (a delayed /joint_states sample gets a new one)."""
         stamp = self.stamp()
         s = self.backend.read_sensors()
-        reuse = None if self.bus_delay_ticks else self.joint_msg
+        faults = self.bus_delay_ticks or self.p["joint_states_drop_fraction"] > 0
+        reuse = None if faults else self.joint_msg  # a faulty bus keeps old samples to send again
         self.publish_joint_states(joint_state_msg(stamp, s.q, s.qd, s.tau_applied_mean, out=reuse), first_time)
         imu = self.imu_msg
         imu.header.stamp = stamp
@@ -162,8 +164,16 @@ class PybulletSimNode(Node):
             self.publish_diagnostics()
 
     def publish_joint_states(self, msg, first_time):
-        """The /joint_states bus: without faults, this tick's sample now."""
-        if first_time and self.tick > 0:
+        """The /joint_states bus: exactly one message per tick, the newest sample it has
+        delivered: without faults this tick's; after a lost or delayed one the one before, again.
+        In lockstep the consumers count them (common.StampSync's per_tick inputs), so the
+        start-up re-offers of tick 0 do not send it again: the topic is transient local, a
+        subscriber that comes later gets it. In real time nothing is counted: re-offered."""
+        if not first_time:
+            if self.p["mode"] != "lockstep":
+                self.joint_pub.publish(self.delivered)
+            return
+        if self.tick > 0:
             if self.bus_rng.random() < self.p["joint_states_drop_fraction"]:
                 self.dropped_joint_states += 1
                 msg = None
@@ -171,9 +181,10 @@ class PybulletSimNode(Node):
                 self.bus.append((self.tick + self.bus_delay_ticks, msg))
                 msg = None
             while self.bus and self.bus[0][0] <= self.tick:
-                self.joint_pub.publish(self.bus.pop(0)[1])
+                self.delivered = self.bus.pop(0)[1]
         if msg is not None:
-            self.joint_pub.publish(msg)
+            self.delivered = msg
+        self.joint_pub.publish(self.delivered)
 
     def publish_diagnostics(self):
         fell = self.backend.fell()

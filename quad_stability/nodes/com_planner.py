@@ -20,6 +20,7 @@ from quad_stability.command import CommandFilter
 from quad_stability.gait_scheduler import gait_state_from_phases
 from quad_stability.kinematics import feet_positions_in_world
 from quad_stability.nodes import common
+from quad_stability.nodes.state_estimator import joint_states_sync
 from quad_stability.nodes.conversions import (MalformedMessage, gait_arrays, joint_state_arrays, odometry_arrays,
                                               plan_msg, triangle_markers)
 from quad_stability.rotations import rotation_to_rpy
@@ -39,8 +40,7 @@ class ComPlannerNode(Node):
         self.p = common.declare_parameters(self, "com_planner")
         self.planner = make_planner(self.p)
         self.command = CommandFilter.from_params(self.p)
-        self.sync = common.StampSync(["odom", "gait"], held=["joints"],
-                                     max_age_ns=round(self.p["joint_states_max_age_s"] * 1e9))
+        self.sync = joint_states_sync(self.p, ["odom", "gait"])
         self.rejected = 0
         self.ticks = 0
         rate = self.p["marker_rate_hz"]
@@ -55,7 +55,8 @@ class ComPlannerNode(Node):
         self.create_subscription(Odometry, "/odom", lambda m: self.on_input("odom", m),
                                  common.QOS_NEWEST if self.p["newest_inputs"] else common.QOS_STREAM)
         self.create_subscription(JointState, "/gait/state", lambda m: self.on_input("gait", m), common.QOS_STREAM)
-        self.create_subscription(JointState, "/joint_states", lambda m: self.on_input("joints", m), common.QOS_STREAM)
+        self.create_subscription(JointState, "/joint_states", lambda m: self.on_input("joints", m),
+                                 common.joint_states_qos(self.p["newest_inputs"]))
         self.create_subscription(Twist, "/cmd_vel", self.on_cmd, common.QOS_COMMAND)
 
     def on_cmd(self, msg: Twist):

@@ -25,10 +25,23 @@ QOS_STREAM = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=R
 # node that fell behind computes the present tick, not a backlog.
 QOS_NEWEST = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
+# /joint_states in lockstep: the simulator sends exactly one per tick and the nodes count them
+# (StampSync's per_tick inputs), so none may be lost: reliable, a deep queue (a node that
+# lags by up to sensor_timeout_s of ticks still gets every one), transient local so that a
+# node that subscribes after the first tick still gets the tick-0 sample (the simulator
+# sends it once). A real robot's driver (real time) may publish it volatile: QOS_STREAM.
+QOS_JOINT_STATES = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # Commands from users (/cmd_vel): reliable.
 QOS_COMMAND = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
 # Diagnostics: reliable, a short history.
 QOS_DIAGNOSTICS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+def joint_states_qos(newest_inputs: bool) -> QoSProfile:
+    """A consumer's /joint_states subscription: with newest_inputs (real time) any reliable
+    publisher's; in lockstep the simulator's every message (QOS_JOINT_STATES)."""
+    return QOS_STREAM if newest_inputs else QOS_JOINT_STATES
+
 
 _ROS_TYPE = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
              float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING,
@@ -92,19 +105,33 @@ class StampSync:
 
     synced inputs must carry stamp k. lagged inputs are those of tick k - lag_ns (of tick
     0 at the first ticks), returned as (item, stamp ns). The last `depth` stamps of each
-    are kept (one node may run a tick ahead of another). held inputs are sampled: the
-    newest one stamped at most k and not older than max_age_ns, so that a lost or late
-    /joint_states does not stall the chain (the simulator publishes it before the
-    /imu/data of the same tick, so without faults it is tick k's in practice; DDS does
-    not promise that order across topics).
+    are kept (one node may run a tick ahead of another).
+
+    per_tick inputs come exactly once per tick, in order, each stamped with its sample's
+    time, which may be older than the tick (the simulator's /joint_states bus: a lost or
+    late sample is replaced by the newest one delivered). They are counted, not matched
+    by stamp: the message after the one of tick j is that of tick j + 1, or of its stamp's
+    tick if that is later (the first one, or after messages were lost: a message is never
+    sent before its sample was taken). So tick k waits for the message of tick k whatever
+    the order in which topics are delivered; one older than max_age_ns does not complete
+    the tick. An item None (a malformed message) counts but does not complete it either.
+
+    held inputs are sampled (real time, where nothing is counted): the newest one stamped
+    at most k and not older than max_age_ns, so that a lost or late /joint_states does not
+    stall the chain; which one that is depends on the delivery order.
     """
 
-    def __init__(self, synced, held=(), max_age_ns=0, depth=8, lagged=(), lag_ns=0):
+    def __init__(self, synced, held=(), max_age_ns=0, depth=8, lagged=(), lag_ns=0, per_tick=(), tick_ns=0):
+        if per_tick and tick_ns <= 0:
+            raise ValueError("per_tick inputs need tick_ns")
         self.synced = {name: {} for name in synced}  # name -> {stamp ns: item}
         self.lagged = {name: {} for name in lagged}  # name -> {stamp ns: item}
         self.held = {name: [] for name in held}  # name -> the last `depth` (stamp ns, item), in arrival order
+        self.per_tick = {name: {} for name in per_tick}  # name -> {tick ns: (stamp ns, item)}
+        self.last_per_tick_ns = {name: None for name in per_tick}  # the tick of the last one counted
         self.max_age_ns = max_age_ns
         self.lag_ns = lag_ns
+        self.tick_ns = tick_ns
         self.depth = depth
         self.last_tick_ns = None
 
@@ -117,6 +144,16 @@ class StampSync:
             # a sample that comes after the rest of a tick completes the newest such tick
             pending = [k for k in self._synced_stamps() if self.last_tick_ns is None or k > self.last_tick_ns]
             return self._complete(max(pending)) if pending else None
+        if name in self.per_tick:
+            last = self.last_per_tick_ns[name]
+            stamp_tick_ns = ns // self.tick_ns * self.tick_ns
+            tick_ns = stamp_tick_ns if last is None else max(last + self.tick_ns, stamp_tick_ns)
+            self.last_per_tick_ns[name] = tick_ns
+            box = self.per_tick[name]
+            box[tick_ns] = (ns, item)
+            for old in sorted(box)[:-self.depth]:
+                del box[old]
+            return self._complete(tick_ns)
         box = self.synced[name] if name in self.synced else self.lagged[name]
         box[ns] = item
         for old in sorted(box)[:-self.depth]:
@@ -131,6 +168,10 @@ class StampSync:
                     return tick
         return None
 
+    def counts(self, name) -> bool:
+        """Whether every message of input `name` must be put, a malformed one too (as None)."""
+        return name in self.per_tick
+
     def synced_at(self, name, ns):
         """The kept item of synced input `name` stamped ns, or None."""
         return self.synced[name].get(ns)
@@ -142,7 +183,7 @@ class StampSync:
         return stamps or set()
 
     def _complete(self, ns):
-        if any(ns not in box for box in self.synced.values()):
+        if any(ns not in box for box in self.synced.values()) or any(ns not in box for box in self.per_tick.values()):
             return None
         if self.last_tick_ns is not None and ns < self.last_tick_ns:
             # late: e.g. the gait scheduler's re-offer of tick 0 at start-up arriving after
@@ -150,6 +191,11 @@ class StampSync:
             # again is fine: start-up re-offers rely on it.
             return None
         inputs = {name: box[ns] for name, box in self.synced.items()}
+        for name, box in self.per_tick.items():
+            sample_ns, item = box[ns]
+            if item is None or not 0 <= ns - sample_ns <= self.max_age_ns:
+                return None
+            inputs[name] = item
         lagged_ns = max(ns - self.lag_ns, 0)
         for name, box in self.lagged.items():
             if lagged_ns not in box:

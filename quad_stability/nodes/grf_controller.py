@@ -58,6 +58,9 @@ class NewestInputs:
         self.trigger, self.max_age_ns, self.depth = trigger, max_age_ns, depth
         self.kept = {name: [] for name in others}  # name -> the last `depth` (stamp ns, item), by stamp
 
+    def counts(self, name) -> bool:
+        return False  # a malformed input is not filed
+
     def put(self, name, item, ns):
         if name != self.trigger:
             box = self.kept[name]
@@ -98,8 +101,8 @@ class GrfControllerNode(Node):
         if self.p["newest_inputs"]:  # real time: the newest of everything, its age carried forward
             self.sync = NewestInputs("imu", ["joints", "gait", "odom", "plan"], max_age_ns=self.timeout_ns)
         else:  # lockstep: the tick's sensors and gait, the estimate and plan of exactly the tick before
-            self.sync = common.StampSync(["imu", "gait"], held=["joints"], lagged=["odom", "plan"],
-                                         lag_ns=self.tick_ns, max_age_ns=self.timeout_ns)
+            self.sync = common.StampSync(["imu", "gait"], per_tick=["joints"], tick_ns=self.tick_ns,
+                                         lagged=["odom", "plan"], lag_ns=self.tick_ns, max_age_ns=self.timeout_ns)
         self.newest_ns = {name: None for name in INPUTS}
         self.last_command_ns = -1
         self.safe_mode = False
@@ -120,7 +123,8 @@ class GrfControllerNode(Node):
         self.qp_msg = DiagnosticArray(status=[common.diagnostic_status(
             "grf_controller/qp", "quad_stability", DiagnosticStatus.OK, "",
             dict.fromkeys(("ok", "fallback", "iterations", "solve_time_us", "eco"), 0))])
-        self.create_subscription(JointState, "/joint_states", lambda m: self.on_input("joints", m), common.QOS_STREAM)
+        self.create_subscription(JointState, "/joint_states", lambda m: self.on_input("joints", m),
+                                 common.joint_states_qos(self.p["newest_inputs"]))
         self.create_subscription(Imu, "/imu/data", lambda m: self.on_input("imu", m),
                                  common.QOS_NEWEST if self.p["newest_inputs"] else common.QOS_STREAM)
         self.create_subscription(JointState, "/gait/state", lambda m: self.on_input("gait", m), common.QOS_STREAM)
@@ -145,6 +149,7 @@ class GrfControllerNode(Node):
             item = None
         if item is not None:
             self.newest_ns[name] = max(ns, self.newest_ns[name] if self.newest_ns[name] is not None else ns)
+        if item is not None or self.sync.counts(name):  # a counted input counts when malformed, too
             tick = self.sync.put(name, item, ns)
             if tick is not None and tick[0] > self.last_command_ns:
                 self.compute(*tick)

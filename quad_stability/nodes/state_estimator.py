@@ -11,13 +11,22 @@ from quad_stability.nodes.conversions import (BASE_FRAME, MalformedMessage, gait
                                               odometry_msg)
 
 
+def joint_states_sync(p, synced):
+    """The estimator's and the planner's tick: `synced` inputs stamped k and /joint_states, in
+    lockstep the one the simulator sent at tick k (counted), with newest_inputs the newest."""
+    max_age_ns = round(p["joint_states_max_age_s"] * 1e9)
+    if p["newest_inputs"]:
+        return common.StampSync(synced, held=["joints"], max_age_ns=max_age_ns)
+    return common.StampSync(synced, per_tick=["joints"], tick_ns=round(1e9 / p["control_rate_hz"]),
+                            max_age_ns=max_age_ns)
+
+
 class StateEstimatorNode(Node):
     def __init__(self, **kwargs):
         super().__init__("state_estimator", **kwargs)
         self.p = common.declare_parameters(self, "state_estimator")
         self.odometry = LegOdometry.from_params(self.p)
-        self.sync = common.StampSync(["imu", "gait"], held=["joints"],
-                                     max_age_ns=round(self.p["joint_states_max_age_s"] * 1e9))
+        self.sync = joint_states_sync(self.p, ["imu", "gait"])
         self.rejected = 0
         self.published = 0
         self.state = None
@@ -26,7 +35,8 @@ class StateEstimatorNode(Node):
         self.pub = self.create_publisher(Odometry, "/odom", common.QOS_STREAM)
         self.odom_msg = Odometry(child_frame_id=BASE_FRAME)  # filled again every tick
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
-        self.create_subscription(JointState, "/joint_states", lambda m: self.on_input("joints", m), common.QOS_STREAM)
+        self.create_subscription(JointState, "/joint_states", lambda m: self.on_input("joints", m),
+                                 common.joint_states_qos(self.p["newest_inputs"]))
         self.create_subscription(Imu, "/imu/data", lambda m: self.on_input("imu", m),
                                  common.QOS_NEWEST if self.p["newest_inputs"] else common.QOS_STREAM)
         self.create_subscription(JointState, "/gait/state", lambda m: self.on_input("gait", m), common.QOS_STREAM)
