@@ -422,6 +422,8 @@ def run_multi_process(args, params_file: str) -> int:
         for name in NODE_MODULES:
             if name == "pybullet_sim":
                 wait_for_nodes(monitor, executor, children, [n for n in NODE_MODULES if n != name])
+                if not (_stop or children.dead() or monitor.send_first_step(lambda: executor.spin_once(timeout_sec=0.05))):
+                    log("warning: the schedule's first step was not acknowledged; starting the simulator anyway")
             if _stop or children.dead():
                 break  # the main loop below reports it
             children.start(name, child_argv(name, params_file, args), env)

@@ -92,15 +92,47 @@ class Monitor(Node):
             self.set_gait(step.gait)
         if self.last_cmd_ns is None or now_ns - self.last_cmd_ns >= self.cmd_period_ns:
             self.last_cmd_ns = now_ns
-            cmd = Twist()
-            cmd.linear.x, cmd.linear.y, cmd.angular.z = step.vx, step.vy, step.wz
-            self.cmd_pub.publish(cmd)
+            self.send_command(step)
+
+    def send_command(self, step: CommandStep):
+        cmd = Twist()
+        cmd.linear.x, cmd.linear.y, cmd.angular.z = step.vx, step.vy, step.wz
+        self.cmd_pub.publish(cmd)
+
+    def send_first_step(self, spin_once, timeout_s: float = 10.0) -> bool:
+        """Before the simulator's first tick: the schedule's step at t = 0 (gait switch and
+        command) goes to the gait scheduler and the planner now, so that they take it at tick 0,
+        not at whichever tick its messages happen to reach them (in lockstep a run would depend
+        on the machine's load). spin_once() runs the executor once. True when the gait switch
+        was acknowledged and /cmd_vel was sent to both its subscribers (or nothing starts at 0)."""
+        step = self.step_at(0.0)
+        if step is None:
+            return True
+        deadline = time.monotonic() + timeout_s
+
+        def wait(condition):
+            while not condition() and time.monotonic() < deadline:
+                spin_once()
+            return condition()
+
+        ok = True
+        if step.gait:
+            ok = wait(self.gait_client.service_is_ready)
+            if ok:
+                self.gait_sent.add(id(step))
+                future = self.set_gait(step.gait)
+                ok = wait(future.done)
+        ok = wait(lambda: self.cmd_pub.get_subscription_count() >= 2) and ok  # gait scheduler, planner
+        self.send_command(step)
+        self.last_cmd_ns = 0
+        return ok
 
     def set_gait(self, gait: str):
         request = SetParameters.Request(parameters=[ParameterMsg(
             name="gait", value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=gait))])
-        self.gait_client.call_async(request)
+        future = self.gait_client.call_async(request)
         self.get_logger().info(f"t = {self.sim_time_s:.2f} s: gait -> {gait}")
+        return future
 
     def on_truth_raw(self, raw: bytes):
         ns = common.header_stamp_ns(raw)

@@ -18,7 +18,8 @@ discovering each other. Realtime mode waits for it the same way.
 Either mode: without a fresh command for command_timeout_s of sim time the
 motors go to joint damping (motor_damping_kd), as a motor driver whose command
 stream stopped would. The /joint_states "bus" can drop a share of the samples
-and delay them by whole control ticks, and the /joint_commands one can lose a share
+and delay them by whole control ticks (it sends one message a tick, the newest
+sample it has delivered, which the lockstep nodes count), and the /joint_commands one can lose a share
 of the commands or all of them for a while (a controller stall); the drives then
 hold the last command they got and lockstep steps on at once, so these runs stay
 deterministic (fault injection, seeded; none by default, never at tick 0).

@@ -56,14 +56,21 @@ class InProcessStack:
         if gait:
             overrides.setdefault("gait_scheduler", {})["gait"] = gait
         self.nodes = {}
+        names = list(nodes or NODE_CLASSES)
+
+        def build(name):
+            sim_time = name != "pybullet_sim"  # the simulator is the clock
+            params = [Parameter("use_sim_time", value=sim_time)]
+            params += [Parameter(k, value=v) for k, v in overrides.get(name, {}).items()]
+            self.nodes[name] = NODE_CLASSES[name](
+                context=self.context, cli_args=["--ros-args", "--params-file", self.params_file],
+                parameter_overrides=params)
+            return self.nodes[name]
+
         try:
-            for name in nodes or NODE_CLASSES:
-                sim_time = name != "pybullet_sim"  # the simulator is the clock
-                params = [Parameter("use_sim_time", value=sim_time)]
-                params += [Parameter(k, value=v) for k, v in overrides.get(name, {}).items()]
-                self.nodes[name] = NODE_CLASSES[name](
-                    context=self.context, cli_args=["--ros-args", "--params-file", self.params_file],
-                    parameter_overrides=params)
+            for name in names:
+                if name != "pybullet_sim":
+                    build(name)
             self.monitor = Monitor(schedule, context=self.context,
                                    parameter_overrides=[Parameter("use_sim_time", value=True)])
             self.recorder = None
@@ -77,6 +84,24 @@ class InProcessStack:
         self.executor = EventsExecutor(context=self.context) if executor == "events" else SingleThreadedExecutor(context=self.context)
         for node in self._all_nodes():
             self.executor.add_node(node)
+        try:
+            self._send_first_step()
+            if "pybullet_sim" in names:  # last: its first tick comes when the rest has the schedule's first step
+                self.executor.add_node(build("pybullet_sim"))
+        except Exception:
+            self.close()
+            raise
+
+    def _send_first_step(self):
+        """The schedule's step at t = 0 reaches the gait scheduler and the planner before tick 0
+        (Monitor.send_first_step), so a lockstep run does not depend on when it arrives."""
+        gait, planner = self.nodes.get("gait_scheduler"), self.nodes.get("com_planner")
+        if gait is None or planner is None or self.monitor.step_at(0.0) is None:
+            return
+        spin = lambda: self.executor.spin_once(timeout_sec=0.01)  # noqa: E731
+        if not (self.monitor.send_first_step(spin) and self.spin_until(
+                lambda: gait.last_cmd_ns is not None and planner.command.t_last_command is not None, 10.0)):
+            raise RuntimeError("the gait scheduler or the planner did not get the schedule's first step")
 
     def _all_nodes(self):
         extra = [getattr(self, "monitor", None), getattr(self, "recorder", None)]

@@ -161,7 +161,7 @@ def test_estimator_rejects_a_malformed_joint_state(ctx):
     node = StateEstimatorNode(context=ctx, parameter_overrides=SIM_TIME)
     driver = Driver(ctx)
     driver.record("/odom", __import__("nav_msgs.msg", fromlist=["Odometry"]).Odometry)
-    joints = driver.create_publisher(JointState, "/joint_states", common.QOS_STREAM)
+    joints = driver.create_publisher(JointState, "/joint_states", common.QOS_JOINT_STATES)  # the simulator's
     imu = driver.create_publisher(Imu, "/imu/data", common.QOS_STREAM)
     gait = driver.create_publisher(JointState, "/gait/state", common.QOS_STREAM)
     executor = SingleThreadedExecutor(context=ctx)
@@ -238,7 +238,7 @@ def test_controller_goes_to_safe_mode_when_sensor_data_is_older_than_50_ms(ctx):
     node = GrfControllerNode(context=ctx, parameter_overrides=SIM_TIME)
     driver = Driver(ctx)
     driver.record("/joint_commands", JointCommand)
-    joints = driver.create_publisher(JointState, "/joint_states", common.QOS_STREAM)
+    joints = driver.create_publisher(JointState, "/joint_states", common.QOS_JOINT_STATES)  # the simulator's
     imu = driver.create_publisher(Imu, "/imu/data", common.QOS_STREAM)
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)

@@ -47,6 +47,7 @@ class ComPlannerNode(Node):
         self.marker_every_ticks = round(self.p["control_rate_hz"] / rate) if rate > 0 else 0
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])
         self.pulled_in = 0
+        self.last_tick_ns = None  # the tick last planned
         self.sim_clock = common.SimClockFromStamps(self)
         self.pub = self.create_publisher(JointTrajectory, "/plan/reference", common.QOS_STREAM)
         self.plan_msg = None  # the published message, filled again every tick
@@ -70,6 +71,11 @@ class ComPlannerNode(Node):
         if tick is None:
             return
         ns, m = tick
+        if ns == self.last_tick_ns:
+            # a re-offered tick (start-up): sent again as computed, not planned again (the
+            # planner moves on at every update; how many re-offers come depends on the load)
+            self.pub.publish(self.plan_msg)
+            return
         t = ns * 1e-9
         try:
             p_com, _, R, v_com, _ = odometry_arrays(m["odom"])
@@ -90,6 +96,7 @@ class ComPlannerNode(Node):
         self.plan_msg = plan_msg(stamp, plan.p_com_d, plan.v_com_d, plan.a_com_d, plan.yaw_d, plan.yaw_rate_d,
                                   plan.p_feet_d, plan.v_feet_d, plan.a_feet_d, out=self.plan_msg)
         self.pub.publish(self.plan_msg)
+        self.last_tick_ns = ns
         if (self.marker_every_ticks and (ns // self.tick_ns) % self.marker_every_ticks == 0
                 and self.triangle_pub.get_subscription_count()):
             self.triangle_pub.publish(triangle_markers(stamp, plan.triangle, plan.com_target.p_xy))
