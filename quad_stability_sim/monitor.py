@@ -62,8 +62,9 @@ class Monitor(Node):
         # raw: every tick's stamp is read from the bytes (the schedule, sim time), and only one
         # sample every SAMPLE_PERIOD_S is decoded (the summary): 500 decoded Odometry messages a
         # second cost this process more CPU than a node
-        self.create_subscription(Odometry, "/ground_truth/odom", self.on_truth_raw, common.QOS_STREAM, raw=True)
+        self.create_subscription(Odometry, "/ground_truth/odom", self.on_truth_raw, common.QOS_GROUND_TRUTH, raw=True)
         self.next_sample_ns = 0
+        self.samples_missed = 0  # samples due at a stamp that did not come: the summary is then another one
         self.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, common.QOS_DIAGNOSTICS)
         self.sim_time_s = 0.0
         self.last_cmd_ns = None
@@ -138,7 +139,8 @@ class Monitor(Node):
         ns = common.header_stamp_ns(raw)
         self.on_tick(ns)
         if ns >= self.next_sample_ns:
-            self.next_sample_ns = ns + SAMPLE_PERIOD_NS
+            self.samples_missed += (ns - self.next_sample_ns) // SAMPLE_PERIOD_NS + (ns % SAMPLE_PERIOD_NS != 0)
+            self.next_sample_ns = (ns // SAMPLE_PERIOD_NS + 1) * SAMPLE_PERIOD_NS
             self.on_truth(deserialize_message(raw, Odometry))
 
     def on_truth(self, msg: Odometry):
@@ -191,6 +193,7 @@ class Monitor(Node):
         out.setdefault("distance_m", 0.0)
         sim = self.diagnostics.get("pybullet_sim", {})
         out["deadline_misses"] = int(sim.get("deadline_misses", 0))
+        out["ground_truth_samples_missed"] = self.samples_missed
         return json_safe(out)
 
     def write_summary(self, path: str, summary: dict | None = None) -> dict:

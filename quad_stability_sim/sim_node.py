@@ -96,7 +96,7 @@ class PybulletSimNode(Node):
         self.clock_pub = self.create_publisher(Clock, "/clock", common.QOS_STREAM)
         self.joint_pub = self.create_publisher(JointState, "/joint_states", common.QOS_JOINT_STATES)
         self.imu_pub = self.create_publisher(Imu, "/imu/data", common.QOS_STREAM)
-        self.truth_pub = self.create_publisher(Odometry, "/ground_truth/odom", common.QOS_STREAM)
+        self.truth_pub = self.create_publisher(Odometry, "/ground_truth/odom", common.QOS_GROUND_TRUTH)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", common.QOS_DIAGNOSTICS)
         self.joint_msg = JointState(name=list(JOINT_NAMES))
         self.imu_msg = Imu()
