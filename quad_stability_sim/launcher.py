@@ -390,7 +390,7 @@ def _done(monitor: Monitor, duration):
 
 def run_multi_process(args, params_file: str) -> int:
     from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.experimental import EventsExecutor
     from rclpy.parameter import Parameter
 
     from quad_stability_sim.monitor import Monitor
@@ -412,7 +412,9 @@ def run_multi_process(args, params_file: str) -> int:
     dead_node = None
     try:
         monitor = Monitor(args.cmd, context=context, parameter_overrides=[Parameter("use_sim_time", value=True)])
-        executor = SingleThreadedExecutor(context=context)
+        # EventsExecutor: with SingleThreadedExecutor this loop lost 20-80 of 750 ground-truth
+        # samples in runs under CPU load (never repaired, queue not full): another summary
+        executor = EventsExecutor(context=context)
         executor.add_node(monitor)
         clock = _RunClock(monitor)
         env = child_env(log_dir)

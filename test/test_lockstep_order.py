@@ -5,7 +5,10 @@ within one topic: under CPU load a node can get tick k's IMU (and gait) before
 tick k's joint states. These tests deliver them in the adversarial order and
 check that every tick is computed from the same inputs as in the plain order.
 """
+import json
 import random
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -14,6 +17,7 @@ from sensor_msgs.msg import JointState
 from quad_stability.nodes import common
 from quad_stability_sim.monitor import CommandStep
 from quad_stability_sim.stack import InProcessStack
+from test_launcher import REPO, domain_id, launcher_argv, ros_env
 
 TICK_NS = 2_000_000
 WALK = [CommandStep(0.0, 0.1, 0.0, 0.0, "walk")]
@@ -149,3 +153,33 @@ def test_the_stack_is_the_same_when_joint_states_come_after_the_rest_of_the_tick
     _, reordered = walk(True, faults)
     assert plain.shape == reordered.shape
     np.testing.assert_allclose(reordered, plain, rtol=0, atol=1e-9)
+
+
+# -- one process per node on a machine kept busy, against the in-process stack --
+
+SUMMARY_FIGURES = ("distance_m", "min_height_m", "max_tilt_rad")
+
+
+def test_multi_process_lockstep_under_cpu_load_is_the_in_process_run(tmp_path):
+    """Two CPU burners (this machine has two cores) make the node processes wait for the CPU at
+    random, so topics reach them in varying order and the monitor falls behind."""
+    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        out = tmp_path / "out"
+        result = subprocess.run(launcher_argv("--duration", "1.5", "--out", str(out), "--cmd", "0:0.1,0,0,walk",
+                                              "--domain-id", str(domain_id(3))),
+                                env=ros_env(domain_id(3)), cwd=REPO, capture_output=True, text=True, timeout=400)
+    finally:
+        for burner in burners:
+            burner.kill()
+            burner.wait()
+    assert result.returncode == 0, result.stdout + result.stderr
+    multi = json.loads((out / "summary.json").read_text())
+    with InProcessStack(schedule=WALK) as stack:
+        single = stack.run(1.5)
+    for key in SUMMARY_FIGURES:
+        assert multi[key] == pytest.approx(single[key], rel=0, abs=1e-9), key
+    for c in ("vx", "vy", "wz"):
+        assert multi["mean_velocity"][c] == pytest.approx(single["mean_velocity"][c], rel=0, abs=1e-9), c
+    # lockstep: no tick stepped without its command, no sample of the summary lost
+    assert multi["deadline_misses"] == 0 and multi.get("ground_truth_samples_missed") == 0

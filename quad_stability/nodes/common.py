@@ -33,9 +33,10 @@ QOS_NEWEST = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=Re
 QOS_JOINT_STATES = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # Ground truth, for observers outside the lockstep chain (the run monitor), which may fall
-# behind under load: a deep queue, so that none of the samples a summary is made of is lost.
+# behind under load or be matched with the simulator after its first ticks: a deep queue
+# (1 s of ticks), transient local, so that none of the samples a summary is made of is lost.
 QOS_GROUND_TRUTH = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=500, reliability=ReliabilityPolicy.RELIABLE,
-                              durability=DurabilityPolicy.VOLATILE)
+                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # Commands from users (/cmd_vel): reliable.
 QOS_COMMAND = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
 # Diagnostics: reliable, a short history.
