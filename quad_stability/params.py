@@ -170,7 +170,7 @@ SIMULATOR = (
     P("physics_rate_hz", 4000.0, "Physics step rate (Hz): the drives close their PD at every step (README, "
       "Motor drives).", 100.0, 20000.0),
     P("lockstep_timeout_s", 1.0, "Wall time to wait for a command in lockstep before counting a missed deadline (s).", 0.001, 60.0),
-    P("startup_timeout_s", 10.0, "Wall time to wait at tick 0 for the very first command before stepping and counting "
+    P("startup_timeout_s", 30.0, "Wall time to wait at tick 0 for the very first command before stepping and counting "
       "deadlines (s).",
       0.0, 600.0),
     P("command_timeout_s", 0.05, "No fresh /joint_commands for this long (sim time): the motors go to damping (s).",

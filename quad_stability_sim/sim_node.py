@@ -8,7 +8,8 @@ step until the next command (pybullet_backend), as real quadruped drives do.
 Lockstep (default): the node publishes the sensors of tick k and steps the
 physics only when the /joint_commands of tick k (same header stamp) arrived,
 so a run is the same whatever the CPU load. A command that does not come
-within lockstep_timeout_s of wall time is a missed deadline: the last command
+within lockstep_timeout_s of wall time (time in which the simulator's process did
+not run, under CPU load, does not count) is a missed deadline: the last command
 is held and the simulation goes on, and while commands stay missing it goes
 on in real time (the world does not wait for a dead controller); the first
 new command brings lockstep back (a slow controller catches up). Until a first command arrives (for up to startup_timeout_s) the
@@ -110,8 +111,10 @@ class PybulletSimNode(Node):
         self.create_subscription(JointCommand, "/joint_commands", self.on_command, common.QOS_STREAM)
         self.create_subscription(WrenchStamped, "/sim/push", self.on_push, common.QOS_COMMAND)
         self.create_service(Trigger, "/sim/reset", self.on_reset)
+        self.check_period_s = min(self.p["lockstep_timeout_s"], 0.05)
+        self.last_check_wall = time.monotonic()
         if self.p["mode"] == "lockstep":
-            self.create_timer(min(self.p["lockstep_timeout_s"], 0.05), self.on_lockstep_timeout, clock=self.wall)
+            self.create_timer(self.check_period_s, self.on_lockstep_timeout, clock=self.wall)
         else:
             self.create_timer(1.0 / self.p["control_rate_hz"], self.on_realtime_tick, clock=self.wall)
         self.publish_sensors()
@@ -231,9 +234,17 @@ class PybulletSimNode(Node):
         return tick in self.stall_ticks or self.command_bus_rng.random() < self.p["joint_commands_drop_fraction"]
 
     def on_lockstep_timeout(self):
+        now = time.monotonic()
+        stalled_s = now - self.last_check_wall - self.check_period_s
+        self.last_check_wall = now
+        if stalled_s > self.check_period_s:
+            # this process did not run for a while (CPU load; in process, the whole stack): that
+            # is nobody's late command, and a command may be waiting to be handled
+            self.tick_published_wall += stalled_s
+            self.start_wall += stalled_s
+            return
         if self.waiting_for_first_command():
             return
-        now = time.monotonic()
         if now - self.tick_published_wall < self.p["lockstep_timeout_s"]:
             return
         if self.free_running is not None:

@@ -9,6 +9,7 @@ import json
 import random
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -183,3 +184,23 @@ def test_multi_process_lockstep_under_cpu_load_is_the_in_process_run(tmp_path):
         assert multi["mean_velocity"][c] == pytest.approx(single["mean_velocity"][c], rel=0, abs=1e-9), c
     # lockstep: no tick stepped without its command, no sample of the summary lost
     assert multi["deadline_misses"] == 0 and multi.get("ground_truth_samples_missed") == 0
+
+
+@pytest.mark.parametrize("executor", ["events", "single"])
+def test_a_stalled_process_is_no_missed_deadline(executor):
+    """The whole in-process stack stops for 0.5 s right after the simulator sent a tick's sensors
+    (as when others take the CPU), longer than lockstep_timeout_s: nobody's command is late."""
+    overrides = {"pybullet_sim": {"lockstep_timeout_s": 0.2}}
+    with InProcessStack(schedule=WALK, overrides=overrides, executor=executor) as stack:
+        sim = stack.nodes["pybullet_sim"]
+        publish_sensors = sim.publish_sensors
+
+        def stalling(first_time=True):
+            publish_sensors(first_time)
+            if sim.tick == 100:
+                time.sleep(0.5)
+
+        sim.publish_sensors = stalling
+        summary = stack.run(0.4)
+        assert summary["sim_time_s"] >= 0.4 - 1e-9
+        assert sim.deadline_misses == 0
