@@ -1,7 +1,7 @@
 """com_planner node: footholds, swing splines, support triangle and CoM plan (Sec. 3.2-3.3).
 
-Inputs of tick k (same stamp): /odom, /gait/state, /joint_states; plus /cmd_vel
-whenever it comes. Outputs, stamped k: /plan/reference every tick and, for viewers and
+Inputs of tick k: /odom and /gait/state stamped k, the /joint_states message sent at
+tick k (state_estimator.joint_states_sync); plus /cmd_vel whenever it comes. Outputs, stamped k: /plan/reference every tick and, for viewers and
 the metrics, /plan/support_triangle at marker_rate_hz (markers cost more to build
 than the whole plan).
 """

@@ -1,8 +1,9 @@
 """grf_controller node: Eq. 15-26, from the plan and the state to the joint drives' command.
 
-Inputs of tick k: /imu/data and /gait/state stamped k, the newest /joint_states (at
-most sensor_timeout_s old: a lost sample does not stall the tick), and /odom and
-/plan/reference of tick k-1 (of tick 0 at tick 0), carried forward one tick
+Inputs of tick k: /imu/data and /gait/state stamped k, the /joint_states message the
+simulator sent at tick k (counted, common.StampSync per_tick: after a lost sample it is
+the one before again, at most sensor_timeout_s old, so the tick does not stall), and
+/odom and /plan/reference of tick k-1 (of tick 0 at tick 0), carried forward one tick
 (controller.py). So the command of tick k waits only for the simulator's sensors:
 the estimator and planner compute tick k while the controller computes it too.
 With newest_inputs (real time) nothing waits for a particular tick: the newest
