@@ -91,7 +91,7 @@ class PybulletSimNode(Node):
         self.delivered = None  # the newest sample the bus delivered, sent again while no newer one comes
         self.dropped_joint_states = 0
         self.wall = RclpyClock(clock_type=ClockType.STEADY_TIME)
-        self.last_publish_wall = self.start_wall = time.monotonic()
+        self.last_publish_wall = self.start_wall = self.tick_published_wall = time.monotonic()
 
         # reliable: matches rclpy's best-effort time source and the gait scheduler's reliable tick input
         self.clock_pub = self.create_publisher(Clock, "/clock", common.QOS_STREAM)
@@ -117,7 +117,8 @@ class PybulletSimNode(Node):
             self.create_timer(self.check_period_s, self.on_lockstep_timeout, clock=self.wall)
         else:
             self.create_timer(1.0 / self.p["control_rate_hz"], self.on_realtime_tick, clock=self.wall)
-        self.publish_sensors()
+        self.published = False  # tick 0's sensors go out at the first timer: once the node spins, so
+        # that a recorder built with it (in process) is listening
 
     # -- time --
     def stamp(self):
@@ -162,6 +163,7 @@ class PybulletSimNode(Node):
         self.clock_pub.publish(self.clock_msg)
         self.truth_pub.publish(odometry_msg(stamp, *self.backend.base_truth(), out=self.truth_msg))
         self.last_publish_wall = time.monotonic()
+        self.published = True
         if first_time:
             self.tick_published_wall = self.last_publish_wall
         if self.tick % 250 == 0:
@@ -276,6 +278,9 @@ class PybulletSimNode(Node):
         nodes may still be discovering each other); a robot would otherwise fall before its
         controller is up."""
         now = time.monotonic()
+        if not self.published:
+            self.publish_sensors()
+            return True
         if self.commands_received or now - self.start_wall >= self.p["startup_timeout_s"]:
             return False
         if now - self.last_publish_wall >= 0.05:

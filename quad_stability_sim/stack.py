@@ -88,6 +88,8 @@ class InProcessStack:
             self._send_first_step()
             if "pybullet_sim" in names:  # last: its first tick comes when the rest has the schedule's first step
                 self.executor.add_node(build("pybullet_sim"))
+                if self.recorder is not None:
+                    self.recorder.discover()  # the simulator's topics, before its first tick
         except Exception:
             self.close()
             raise

@@ -556,11 +556,17 @@ def test_replay_into_the_estimator_alone_reproduces_the_ground_truth(stack_bag, 
         # slow (loaded) machine cannot make the estimator's keep-last-10 queues drop input
         ticks = 0
         missed = 0
+        imu_in_tick = False
         while (step := player.play_next()) is not None:
+            imu_in_tick |= step[0] == "/imu/data"
             following = player.peek_next()
             if following is None or following[1] != step[1]:
-                ticks += 1
-                missed += not spin_until(executor, lambda: len(replayed) >= ticks - missed, timeout_s=1.0)
+                # a tick has its /imu/data; the first log times can hold /joint_states alone (the
+                # recorder joined after the first ticks and got their transient-local history)
+                if imu_in_tick:
+                    ticks += 1
+                    missed += not spin_until(executor, lambda: len(replayed) >= ticks - missed, timeout_s=1.0)
+                imu_in_tick = False
         expected = ticks
         for n in (player, listener, estimator):
             n.destroy_node()
@@ -568,7 +574,10 @@ def test_replay_into_the_estimator_alone_reproduces_the_ground_truth(stack_bag, 
     finally:
         ctx.shutdown()
     stamps = sorted(set(replayed) & set(truth))
-    assert missed == 0 and len(stamps) == expected, (missed, len(stamps), expected)
+    assert missed == 0 and len(replayed) == expected, (missed, len(replayed), expected)
+    # the ground truth of every replayed tick was recorded, but perhaps the last one's (the run
+    # stopped at it: the recorder may not have taken it yet)
+    assert set(replayed) - set(truth) <= {max(replayed)}, sorted(set(replayed) - set(truth))[:5]
     est = np.array([odometry_arrays(replayed[s])[0] for s in stamps])
     gt = np.array([odometry_arrays(truth[s])[0] for s in stamps])
     v_est = np.array([odometry_arrays(replayed[s])[3] for s in stamps])

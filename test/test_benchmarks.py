@@ -172,10 +172,12 @@ def test_passthrough_nodes_run_the_real_message_flow_without_computing():
             passthrough.apply(name, node)
         deadline_s = 60.0  # generous: the machine may be shared; a tick takes ~2 ms
         t0 = time.monotonic()
-        assert stack.spin_until(lambda: stack.nodes["pybullet_sim"].tick >= 20, deadline_s), \
-            f"the pass-through stack did not reach tick 20 in {deadline_s:g} s"
+        # to tick 251: the simulator's diagnostics (backend.fell) come every 250 ticks, and tick 0's
+        # before the stubs (the simulator is built ready to step, with no start-up re-offer)
+        assert stack.spin_until(lambda: stack.nodes["pybullet_sim"].tick >= 251, deadline_s), \
+            f"the pass-through stack did not reach tick 251 in {deadline_s:g} s"
         assert time.monotonic() - t0 < deadline_s
-        assert stack.nodes["grf_controller"].counts["ticks"] >= 19  # it answered every tick, not in safe mode
+        assert stack.nodes["grf_controller"].counts["ticks"] >= 250  # it answered every tick, not in safe mode
         for name, node in stack.nodes.items():
             for path, stub in node.passthrough.items():
                 assert stub.calls >= 1, f"{name} {path} not called through its stub"
