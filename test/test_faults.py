@@ -61,6 +61,8 @@ def test_a_controller_that_was_only_slow_brings_lockstep_back():
         assert stack.spin_until(lambda: sim.free_running is not None, 10.0)
         stack.executor.add_node(controller)
         assert stack.spin_until(lambda: sim.free_running is None, 10.0)
+        # lockstep again, with the default patience: a 50 ms wall wait is no stall on a loaded machine
+        sim.p["lockstep_timeout_s"] = 1.0
         misses = sim.deadline_misses
         summary = stack.run(3.0)
         assert sim.free_running is None and sim.deadline_misses == misses  # lockstep again
