@@ -422,7 +422,7 @@ def _done(monitor: Monitor, duration):
 
 def run_multi_process(args, params_file: str) -> int:
     from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.experimental import EventsExecutor
     from rclpy.parameter import Parameter
 
     from quad_stability_sim.monitor import Monitor
@@ -445,7 +445,9 @@ def run_multi_process(args, params_file: str) -> int:
     try:
         monitor = Monitor(args.cmd, context=context, parameter_overrides=[Parameter("use_sim_time", value=True)],
                           cli_args=["--ros-args"] + ros_namespace.ros_arguments(args.namespace))
-        executor = SingleThreadedExecutor(context=context)
+        # EventsExecutor: with SingleThreadedExecutor this loop lost 20-80 of 750 ground-truth
+        # samples in runs under CPU load (never repaired, queue not full): another summary
+        executor = EventsExecutor(context=context)
         executor.add_node(monitor)
         clock = _RunClock(monitor)
         env = child_env(log_dir)
@@ -466,6 +468,8 @@ def run_multi_process(args, params_file: str) -> int:
             if name == "pybullet_sim":
                 wait_for_nodes(monitor, executor, children, waited, min_subscriptions=min_subscriptions,
                                namespace=args.namespace)
+                if not (_stop or children.dead() or monitor.send_first_step(lambda: executor.spin_once(timeout_sec=0.05))):
+                    log("warning: the schedule's first step was not acknowledged; starting the simulator anyway")
             if _stop or children.dead():
                 break  # the main loop below reports it
             children.start(name, child_argv(name, params_file, args), env)

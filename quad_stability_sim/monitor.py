@@ -62,8 +62,9 @@ class Monitor(Node):
         # raw: every tick's stamp is read from the bytes (the schedule, sim time), and only one
         # sample every SAMPLE_PERIOD_S is decoded (the summary): 500 decoded Odometry messages a
         # second cost this process more CPU than a node
-        self.create_subscription(Odometry, "ground_truth/odom", self.on_truth_raw, common.QOS_STREAM, raw=True)
+        self.create_subscription(Odometry, "ground_truth/odom", self.on_truth_raw, common.QOS_GROUND_TRUTH, raw=True)
         self.next_sample_ns = 0
+        self.samples_missed = 0  # samples due at a stamp that did not come: the summary is then another one
         self.create_subscription(DiagnosticArray, "diagnostics", self.on_diagnostics, common.QOS_DIAGNOSTICS)
         self.sim_time_s = 0.0
         self.last_cmd_ns = None
@@ -92,21 +93,54 @@ class Monitor(Node):
             self.set_gait(step.gait)
         if self.last_cmd_ns is None or now_ns - self.last_cmd_ns >= self.cmd_period_ns:
             self.last_cmd_ns = now_ns
-            cmd = Twist()
-            cmd.linear.x, cmd.linear.y, cmd.angular.z = step.vx, step.vy, step.wz
-            self.cmd_pub.publish(cmd)
+            self.send_command(step)
+
+    def send_command(self, step: CommandStep):
+        cmd = Twist()
+        cmd.linear.x, cmd.linear.y, cmd.angular.z = step.vx, step.vy, step.wz
+        self.cmd_pub.publish(cmd)
+
+    def send_first_step(self, spin_once, timeout_s: float = 10.0) -> bool:
+        """Before the simulator's first tick: the schedule's step at t = 0 (gait switch and
+        command) goes to the gait scheduler and the planner now, so that they take it at tick 0,
+        not at whichever tick its messages happen to reach them (in lockstep a run would depend
+        on the machine's load). spin_once() runs the executor once. True when the gait switch
+        was acknowledged and /cmd_vel was sent to both its subscribers (or nothing starts at 0)."""
+        step = self.step_at(0.0)
+        if step is None:
+            return True
+        deadline = time.monotonic() + timeout_s
+
+        def wait(condition):
+            while not condition() and time.monotonic() < deadline:
+                spin_once()
+            return condition()
+
+        ok = True
+        if step.gait:
+            ok = wait(self.gait_client.service_is_ready)
+            if ok:
+                self.gait_sent.add(id(step))
+                future = self.set_gait(step.gait)
+                ok = wait(future.done)
+        ok = wait(lambda: self.cmd_pub.get_subscription_count() >= 2) and ok  # gait scheduler, planner
+        self.send_command(step)
+        self.last_cmd_ns = 0
+        return ok
 
     def set_gait(self, gait: str):
         request = SetParameters.Request(parameters=[ParameterMsg(
             name="gait", value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=gait))])
-        self.gait_client.call_async(request)
+        future = self.gait_client.call_async(request)
         self.get_logger().info(f"t = {self.sim_time_s:.2f} s: gait -> {gait}")
+        return future
 
     def on_truth_raw(self, raw: bytes):
         ns = common.header_stamp_ns(raw)
         self.on_tick(ns)
         if ns >= self.next_sample_ns:
-            self.next_sample_ns = ns + SAMPLE_PERIOD_NS
+            self.samples_missed += (ns - self.next_sample_ns) // SAMPLE_PERIOD_NS + (ns % SAMPLE_PERIOD_NS != 0)
+            self.next_sample_ns = (ns // SAMPLE_PERIOD_NS + 1) * SAMPLE_PERIOD_NS
             self.on_truth(deserialize_message(raw, Odometry))
 
     def on_truth(self, msg: Odometry):
@@ -159,6 +193,7 @@ class Monitor(Node):
         out.setdefault("distance_m", 0.0)
         sim = self.diagnostics.get("pybullet_sim", {})
         out["deadline_misses"] = int(sim.get("deadline_misses", 0))
+        out["ground_truth_samples_missed"] = self.samples_missed
         return json_safe(out)
 
     def write_summary(self, path: str, summary: dict | None = None) -> dict:

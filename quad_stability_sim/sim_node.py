@@ -9,7 +9,8 @@ step until the next command (pybullet_backend), as real quadruped drives do.
 Lockstep (default): the node publishes the sensors of tick k and steps the
 physics only when the /joint_commands of tick k (same header stamp) arrived,
 so a run is the same whatever the CPU load. A command that does not come
-within lockstep_timeout_s of wall time is a missed deadline: the last command
+within lockstep_timeout_s of wall time (time in which the simulator's process did
+not run, under CPU load, does not count) is a missed deadline: the last command
 is held and the simulation goes on, and while commands stay missing it goes
 on in real time (the world does not wait for a dead controller); the first
 new command brings lockstep back (a slow controller catches up). Until a first command arrives (for up to startup_timeout_s) the
@@ -19,7 +20,8 @@ discovering each other. Realtime mode waits for it the same way.
 Either mode: without a fresh command for command_timeout_s of sim time the
 motors go to joint damping (motor_damping_kd), as a motor driver whose command
 stream stopped would. The /joint_states "bus" can drop a share of the samples
-and delay them by whole control ticks, and the /joint_commands one can lose a share
+and delay them by whole control ticks (it sends one message a tick, the newest
+sample it has delivered, which the lockstep nodes count), and the /joint_commands one can lose a share
 of the commands or all of them for a while (a controller stall); the drives then
 hold the last command they got and lockstep steps on at once, so these runs stay
 deterministic (fault injection, seeded; none by default, never at tick 0).
@@ -78,15 +80,16 @@ class PybulletSimNode(common.ParameterNode):
         self.bus_rng = np.random.default_rng(self.p["seed"] + 1)  # not the sensor-noise stream
         self.on_parameters_changed({})  # what is made of the live parameters
         self.bus = []  # (tick to publish at, JointState) of delayed samples
+        self.delivered = None  # the newest sample the bus delivered, sent again while no newer one comes
         self.dropped_joint_states = 0
         self.wall = RclpyClock(clock_type=ClockType.STEADY_TIME)
-        self.last_publish_wall = self.start_wall = time.monotonic()
+        self.last_publish_wall = self.start_wall = self.tick_published_wall = time.monotonic()
 
         # reliable: matches rclpy's best-effort time source and the gait scheduler's reliable tick input
         self.clock_pub = self.create_publisher(Clock, "/clock", common.QOS_STREAM)
-        self.joint_pub = self.create_publisher(JointState, "joint_states", common.QOS_STREAM)
+        self.joint_pub = self.create_publisher(JointState, "joint_states", common.QOS_JOINT_STATES)
         self.imu_pub = self.create_publisher(Imu, "imu/data", common.QOS_STREAM)
-        self.truth_pub = self.create_publisher(Odometry, "ground_truth/odom", common.QOS_STREAM)
+        self.truth_pub = self.create_publisher(Odometry, "ground_truth/odom", common.QOS_GROUND_TRUTH)
         self.diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", common.QOS_DIAGNOSTICS)
         self.joint_msg = JointState(name=list(JOINT_NAMES))
         self.imu_msg = Imu()
@@ -101,11 +104,14 @@ class PybulletSimNode(common.ParameterNode):
         self.create_subscription(JointCommand, "joint_commands", self.on_command, common.QOS_STREAM)
         self.create_subscription(WrenchStamped, "sim/push", self.on_push, common.QOS_COMMAND)
         self.create_service(Trigger, "sim/reset", self.on_reset)
+        self.check_period_s = min(self.p["lockstep_timeout_s"], 0.05)
+        self.last_check_wall = time.monotonic()
         if self.p["mode"] == "lockstep":
-            self.create_timer(min(self.p["lockstep_timeout_s"], 0.05), self.on_lockstep_timeout, clock=self.wall)
+            self.create_timer(self.check_period_s, self.on_lockstep_timeout, clock=self.wall)
         else:
             self.create_timer(1.0 / self.p["control_rate_hz"], self.on_realtime_tick, clock=self.wall)
-        self.publish_sensors()
+        self.published = False  # tick 0's sensors go out at the first timer: once the node spins, so
+        # that a recorder built with it (in process) is listening
 
     def on_parameters_changed(self, changed):
         p, rate = self.p, self.p["control_rate_hz"]
@@ -150,7 +156,8 @@ class PybulletSimNode(common.ParameterNode):
         Each publisher fills its own message again (a delayed /joint_states sample gets a new one)."""
         stamp = self.stamp()
         s = self.backend.read_sensors()
-        reuse = None if self.bus_delay_ticks else self.joint_msg
+        faults = self.bus_delay_ticks or self.p["joint_states_drop_fraction"] > 0
+        reuse = None if faults else self.joint_msg  # a faulty bus keeps old samples to send again
         self.publish_joint_states(joint_state_msg(stamp, s.q, s.qd, s.tau_applied_mean, out=reuse), first_time)
         imu = self.imu_msg
         imu.header.stamp = stamp
@@ -164,14 +171,23 @@ class PybulletSimNode(common.ParameterNode):
                                             frame=SIM_WORLD_FRAME))
         self.truth_tf.offer(self.tick * self.tick_ns, stamp, self.truth_msg.pose.pose)
         self.last_publish_wall = time.monotonic()
+        self.published = True
         if first_time:
             self.tick_published_wall = self.last_publish_wall
         if self.tick % 250 == 0:
             self.publish_diagnostics()
 
     def publish_joint_states(self, msg, first_time):
-        """The /joint_states bus: without faults, this tick's sample now."""
-        if first_time and self.tick > 0:
+        """The /joint_states bus: exactly one message per tick, the newest sample it has
+        delivered: without faults this tick's; after a lost or delayed one the one before, again.
+        In lockstep the consumers count them (common.StampSync's per_tick inputs), so the
+        start-up re-offers of tick 0 do not send it again: the topic is transient local, a
+        subscriber that comes later gets it. In real time nothing is counted: re-offered."""
+        if not first_time:
+            if self.p["mode"] != "lockstep":
+                self.joint_pub.publish(self.delivered)
+            return
+        if self.tick > 0:
             if self.bus_rng.random() < self.p["joint_states_drop_fraction"]:
                 self.dropped_joint_states += 1
                 msg = None
@@ -179,9 +195,10 @@ class PybulletSimNode(common.ParameterNode):
                 self.bus.append((self.tick + self.bus_delay_ticks, msg))
                 msg = None
             while self.bus and self.bus[0][0] <= self.tick:
-                self.joint_pub.publish(self.bus.pop(0)[1])
+                self.delivered = self.bus.pop(0)[1]
         if msg is not None:
-            self.joint_pub.publish(msg)
+            self.delivered = msg
+        self.joint_pub.publish(self.delivered)
 
     def publish_diagnostics(self):
         fell = self.backend.fell()
@@ -228,9 +245,17 @@ class PybulletSimNode(common.ParameterNode):
 
     def on_lockstep_timeout(self):
         self.apply_parameter_changes()  # lockstep_timeout_s, startup_timeout_s while no tick comes
+        now = time.monotonic()
+        stalled_s = now - self.last_check_wall - self.check_period_s
+        self.last_check_wall = now
+        if stalled_s > self.check_period_s:
+            # this process did not run for a while (CPU load; in process, the whole stack): that
+            # is nobody's late command, and a command may be waiting to be handled
+            self.tick_published_wall += stalled_s
+            self.start_wall += stalled_s
+            return
         if self.waiting_for_first_command():
             return
-        now = time.monotonic()
         if now - self.tick_published_wall < self.p["lockstep_timeout_s"]:
             return
         if self.free_running is not None:
@@ -262,6 +287,9 @@ class PybulletSimNode(common.ParameterNode):
         nodes may still be discovering each other); a robot would otherwise fall before its
         controller is up."""
         now = time.monotonic()
+        if not self.published:
+            self.publish_sensors()
+            return True
         if self.commands_received or now - self.start_wall >= self.p["startup_timeout_s"]:
             return False
         if now - self.last_publish_wall >= 0.05:

@@ -67,18 +67,25 @@ class InProcessStack:
         self.nodes = {}
         self.recorder = None
         self.extra_nodes = []  # nodes a caller added to the executor, destroyed with the stack
+        names = list(nodes or NODE_CLASSES)
+
+        def build(name):
+            sim_time = name != "pybullet_sim"  # the simulator is the clock
+            params = [Parameter("use_sim_time", value=sim_time)]
+            params += [Parameter(k, value=v) for k, v in overrides.get(name, {}).items()]
+            self.nodes[name] = NODE_CLASSES[name](
+                context=self.context, cli_args=["--ros-args", "--params-file", self.params_file] + ns_args,
+                parameter_overrides=params)
+            return self.nodes[name]
+
         try:
             if record_dir:  # first: subscribed before anything publishes
                 from quad_stability_sim.bag.recorder import BagRecorderNode
                 self.recorder = BagRecorderNode(record_dir, context=self.context, cli_args=["--ros-args"] + ns_args,
                                                 parameter_overrides=[Parameter("use_sim_time", value=True)])
-            for name in nodes or NODE_CLASSES:
-                sim_time = name != "pybullet_sim"  # the simulator is the clock
-                params = [Parameter("use_sim_time", value=sim_time)]
-                params += [Parameter(k, value=v) for k, v in overrides.get(name, {}).items()]
-                self.nodes[name] = NODE_CLASSES[name](
-                    context=self.context, cli_args=["--ros-args", "--params-file", self.params_file] + ns_args,
-                    parameter_overrides=params)
+            for name in names:
+                if name != "pybullet_sim":
+                    build(name)
             self.monitor = Monitor(schedule, context=self.context, cli_args=["--ros-args"] + ns_args,
                                    parameter_overrides=[Parameter("use_sim_time", value=True)])
         except Exception:
@@ -87,12 +94,26 @@ class InProcessStack:
         self.executor = EventsExecutor(context=self.context) if executor == "events" else SingleThreadedExecutor(context=self.context)
         for node in self._all_nodes():
             self.executor.add_node(node)
-        if self.recorder is not None:
-            try:
-                self.wait_for_recorder()
-            except Exception:
-                self.close()
-                raise
+        try:
+            self._send_first_step()
+            if "pybullet_sim" in names:  # last: its first tick comes when the rest has the schedule's first step
+                self.executor.add_node(build("pybullet_sim"))
+            if self.recorder is not None:
+                self.wait_for_recorder()  # the simulator's publishers too: its first tick comes at its first spin
+        except Exception:
+            self.close()
+            raise
+
+    def _send_first_step(self):
+        """The schedule's step at t = 0 reaches the gait scheduler and the planner before tick 0
+        (Monitor.send_first_step), so a lockstep run does not depend on when it arrives."""
+        gait, planner = self.nodes.get("gait_scheduler"), self.nodes.get("com_planner")
+        if gait is None or planner is None or self.monitor.step_at(0.0) is None:
+            return
+        spin = lambda: self.executor.spin_once(timeout_sec=0.01)  # noqa: E731
+        if not (self.monitor.send_first_step(spin) and self.spin_until(
+                lambda: gait.last_cmd_ns is not None and planner.command.t_last_command is not None, 10.0)):
+            raise RuntimeError("the gait scheduler or the planner did not get the schedule's first step")
 
     def wait_for_recorder(self, wall_timeout_s: float = RECORDER_MATCH_TIMEOUT_S) -> None:
         """Before the first spin (nothing has stepped): until the recorder's subscriptions have

@@ -1,7 +1,7 @@
 """com_planner node: footholds, swing splines, support triangle and CoM plan (Sec. 3.2-3.3).
 
-Inputs of tick k (same stamp): /odom, /gait/state, /joint_states; plus /cmd_vel
-whenever it comes. Outputs, stamped k: /plan/reference every tick and, for viewers and
+Inputs of tick k: /odom and /gait/state stamped k, the /joint_states message sent at
+tick k (state_estimator.joint_states_sync); plus /cmd_vel whenever it comes. Outputs, stamped k: /plan/reference every tick and, for viewers and
 the metrics, /plan/support_triangle at marker_rate_hz (markers cost more to build
 than the whole plan).
 """
@@ -19,6 +19,7 @@ from quad_stability.command import CommandFilter
 from quad_stability.gait_scheduler import gait_state_from_phases
 from quad_stability.kinematics import feet_positions_in_world
 from quad_stability.nodes import common
+from quad_stability.nodes.state_estimator import joint_states_sync
 from quad_stability.nodes.conversions import (MalformedMessage, gait_arrays, joint_state_arrays, odometry_arrays,
                                               plan_msg, triangle_markers)
 from quad_stability.rotations import rotation_to_rpy
@@ -38,13 +39,13 @@ class ComPlannerNode(common.ParameterNode):
         self.p = common.declare_parameters(self, "com_planner")
         self.planner = make_planner(self.p)
         self.command = CommandFilter.from_params(self.p)
-        self.sync = common.StampSync(["odom", "gait"], held=["joints"],
-                                     max_age_ns=round(self.p["joint_states_max_age_s"] * 1e9))
+        self.sync = joint_states_sync(self.p, ["odom", "gait"])
         self.rejected = 0
         self.ticks = 0
         self.marker_every_ticks = self.marker_period_ticks()
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])
         self.pulled_in = 0
+        self.last_tick_ns = None  # the tick last planned
         self.sim_clock = common.SimClockFromStamps(self)
         self.pub = self.create_publisher(JointTrajectory, "plan/reference", common.QOS_STREAM)
         self.plan_msg = None  # the published message, filled again every tick
@@ -53,7 +54,8 @@ class ComPlannerNode(common.ParameterNode):
         self.create_subscription(Odometry, "odom", lambda m: self.on_input("odom", m),
                                  common.QOS_NEWEST if self.p["newest_inputs"] else common.QOS_STREAM)
         self.create_subscription(JointState, "gait/state", lambda m: self.on_input("gait", m), common.QOS_STREAM)
-        self.create_subscription(JointState, "joint_states", lambda m: self.on_input("joints", m), common.QOS_STREAM)
+        self.create_subscription(JointState, "joint_states", lambda m: self.on_input("joints", m),
+                                 common.joint_states_qos(self.p["newest_inputs"]))
         self.create_subscription(Twist, "cmd_vel", self.on_cmd, common.QOS_COMMAND)
 
     def marker_period_ticks(self) -> int:
@@ -81,6 +83,11 @@ class ComPlannerNode(common.ParameterNode):
         if tick is None:
             return
         ns, m = tick
+        if ns == self.last_tick_ns:
+            # a re-offered tick (start-up): sent again as computed, not planned again (the
+            # planner moves on at every update; how many re-offers come depends on the load)
+            self.pub.publish(self.plan_msg)
+            return
         t = ns * 1e-9
         try:
             p_com, _, R, v_com, _ = odometry_arrays(m["odom"])
@@ -101,6 +108,7 @@ class ComPlannerNode(common.ParameterNode):
         self.plan_msg = plan_msg(stamp, plan.p_com_d, plan.v_com_d, plan.a_com_d, plan.yaw_d, plan.yaw_rate_d,
                                   plan.p_feet_d, plan.v_feet_d, plan.a_feet_d, out=self.plan_msg)
         self.pub.publish(self.plan_msg)
+        self.last_tick_ns = ns
         if (self.marker_every_ticks and (ns // self.tick_ns) % self.marker_every_ticks == 0
                 and self.triangle_pub.get_subscription_count()):
             self.triangle_pub.publish(triangle_markers(stamp, plan.triangle, plan.com_target.p_xy))
