@@ -18,7 +18,8 @@ from sensor_msgs.msg import JointState
 from quad_stability.nodes import common
 from quad_stability_sim.monitor import CommandStep
 from quad_stability_sim.stack import InProcessStack
-from test_launcher import REPO, domain_id, launcher_argv, ros_env
+import domains
+from test_launcher import REPO, launcher_argv, ros_env
 
 TICK_NS = 2_000_000
 WALK = [CommandStep(0.0, 0.1, 0.0, 0.0, "walk")]
@@ -168,8 +169,8 @@ def test_multi_process_lockstep_under_cpu_load_is_the_in_process_run(tmp_path):
     try:
         out = tmp_path / "out"
         result = subprocess.run(launcher_argv("--duration", "1.5", "--out", str(out), "--cmd", "0:0.1,0,0,walk",
-                                              "--domain-id", str(domain_id(3))),
-                                env=ros_env(domain_id(3)), cwd=REPO, capture_output=True, text=True, timeout=400)
+                                              "--domain-id", str(domains.domain("lockstep_order"))),
+                                env=ros_env(domains.domain("lockstep_order")), cwd=REPO, capture_output=True, text=True, timeout=400)
     finally:
         for burner in burners:
             burner.kill()
