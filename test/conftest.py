@@ -13,6 +13,8 @@ import fcntl
 import os
 import tempfile
 
+import pytest
+
 from domains import BLOCK_SIZE, MAX_DOMAIN_ID
 
 _held_lock = None  # the open, locked file: the reservation lasts as long as this process
@@ -49,3 +51,14 @@ def pytest_configure(config):
 def pytest_unconfigure(config):
     if _held_lock is not None:
         _held_lock.close()  # the block is free again
+
+
+@pytest.fixture
+def ctx():
+    """An rclpy Context of the test's own (Jazzy has no `with rclpy.init()`)."""
+    import rclpy
+    from rclpy.context import Context
+    context = Context()
+    rclpy.init(context=context)
+    yield context
+    context.shutdown()

@@ -7,7 +7,6 @@ base path of its own, as the README says. The venv is the underlay: its PyPI ROS
 wheels, ament_cmake and the rosidl generators (requirements-interfaces.txt), with the
 cmake flags that the pip-only venv needs (scripts/bootstrap.sh build_interfaces).
 """
-import ast
 import os
 import shutil
 import subprocess
@@ -17,20 +16,13 @@ from pathlib import Path
 import pytest
 
 import domains
+from test_launcher import setup_py_executables
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE = "quad_stability"
 VENV_BIN = os.path.dirname(sys.executable)
 COLCON = shutil.which("colcon", path=VENV_BIN)
 BUILD_TIMEOUT_S = 300
-
-
-def setup_py_executables() -> dict:
-    tree = ast.parse((REPO / "setup.py").read_text())
-    for node in tree.body:
-        if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == "EXECUTABLES" for t in node.targets):
-            return ast.literal_eval(node.value)
-    raise AssertionError("setup.py has no EXECUTABLES dict")
 
 
 def domain() -> str:

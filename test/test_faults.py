@@ -85,7 +85,10 @@ def test_estimator_or_planner_killed_the_controller_damps(dead, stale_topic):
 
 
 def test_simulator_stall_trips_the_controller_watchdog_and_the_run_goes_on():
-    with InProcessStack(schedule=TROT) as stack:
+    # SingleThreadedExecutor: the stall is the simulator taken off the executor, and rclpy's
+    # EventsExecutor loses the events of messages that arrive for a node while it is off
+    # (the simulator then stays one command behind); a wait set finds them when it is back
+    with InProcessStack(schedule=TROT, executor="single") as stack:
         stack.run(1.0)
         controller = stack.nodes["grf_controller"]
         commands = []

@@ -5,7 +5,6 @@ the few launch / launch_ros names it uses, which only record what they were give
 what it names is checked against setup.py's EXECUTABLES, the launcher's node list
 and config/.
 """
-import ast
 import sys
 import types
 from pathlib import Path
@@ -13,18 +12,11 @@ from pathlib import Path
 import pytest
 
 from quad_stability_sim.launcher import NODE_MODULES
+from test_launcher import setup_py_executables
 
 REPO = Path(__file__).resolve().parents[1]
 LAUNCH_FILE = REPO / "launch" / "quad_stability.launch.py"
 ARGUMENTS = {"params_file", "gait", "namespace", "use_sim_time"}
-
-
-def setup_py_executables() -> dict:
-    tree = ast.parse((REPO / "setup.py").read_text())
-    for node in tree.body:
-        if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == "EXECUTABLES" for t in node.targets):
-            return ast.literal_eval(node.value)
-    raise AssertionError("setup.py has no EXECUTABLES dict")
 
 
 class Recorded:

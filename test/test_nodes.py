@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 import rclpy
 from geometry_msgs.msg import Twist, WrenchStamped
-from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -43,19 +42,17 @@ def torque_command(stamp, tau):
     return joint_command_msg(stamp, ZEROS, ZEROS, tau, ZEROS, ZEROS)
 
 
-@pytest.fixture
-def ctx():
-    context = Context()
-    rclpy.init(context=context)
-    yield context
-    context.shutdown()
-
-
 def spin_until(executor, condition, timeout_s=10.0):
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and not condition():
         executor.spin_once(timeout_sec=0.02)
     return condition()
+
+
+def qos_of(topic):
+    """A driver's QoS for a node input: the simulator's for /joint_states (transient local: in
+    lockstep the nodes count its messages), the stream's for the rest."""
+    return common.QOS_JOINT_STATES if topic.lstrip("/") == "joint_states" else common.QOS_STREAM
 
 
 def stamp_of(t_s):
@@ -225,7 +222,7 @@ def test_estimator_maps_shuffled_joint_states_by_name(ctx):
     oracle = LegOdometry.from_params(node.p)
     driver = Driver(ctx)
     driver.record("/odom", Odometry)
-    joints = driver.create_publisher(JointState, "/joint_states", common.QOS_STREAM)
+    joints = driver.create_publisher(JointState, "/joint_states", common.QOS_JOINT_STATES)  # the simulator's
     imu = driver.create_publisher(Imu, "/imu/data", common.QOS_STREAM)
     gait = driver.create_publisher(JointState, "/gait/state", common.QOS_STREAM)
     executor = SingleThreadedExecutor(context=ctx)
@@ -273,7 +270,7 @@ class ControllerTicks:
         self.node = GrfControllerNode(context=ctx, parameter_overrides=SIM_TIME)
         self.driver = Driver(ctx)
         self.driver.record("/joint_commands", JointCommand)
-        self.pubs = {topic: self.driver.create_publisher(kind, topic, common.QOS_STREAM) for topic, kind in (
+        self.pubs = {topic: self.driver.create_publisher(kind, topic, qos_of(topic)) for topic, kind in (
             ("/joint_states", JointState), ("/odom", Odometry), ("/plan/reference", JointTrajectory),
             ("/gait/state", JointState), ("/imu/data", Imu))}
         self.executor = SingleThreadedExecutor(context=ctx)
@@ -366,7 +363,7 @@ def test_planner_maps_shuffled_joint_states_by_name(ctx):
     oracle = make_planner(node.p)
     driver = Driver(ctx)
     driver.record("/plan/reference", JointTrajectory)
-    pubs = {topic: driver.create_publisher(kind, topic, common.QOS_STREAM) for topic, kind in (
+    pubs = {topic: driver.create_publisher(kind, topic, qos_of(topic)) for topic, kind in (
         ("/joint_states", JointState), ("/odom", Odometry), ("/gait/state", JointState))}
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)

@@ -2,14 +2,10 @@
 kinematics (not pinocchio), the latched topics for late joiners, the whole tree of a running
 stack, and a bag of them."""
 import math
-import time
 
 import numpy as np
-import pytest
-import rclpy
 from geometry_msgs.msg import TransformStamped
 from nav_msgs.msg import Odometry
-from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -27,6 +23,7 @@ from quad_stability.robot_model import RobotModel
 from quad_stability.rotations import quat_to_rotation
 from quad_stability_sim.bag.reader import BagReader
 from quad_stability_sim.bag.recorder import BagRecorderNode
+from test_nodes import spin_until
 
 G = LegGeometry()
 TICK_NS = 2_000_000  # 500 Hz
@@ -105,21 +102,6 @@ def test_leg_transforms_put_the_feet_where_the_closed_form_kinematics_does():
     T = pose_in(tree_of(*leg_tfs(q12)), "LF_FOOT", "base_link")
     np.testing.assert_allclose(T[:3, 3], [G.l2 + G.l4 + G.l5, G.l1 + G.l3, 0.0], atol=1e-12)
     np.testing.assert_allclose(T[:3, :3] @ [0.0, 0.0, -1.0], [1.0, 0.0, 0.0], atol=1e-12)  # its -z points ahead
-
-
-@pytest.fixture
-def ctx():
-    context = Context()
-    rclpy.init(context=context)
-    yield context
-    context.shutdown()
-
-
-def spin_until(executor, condition, timeout_s=15.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline and not condition():
-        executor.spin_once(timeout_sec=0.02)
-    return condition()
 
 
 class Listener(Node):

@@ -199,21 +199,6 @@ def cmd_record(args) -> int:
     return 0
 
 
-DRAIN_QUIET_S = 0.2  # a stop records what has arrived: until no message came for this long ...
-DRAIN_LIMIT_S = 2.0  # ... or this long at most (a publisher that never stops)
-
-
-def drain(executor, node) -> None:
-    """Takes the messages already delivered to the recorder's subscriptions (in DDS's queues,
-    not yet taken) before the bag is closed, so a stop loses nothing that arrived."""
-    t_end = time.monotonic() + DRAIN_LIMIT_S
-    count, quiet_since = node.message_count, time.monotonic()
-    while time.monotonic() < t_end and time.monotonic() - quiet_since < DRAIN_QUIET_S:
-        executor.spin_once(timeout_sec=0.02)
-        if node.message_count != count:
-            count, quiet_since = node.message_count, time.monotonic()
-
-
 def cmd_play(args) -> int:
     _ros_environment(args.allow_remote)
     from quad_stability_sim.bag.player import BagPlayer, parse_remap
