@@ -281,6 +281,13 @@ class PybulletSimNode(common.ParameterNode):
             self.deadline_misses += 1
         self.advance()
 
+    def sensor_subscribers_matched(self) -> bool:
+        """Every subscription the ROS graph lists on the sensor topics has matched this node's
+        publisher. Discovery and matching are separate steps of DDS: a recorder (or a node) that
+        is in the graph but not yet matched would not get tick 0."""
+        return all(pub.get_subscription_count() >= self.count_subscribers(pub.topic_name)
+                   for pub in (self.joint_pub, self.imu_pub, self.clock_pub, self.truth_pub))
+
     def waiting_for_first_command(self) -> bool:
         """Start-up, either mode: until the first command comes (for up to startup_timeout_s of wall
         time) the world does not move and the tick-0 sensors are offered again every 50 ms (the
@@ -288,6 +295,8 @@ class PybulletSimNode(common.ParameterNode):
         controller is up."""
         now = time.monotonic()
         if not self.published:
+            if not self.sensor_subscribers_matched() and now - self.start_wall < self.p["startup_timeout_s"]:
+                return True  # a subscriber the graph lists (a recorder) would miss tick 0
             self.publish_sensors()
             return True
         if self.commands_received or now - self.start_wall >= self.p["startup_timeout_s"]:

@@ -198,7 +198,10 @@ STACK_TOPICS = {
     "robot_description": "std_msgs/msg/String",
 }
 # Published transient local (latched): subscribed so too, or what was sent before is not received.
-TRANSIENT_LOCAL_TOPICS = frozenset({"tf_static", "robot_description"})
+# Subscribed transient local: the latched ones, and the simulator's /joint_states and ground truth
+# (offered transient local: lockstep sends tick 0 once, and a reader matched after it gets it from
+# the writer's history, so a bag holds every tick however late the match came)
+TRANSIENT_LOCAL_TOPICS = frozenset({"tf_static", "robot_description", "joint_states", "ground_truth/odom"})
 
 
 def installed_topics(known_topics=STACK_TOPICS) -> dict:
