@@ -7,7 +7,7 @@ must not hear the next test).
 """
 import os
 
-BLOCK_SIZE = 32  # ids per pytest run: ROS_DOMAIN_ID and 31 slots (the table below uses 26)
+BLOCK_SIZE = 32  # ids per pytest run: ROS_DOMAIN_ID and 31 slots (the table below uses 27)
 MAX_DOMAIN_ID = 232  # Fast DDS refuses larger ids (its port formula overflows)
 
 SLOTS = {
@@ -26,6 +26,7 @@ SLOTS = {
     "namespaces": 23,
     "colcon": 24,
     "lockstep_order": 25,
+    "namespaces_bag": 26,
 }
 
 
