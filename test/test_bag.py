@@ -423,7 +423,7 @@ def test_replay_sends_each_message_on_its_schedule(tmp_path, monkeypatch):
             w.write("/bag_test/timing", 5_000_000_000 + i * spacing_ns, serialize_message(Twist(linear=Vector3(x=float(i)))))
     schedule = np.arange(n) * spacing_ns * 1e-9
     worst = []
-    for attempt in range(2):  # one more try if another process took the CPU (2 shared cores)
+    for attempt in range(3):  # more tries if another process took the CPU (2 shared cores; CI once had two spikes)
         received, player_says = _play_and_time(tmp_path / "timing", n, domain)
         offset = received - schedule
         errors = offset - np.median(offset)  # a constant transport latency is not a schedule error
