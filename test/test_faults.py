@@ -119,6 +119,34 @@ def test_simulator_stall_trips_the_controller_watchdog_and_the_run_goes_on():
         assert summary["mean_velocity"]["vx"] == pytest.approx(0.2, rel=0.25)
 
 
+def test_the_watchdog_sends_nothing_before_the_first_command():
+    # start-up under load: tick 0's sensors came, the gait scheduler is not up yet, and the
+    # simulator's process then does not run for longer than the stall timeout. A damping command
+    # would be stamped tick 0, and a lockstep simulator takes it as tick 0's: the run would then
+    # depend on the machine's load (seen in CI as a multi-process run that differed from in-process)
+    nodes = ["pybullet_sim", "state_estimator", "com_planner", "grf_controller"]  # no gait scheduler
+    with InProcessStack(schedule=WALK, nodes=nodes, executor="single") as stack:
+        controller, sim = stack.nodes["grf_controller"], stack.nodes["pybullet_sim"]
+        commands = []
+        spy = rclpy.create_node("command_spy", context=stack.context)
+        spy.create_subscription(JointCommand, "joint_commands", commands.append, 10)
+        stack.executor.add_node(spy)
+        assert stack.spin_until(lambda: controller.last_input_wall is not None, 10.0), "tick 0 never came"
+        stack.executor.remove_node(sim)  # the simulator's process stalls
+        end = time.monotonic() + 2.5 * controller.p["stall_timeout_s"]
+        while time.monotonic() < end:
+            stack.executor.spin_once(timeout_sec=0.02)
+        assert controller.counts["watchdog_trips"] == 0 and not controller.stalled
+        assert commands == [], "nothing was commanded yet: the watchdog has nothing to hold"
+        stack.executor.add_node(sim)
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            stack.executor.spin_once(timeout_sec=0.02)
+        assert sim.tick == 0, "without a command (no gait state) lockstep stays at tick 0"
+        stack.executor.remove_node(spy)
+        spy.destroy_node()
+
+
 @pytest.mark.parametrize("schedule,vx,rel", [(WALK, 0.1, 0.25), (TROT, 0.2, 0.25)], ids=["walk", "trot"])
 def test_lossy_and_late_joint_states_it_still_walks(schedule, vx, rel):
     # 6 ms (5 ms rounded up to 3 control ticks) late: the drives close the PD on their own encoders,

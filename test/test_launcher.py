@@ -109,6 +109,15 @@ def test_ros2_run_wrapper_runs_the_node_and_rejects_a_bad_parameter(package_pref
 
 # -- (b)-(d) the launcher --
 
+def node_warnings(log_dir) -> str:
+    """The WARN, ERROR and stepping lines of a run's node logs."""
+    lines = []
+    for log in sorted(log_dir.glob("*.log")):
+        lines += [f"{log.stem}: {line}" for line in log.read_text(errors="replace").splitlines()
+                  if "[WARN]" in line or "[ERROR]" in line or "stand" in line]
+    return "\n".join(lines[:40])
+
+
 def launcher_argv(*args) -> list:
     return [sys.executable, "-m", "quad_stability_sim.launcher", *args]
 
@@ -135,9 +144,12 @@ def test_launcher_separate_processes_short_run(tmp_path):
     from quad_stability_sim.stack import InProcessStack
     with InProcessStack(schedule=[CommandStep(0.0, 0.1, 0.0, 0.0, "walk")]) as stack:
         in_process = stack.run(2.0)
+    # what breaks lockstep's determinism, said when it does: a missed deadline, a late /cmd_vel
+    why = (f"deadline misses {summary['deadline_misses']}, ground-truth samples missed "
+           f"{summary['ground_truth_samples_missed']}; node warnings:\n" + node_warnings(out / "logs"))
     for key in ("vx", "vy", "wz"):
-        assert summary["mean_velocity"][key] == pytest.approx(in_process["mean_velocity"][key], abs=1e-9), key
-    assert summary["distance_m"] == pytest.approx(in_process["distance_m"], abs=1e-9)
+        assert summary["mean_velocity"][key] == pytest.approx(in_process["mean_velocity"][key], abs=1e-9), (key, why)
+    assert summary["distance_m"] == pytest.approx(in_process["distance_m"], abs=1e-9), why
     assert summary["mean_velocity"]["vx"] > 0.05  # it walked
     assert (out / "logs" / "pybullet_sim.log").exists()
     # --progress 0.2: progress lines, their sim time rising

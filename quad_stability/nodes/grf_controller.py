@@ -233,7 +233,10 @@ class GrfControllerNode(common.ParameterNode):
 
     def on_watchdog(self):
         self.apply_parameter_changes()
-        if self.stalled or self.last_input_wall is None:
+        # armed by the first command: before it the drives hold their start-up state, and a damping
+        # command stamped tick 0 would be taken by a lockstep simulator as tick 0's (a start-up slow
+        # under load then decided the run)
+        if self.stalled or self.last_input_wall is None or self.last_command_ns < 0:
             return
         silent_s = time.monotonic() - self.last_input_wall
         if silent_s < self.p["stall_timeout_s"]:
