@@ -9,7 +9,7 @@
 
   <!-- Every key below resolves with rosdep on Jazzy (ROS packages, or rosdistro's
        rosdep/base.yaml and python.yaml; the -pip keys install from PyPI). What rosdep
-       cannot resolve is in the README ("A full ROS 2 install"): mcap (run), osqp (tests). -->
+       cannot resolve is in docs/running.md ("A full ROS 2 install"): mcap (run), osqp (tests). -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>

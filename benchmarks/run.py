@@ -354,7 +354,7 @@ def main(argv=None):
     parser.add_argument("--out", help="output directory (benchmarks.json, logs/, the runs)")
     parser.add_argument("--quick", action="store_true", help="shorter runs: a few minutes in all")
     parser.add_argument("--table", metavar="JSON", help="only print the table of an existing benchmarks.json")
-    parser.add_argument("--markdown", action="store_true", help="with --table: as a Markdown table (the README's)")
+    parser.add_argument("--markdown", action="store_true", help="with --table: as a Markdown table (docs/speed.md's)")
     parser.add_argument("--domain-base", type=int, default=DOMAIN_BASE,
                         help=f"ROS domains of the runs: N .. N + 8 (default {DOMAIN_BASE})")
     args = parser.parse_args(argv)
@@ -409,7 +409,7 @@ def main(argv=None):
     runs["multiprocess_lockstep"] = step(
         "multiprocess_lockstep", f"multi-process stack (quad-stability-launch), lockstep, {d['multiprocess_lockstep']:g} s "
                                  "of sim time: real-time factor, CPU per tick and each process's peak RSS (start-up "
-                                 "~8 s, then about 4 s of wall per sim second at the README's RTF 0.23)",
+                                 "~8 s, then about 4 s of wall per sim second at docs/speed.md's RTF 0.23)",
         lambda: multiprocess("multiprocess_lockstep", "lockstep", d["multiprocess_lockstep"],
                              domains["multiprocess_lockstep"], out_dir, listen=False))
     runs["ceiling_multiprocess"] = step(

@@ -57,4 +57,4 @@
 /**/pybullet_sim:
   ros__parameters:
     mode: lockstep
-    physics_rate_hz: 4000.0         # not given; the drives close the joint PD at every step: Table 2's swing kd needs lambda_max(M^-1 Kd) dt < 1 (README, Motor drives)
+    physics_rate_hz: 4000.0         # not given; the drives close the joint PD at every step: Table 2's swing kd needs lambda_max(M^-1 Kd) dt < 1 (docs/motor-drives.md)

@@ -1,6 +1,6 @@
 # The paper's controller with the changes it needs in this simulator (pybullet,
 # the URDF of urdf/, 500 Hz control). Anything not listed is config/paper.yaml's.
-# One line of reason per change; the README's "Tuning" section has the numbers.
+# One line of reason per change; docs/paper-notes.md ("Tuning") has the numbers.
 /**:
   ros__parameters:
     trot_period_s: 0.25             # paper: not given (paper.yaml 0.5); two-foot support is an inverted pendulum (~0.17 s time constant): 0.125 s stances tip less (roll RMS 0.11 rad at 0.3 s, 0.02 at 0.25 s, trot 0.2 m/s)

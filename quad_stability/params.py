@@ -208,8 +208,8 @@ SIMULATOR = (
     CONTROL_RATE,
     P("mode", "lockstep", "lockstep: step when the command for the tick arrived; realtime: step on a wall timer.",
       choices=("lockstep", "realtime")),
-    P("physics_rate_hz", 4000.0, "Physics step rate (Hz): the drives close their PD at every step (README, "
-      "Motor drives).", 100.0, 20000.0),
+    P("physics_rate_hz", 4000.0, "Physics step rate (Hz): the drives close their PD at every step "
+      "(docs/motor-drives.md).", 100.0, 20000.0),
     P("lockstep_timeout_s", 1.0, "Wall time to wait for a command in lockstep before counting a missed deadline (s).", 0.001, 60.0, live=NEXT_TICK),
     P("startup_timeout_s", 30.0, "Wall time to wait at tick 0 for the very first command before stepping and counting "
       "deadlines (s).",

@@ -1,6 +1,6 @@
 """The main job: the whole stack, one process per node, headless, in lockstep
 (deterministic; --realtime: the simulator steps on a wall timer, which this stack
-does not keep up with on two cores yet: README, Speed), with the
+does not keep up with on two cores yet: docs/speed.md), with the
 paper's omnidirectional commands (Eq. 27): walk [0.2, 0.1, 0.1] for 10 s, then
 trot [0.4, 0.2, 0.2] for 10 s (vx m/s, vy m/s, wz rad/s). Records every topic
 into an MCAP bag and writes the report of that bag (metrics.json, plots,
@@ -46,7 +46,7 @@ def parse_args(argv):
     parser.add_argument("--segment", type=float, default=SEGMENT_S, help="sim seconds per gait (default 10)")
     parser.add_argument("--realtime", action="store_true",
                         help="real time instead of lockstep (on two cores the stack misses most deadlines "
-                             "and the robot falls within seconds: README, Speed)")
+                             "and the robot falls within seconds: docs/speed.md)")
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: the launcher's)")
     parser.add_argument("--in-process", action="store_true", help="all nodes in one process")
     parser.add_argument("--no-record", action="store_true", help="do not record a bag")

@@ -34,7 +34,7 @@ HOLD_S = (0.5, 3.0)  # each command is held this long (uniform)
 _DEFAULTS = {p.name: p.default for p in COM_PLANNER}
 LIMITS = (_DEFAULTS["max_vx"], _DEFAULTS["max_vy"], _DEFAULTS["max_wz"])  # params.py's /cmd_vel limits
 # What each gait is driven with: the trot over the whole of params.py's limits; the walk
-# (one leg at a time, T = 1 s) within what it does from a stand (measured, README
+# (one leg at a time, T = 1 s) within what it does from a stand (measured, docs/measured.md
 # "Driving it like a joystick"): from a stand it fell at vx -0.28, -0.4 and 0.6 m/s and
 # at |vy| 0.2 m/s, and tilted 0.22 rad at vx -0.25 m/s.
 ENVELOPE = {"walk": (0.2, 0.12, 0.6), "trot": LIMITS}

@@ -159,7 +159,7 @@ class Monitor(Node):
             self.diagnostics[status.name] = {kv.key: kv.value for kv in status.values}
 
     def summary(self) -> dict:
-        """The run in numbers (README: "summary.json")."""
+        """The run in numbers (docs/running.md: "summary.json")."""
         a = np.array(self.samples) if self.samples else np.zeros((0, 9))
         wall = time.monotonic() - self.wall_start
         out = {"fell": self.fell_at_s is not None, "fell_at_s": self.fell_at_s,

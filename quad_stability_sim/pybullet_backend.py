@@ -107,7 +107,7 @@ def pybullet_urdf_text(urdf_text: str) -> str:
 @dataclass(frozen=True)
 class SimConfig:
     # s; 4 kHz: the drives' explicit PD needs lambda_max(M_leg^-1 Kd) dt < 1 to damp without
-    # ringing, and Table 2's swing kd gives lambda_max 2350 1/s on these legs (README, Motor drives)
+    # ringing, and Table 2's swing kd gives lambda_max 2350 1/s on these legs (docs/motor-drives.md)
     physics_dt: float = 0.00025
     gravity: float = 9.81  # m/s^2, along world -z
     ground_lateral_friction: float = 1.0

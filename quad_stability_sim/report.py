@@ -14,7 +14,7 @@ directory itself):
                  renderer, the support triangle and the CoM projection drawn on
                  the ground
 
-What is read (README, topic table): /ground_truth/odom (CoM pose and twist),
+What is read (docs/topics.md): /ground_truth/odom (CoM pose and twist),
 /joint_states (q, qd), /gait/state (contacts), /plan/support_triangle,
 /plan/reference, /joint_commands, /grf_controller/{forces,qp},
 /odom (the estimate), /diagnostics, /cmd_vel. Every per-tick stream is joined on its header stamp

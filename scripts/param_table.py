@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
-"""The README's parameter tables (Markdown) from quad_stability/params.py: default, allowed
-range, how a change at run time takes effect (`live`) and meaning.
+"""The parameter tables of docs/parameters.md (Markdown) from quad_stability/params.py: default,
+allowed range, how a change at run time takes effect (`live`) and meaning.
 
-`param_table.py` prints them; `param_table.py --write` puts them into README.md
+`param_table.py` prints them; `param_table.py --write` puts them into docs/parameters.md
 between the `<!-- params -->` markers (test_readme checks they are current).
 """
 import os
@@ -31,10 +31,10 @@ def tables() -> str:
 
 
 BEGIN, END = "<!-- params -->", "<!-- /params -->"
-README = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "README.md")
+PAGE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "docs", "parameters.md")
 
 
-def readme_with_tables(text: str) -> str:
+def page_with_tables(text: str) -> str:
     head, rest = text.split(BEGIN, 1)
     _, tail = rest.split(END, 1)
     return f"{head}{BEGIN}\n{tables()}\n{END}{tail}"
@@ -42,9 +42,9 @@ def readme_with_tables(text: str) -> str:
 
 if __name__ == "__main__":
     if "--write" in sys.argv:
-        with open(README) as f:
-            text = readme_with_tables(f.read())
-        with open(README, "w") as f:
+        with open(PAGE) as f:
+            text = page_with_tables(f.read())
+        with open(PAGE, "w") as f:
             f.write(text)
     else:
         print(tables())

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Runs the closed-loop cases of test/test_closed_loop.py (10 s each, in-process,
-lockstep, config/tuned.yaml unless --params) and prints the README's table of
-commanded against measured velocity."""
+lockstep, config/tuned.yaml unless --params) and prints the table of
+commanded against measured velocity that docs/measured.md shows."""
 import argparse
 import os
 import sys

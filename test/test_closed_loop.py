@@ -117,7 +117,7 @@ def test_gait_switch_from_trot_to_walk_while_trotting():
     assert_upright(summary, samples)
     assert gait == "walk"
     assert samples[:, 8].max() < 0.1  # rad (measured 0.038)
-    # measured 0.210 and 0.1085: the known 5-9 % overshoot of the velocity estimate (README)
+    # measured 0.210 and 0.1085: the known 5-9 % overshoot of the velocity estimate (docs/measured.md)
     assert summary["segments"][0]["mean_velocity"]["vx"] == pytest.approx(0.2, rel=0.1)
     assert summary["segments"][1]["mean_velocity"]["vx"] == pytest.approx(0.1, rel=0.12)
 

@@ -3,7 +3,7 @@ workspace, then the executables the way `ros2 run` finds them.
 
 The workspace is a temporary one with a copy of the checkout in src/. colcon does not
 descend into a package, so quad_stability_msgs/ (inside the checkout) is named as a
-base path of its own, as the README says. The venv is the underlay: its PyPI ROS
+base path of its own, as docs/running.md says. The venv is the underlay: its PyPI ROS
 wheels, ament_cmake and the rosidl generators (requirements-interfaces.txt), with the
 cmake flags that the pip-only venv needs (scripts/bootstrap.sh build_interfaces).
 """

@@ -1,7 +1,7 @@
 """The fault campaign: what the running robot survives, in lockstep, deterministic.
 
 Each test injects one fault into the in-process stack (config/tuned.yaml) and
-checks the behaviour the README's fault table promises. Pushes are in
+checks the behaviour the fault table of docs/faults.md promises. Pushes are in
 test_push.py, uneven ground in test_terrain.py, random core inputs in
 test_properties.py.
 """
@@ -132,7 +132,7 @@ def test_lossy_and_late_joint_states_it_still_walks(schedule, vx, rel):
         assert 0.07 * ticks < sim.dropped_joint_states < 0.13 * ticks
         assert sim.deadline_misses == 0  # no tick stalls on a lost sample
         assert not stack.nodes["grf_controller"].safe_mode
-    assert_walked(summary, vx, rel)  # the trot is slower with late sensors: see the README's fault table
+    assert_walked(summary, vx, rel)  # the trot is slower with late sensors: see docs/faults.md
 
 
 def test_lost_joint_states_alone_need_no_retuning():

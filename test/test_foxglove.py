@@ -1,6 +1,6 @@
 """Viewing: quad-stability-foxglove (the Foxglove WebSocket protocol, checked from a plain
 WebSocket client), and the viewer files (config/foxglove_layout.json, config/quad_stability.rviz)
-and the recorder's topic list against the README's topic table.
+and the recorder's topic list against the topic table of docs/topics.md.
 
 ROS stays on loopback in a domain of its own (conftest.py, domains.py).
 """
@@ -194,16 +194,15 @@ def test_bridge_unadvertises_a_topic_whose_publisher_left(bridge):
 
 # -- viewer files and the topic table ---------------------------------------------------------------
 
-def readme_topics() -> dict:
-    """The README's topic table: name (without a leading /) -> type (pkg/msg/Type); services left out."""
-    text = (REPO / "README.md").read_text()
-    section = text.split("\n## Topics\n", 1)[1].split("\n## ", 1)[0]
+def documented_topics() -> dict:
+    """The topic table (docs/topics.md): name (without a leading /) -> type (pkg/msg/Type); services left out."""
+    section = (REPO / "docs" / "topics.md").read_text()
     topics = {}
     for name, type_name, service in re.findall(r"^\| `([^`]+)` \| (\w+/\w+)( \(service\))? \|", section, re.M):
         if not service:
             pkg, msg = type_name.split("/")
             topics[name.lstrip("/")] = f"{pkg}/msg/{msg}"
-    assert len(topics) > 10, "the README's topic table was not found"
+    assert len(topics) > 10, "the topic table of docs/topics.md was not found"
     return topics
 
 
@@ -232,14 +231,14 @@ def rviz_topics(rviz) -> set:
     return topics
 
 
-def test_every_topic_of_the_viewer_files_is_in_the_readme_table():
-    table = readme_topics()
+def test_every_topic_of_the_viewer_files_is_in_the_topic_table():
+    table = documented_topics()
     layout = json.loads((REPO / "config" / "foxglove_layout.json").read_text())
     rviz = yaml.safe_load((REPO / "config" / "quad_stability.rviz").read_text())
     fox, rv = foxglove_layout_topics(layout), rviz_topics(rviz)
     for topics, what in ((fox, "foxglove_layout.json"), (rv, "quad_stability.rviz")):
         unknown = sorted(t for t in topics if t.lstrip("/") not in table)
-        assert not unknown, f"{what} names topics the README does not have: {unknown}"
+        assert not unknown, f"{what} names topics docs/topics.md does not have: {unknown}"
     # what the issue asks to see, in both
     for needed in ("/robot_description", "/plan/support_triangle", "/odom"):
         assert needed in fox and needed in rv, needed
@@ -252,11 +251,11 @@ def test_every_topic_of_the_viewer_files_is_in_the_readme_table():
         "rviz_default_plugins/Odometry"}
 
 
-def test_the_recorder_subscribes_up_front_to_every_topic_of_the_readme_table():
-    table = readme_topics()
+def test_the_recorder_subscribes_up_front_to_every_topic_of_the_topic_table():
+    table = documented_topics()
     known = {name.lstrip("/"): type_name for name, type_name in STACK_TOPICS.items()}
     missing = {t: ty for t, ty in table.items() if known.get(t) != ty}
-    assert not missing, f"README topics not (or with another type) in recorder.STACK_TOPICS: {missing}"
+    assert not missing, f"docs/topics.md topics not (or with another type) in recorder.STACK_TOPICS: {missing}"
 
 
 def test_the_layout_file_is_what_its_script_makes():

@@ -2,7 +2,7 @@
 (ground truth's world-frame path), and command sequences with reversals, turns, stops
 and gait switches do not make it fall. The ROS-free closed loop (config/tuned.yaml);
 two sequences through the in-process stack. The full campaign (20 x 30 s per gait) is
-`python -m quad_stability_sim.joystick` (README "Driving it like a joystick").
+`python -m quad_stability_sim.joystick` (docs/measured.md, "Driving it like a joystick").
 """
 import math
 
@@ -119,7 +119,7 @@ def test_joystick_sequence_through_the_in_process_stack(gait, seed):
 
 
 @pytest.mark.xfail(strict=True, reason="open: a sideways reversal in the second half of the walk's cycle "
-                   "leaves the hind feet side by side and the CoM rolls over the support edge (README)")
+                   "leaves the hind feet side by side and the CoM rolls over the support edge (docs/measured.md)")
 def test_walk_sideways_reversal_late_in_the_cycle():
     segments = [Segment(0.0, 0.0, 0.12, 0.0, "walk", "lateral"), Segment(4.5, 0.0, -0.12, 0.0, "walk", "reversal")]
     result = run_sequence(segments, 7.0)

@@ -129,7 +129,7 @@ def test_two_launchers_with_namespaces_share_a_domain(tmp_path):
     """quad-stability-launch --namespace: robot A in separate processes, robot B in-process, at
     the same time on one domain; each summary is its own command's. (Recording one of two robots
     on a domain lost messages in some runs under load, in either mode: not yet understood, see the
-    README's Namespaces section; a namespaced bag is tested alone below.)"""
+    docs/running.md, Namespaces; a namespaced bag is tested alone below.)"""
     import json
     import subprocess
     import sys
@@ -158,7 +158,7 @@ def test_a_namespaced_recording_holds_that_robots_topics_and_every_tick(tmp_path
     """quad-stability-launch --namespace --record (in-process): the bag holds /robot_c/... only,
     every tick from the first, and the report reads it. A domain of its own: right after the
     two-robot test, in its domain and namespace, the same recording lost ticks 9-1400 (stale
-    participants of the exited processes still in discovery, probably; see the README's
+    participants of the exited processes still in discovery, probably; see docs/running.md,
     Namespaces)."""
     import json
     import subprocess

@@ -200,7 +200,7 @@ def test_estimator_rejects_a_malformed_joint_state(ctx):
     driver.destroy_node()
 
 
-# A fixed shuffle of the 12 joints: the README says /joint_states and /joint_commands may come in any order.
+# A fixed shuffle of the 12 joints: docs/topics.md says /joint_states and /joint_commands may come in any order.
 SHUFFLED = [JOINT_NAMES[i] for i in np.random.default_rng(12).permutation(12)]
 assert SHUFFLED != list(JOINT_NAMES)
 

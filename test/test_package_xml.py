@@ -1,9 +1,9 @@
 """package.xml against what the code needs: every dependency of requirements.txt is either
-declared under its rosdep key or named in the README as one to pip install, and the
+declared under its rosdep key or named in docs/running.md as one to pip install, and the
 licence is the same in package.xml, setup.py and LICENSE.
 
 The keys were checked against rosdistro (rosdep/base.yaml, rosdep/python.yaml and
-jazzy/distribution.yaml) with `rosdep install --simulate` (README, "A full ROS 2 install").
+jazzy/distribution.yaml) with `rosdep install --simulate` (docs/running.md, "A full ROS 2 install").
 """
 import re
 import xml.etree.ElementTree as ET
@@ -29,7 +29,7 @@ ROSDEP_KEYS = {
     "pytest": ["python3-pytest"],
     "hypothesis": ["python3-hypothesis"],
 }
-PIP_ONLY = ["mcap", "osqp", "foxglove-sdk", "websockets"]  # no rosdep key: the README says how to install them
+PIP_ONLY = ["mcap", "osqp", "foxglove-sdk", "websockets"]  # no rosdep key: docs/running.md says how to install them
 NOT_DEPENDENCIES = {"setuptools", "wheel"}  # the venv's build tools
 TOOLS = re.compile(r"^(colcon-|distlib$|coverage$|pytest-)")  # colcon and what it pulls in: not the package's
 
@@ -50,12 +50,12 @@ def package_xml():
 
 def test_every_requirement_is_declared_or_named_in_the_readme():
     declared = {e.text for tag in ("exec_depend", "test_depend", "depend") for e in package_xml().iter(tag)}
-    readme = (REPO / "README.md").read_text().split("## A full ROS 2 install", 1)[1].split("\n## ", 1)[0]
+    readme = (REPO / "docs" / "running.md").read_text().split("## A full ROS 2 install", 1)[1].split("\n## ", 1)[0]
     for name, version in requirements().items():
         if name in NOT_DEPENDENCIES or TOOLS.match(name):
             continue
         if name in PIP_ONLY:
-            assert f"{name}=={version}" in readme, f"README: how to install {name}=={version}"
+            assert f"{name}=={version}" in readme, f"docs/running.md: how to install {name}=={version}"
             continue
         assert name in ROSDEP_KEYS, f"{name}: add its rosdep key to package.xml and to ROSDEP_KEYS here"
         missing = [key for key in ROSDEP_KEYS[name] if key not in declared]

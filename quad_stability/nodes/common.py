@@ -336,7 +336,7 @@ class TfAtRate:
     tick with the tick's geometry_msgs/Pose; the first tick of each period is published (its own
     stamp). What the estimator (odom -> base_link) and the simulator (world -> base_link_truth) use:
     a publish every tf period costs the 500 Hz tick less than another node taking the pose every
-    tick (README, Frames)."""
+    tick (docs/frames.md)."""
 
     def __init__(self, node, parent: str, child: str, rate_hz: float):
         self.pub = node.create_publisher(TFMessage, "tf", QOS_TF)

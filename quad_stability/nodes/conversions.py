@@ -1,6 +1,6 @@
 """ROS messages <-> the core's arrays. The one place that knows each field's meaning.
 
-The README's topic table documents the same meanings.
+The topic table of docs/topics.md documents the same meanings.
 """
 import functools
 from array import array
