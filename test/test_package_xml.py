@@ -48,7 +48,7 @@ def package_xml():
     return ET.parse(REPO / "package.xml").getroot()
 
 
-def test_every_requirement_is_declared_or_named_in_the_readme():
+def test_every_requirement_is_declared_or_named_in_the_install_docs():
     declared = {e.text for tag in ("exec_depend", "test_depend", "depend") for e in package_xml().iter(tag)}
     readme = (REPO / "docs" / "running.md").read_text().split("## A full ROS 2 install", 1)[1].split("\n## ", 1)[0]
     for name, version in requirements().items():

@@ -40,7 +40,7 @@ def test_the_parameter_tables_are_current():
 
 
 def test_every_topic_the_nodes_use_is_in_the_topic_table():
-    table = read("docs", "topics.md")
+    table = set(re.findall(r"^\| `([^`]+)` \|", read("docs", "topics.md"), re.M))  # the first column
     sources = ""
     for folder in ("quad_stability/nodes", "quad_stability_sim"):
         for name in os.listdir(os.path.join(ROOT, folder)):
@@ -51,7 +51,7 @@ def test_every_topic_the_nodes_use_is_in_the_topic_table():
     topics = set(re.findall(r'create_(?:publisher|subscription|service|client)\(\s*\w+,\s*"([^"]+)"', sources))
     assert {"joint_states", "cmd_vel", "sim/reset", "/clock"} <= topics  # the pattern still finds them
     topics = {t for t in topics if not t.startswith("gait_scheduler/")}  # parameter services
-    missing = [t for t in sorted(topics) if f"`{t}`" not in table]
+    missing = [t for t in sorted(topics) if t not in table]
     assert not missing, missing
 
 
