@@ -1,0 +1,5 @@
+import sys
+
+from quad_stability_sim.experiment.cli import main
+
+sys.exit(main())

@@ -1,0 +1,186 @@
+"""com-planning: Sec. 4.4, Fig. 13, vx 0.2 m/s, walk and trot, the CoM scheme synchronous
+against none; and, for the walk at duty 0.85 (the asynchronous scheme needs four-leg support
+windows), asynchronous against synchronous (Fig. 4c-d)."""
+import os
+
+import numpy as np
+
+from quad_stability_sim.experiment.condition import Condition
+from quad_stability_sim.experiment.plots import pyplot, save
+from quad_stability_sim.experiment.results import (compared_pairs, fmt, in_window, mean_of, series,
+                                                   stats_of)
+
+ASYNC_WALK_DUTY = 0.85
+TITLE = "CoM planning: synchronous scheme against none (Sec. 4.4, Fig. 13)"
+# The paper's changes (Sec. 4.4), treatment against baseline, per gait and metric.
+PAPER = {
+    ("walk", "stability_margin.mean_m"): {"paper_change": 0.0153, "paper_change_percent": None},
+    ("trot", "stability_margin.mean_m"): {"paper_change": 0.0378, "paper_change_percent": None},
+    ("walk", "stability_margin.positive_fraction"): {"paper_change_percent": 27.25},
+    ("trot", "stability_margin.positive_fraction"): {"paper_change_percent": 37.25},
+}
+MARGINS = ("stability_margin", "stability_margin_odom", "support_polygon_margin")
+MARGINS_TEXT = (
+    "stability_margin is the ground-truth CoM against the planner's triangle carried from the "
+    "estimator's frame into the world (see quad_stability_sim/report.py); "
+    "stability_margin_odom takes the triangle as published, in the drifting odom frame; "
+    "support_polygon_margin is against the stance feet actually down (in a trot only two: "
+    "never positive).")
+
+
+def conditions() -> list:
+    out = []
+    for gait in ("walk", "trot"):
+        out += [Condition(f"{gait}-none", gait, 0.2, scheme="none", role="baseline"),
+                Condition(f"{gait}-synchronous", gait, 0.2, scheme="synchronous", role="treatment")]
+    out += [Condition("walk-asynchronous-duty0.85", "walk", 0.2, scheme="asynchronous", walk_duty=ASYNC_WALK_DUTY),
+            Condition("walk-synchronous-duty0.85", "walk", 0.2, scheme="synchronous", walk_duty=ASYNC_WALK_DUTY)]
+    return out
+
+
+def why(row, metrics, params):
+    """Why our change in the stability margin differs from the paper's, from the measured runs
+    (None for another metric)."""
+    gait, metric = row["gait"], row["metric"]
+    base, treat = row["baseline"], row["treatment"]
+    d = params.get("com_planner", {}).get("stability_margin_m")
+    drift = mean_of(metrics, base, "estimation_drift_m.end")
+    if metric == "stability_margin.positive_fraction" and gait == "trot":
+        pb = mean_of(metrics, base, "stability_margin.positive_fraction")
+        pt = mean_of(metrics, treat, "stability_margin.positive_fraction")
+        return (f"As for the mean: the CoM rides on the triangle's stance edge, so it is about as often just "
+                f"outside as just inside ({fmt(100 * pb if pb is not None else None, '.0f')} % and "
+                f"{fmt(100 * pt if pt is not None else None, '.0f')} % positive).")
+    if metric.startswith("stability_margin") and gait == "trot":
+        line_b = mean_of(metrics, base, "support_polygon_margin.mean_m")
+        line_t = mean_of(metrics, treat, "support_polygon_margin.mean_m")
+        raw_b = mean_of(metrics, base, "stability_margin_odom.mean_m")
+        raw_pf = mean_of(metrics, base, "stability_margin_odom.positive_fraction")
+        return (f"In a trot two feet carry the robot, so the CoM can only be held over the line between them "
+                f"(measured: {fmt(line_b, '+.4f')} m from it without and {fmt(line_t, '+.4f')} m with CoM planning), "
+                f"and that line is an edge of the planner's triangle, whose third vertex is a foothold not yet on "
+                f"the ground: the CoM sits on that edge and the margin is about zero in both schemes. Two point "
+                f"contacts give no moment about the line through them, so a CoM held {fmt(d, '.2f')} m off it "
+                f"(inside the triangle) would tip the robot about the diagonal. (Against the triangle as "
+                f"published, in the leg odometry's frame, the baseline reads {fmt(raw_b, '+.4f')} m and "
+                f"{fmt(100 * raw_pf if raw_pf is not None else None, '.0f')} % positive, only because the odometry "
+                f"under-reads the speed and the true CoM runs ahead into the triangle: {fmt(drift, '.2f')} m of "
+                f"drift by the end of the run.)")
+    if metric == "stability_margin.mean_m":
+        return (f"The CoM target is the point at least d = {fmt(d, '.2f')} m inside the triangle nearest to the "
+                f"commanded path (config/tuned.yaml's 'nearest' rule; with the paper's d = 0.05 m and Eq. 4-7 "
+                f"target the walk fell here), so CoM planning moves the CoM off the baseline's straight path only "
+                f"where that path runs less than d inside, and then only to d inside; the paper's five times "
+                f"larger d likely explains most of its larger gain.")
+    if metric == "stability_margin.positive_fraction":
+        return (f"Ours is {fmt(row['change_percent'], '+.1f')} % relative, {fmt(100 * row['change'], '+.1f')} "
+                f"percentage points (the paper does not say which its figure is). With d = {fmt(d, '.2f')} m the "
+                f"planned CoM reaches a new triangle only just inside it, and after each support switch the CoM is "
+                f"briefly outside the new triangle in both schemes (the dips in fig13, as in the paper's Fig. 13).")
+    return None
+
+
+def sections(out_dir, conds, metrics, seeds) -> list:
+    """comparison.md's lines after the table: the margin against other supports, and the
+    asynchronous scheme against the synchronous."""
+    return margins_table(conds, metrics) + async_table(out_dir, conds, metrics, seeds)
+
+
+def margins_table(conds, metrics) -> list:
+    lines = ["", "## The same run against other supports", "", MARGINS_TEXT, "",
+             "| gait | margin | baseline mean / positive | treatment mean / positive | change (m) |",
+             "|---|---|---|---|---|"]
+    for gait, base, treat in compared_pairs(conds, metrics):
+        for key in MARGINS:
+            cells = []
+            means = []
+            for c in (base, treat):
+                mm = stats_of(metrics[c.name], f"{key}.mean_m")[0]
+                pf = stats_of(metrics[c.name], f"{key}.positive_fraction")[0]
+                means.append(mm)
+                cells.append(f"{fmt(mm, '.4f')} m / {fmt(pf, '.3f')}")
+            ch = means[1] - means[0] if None not in means else None
+            lines.append(f"| {gait} | {key} | {cells[0]} | {cells[1]} | {fmt(ch, '+.4f')} |")
+    return lines
+
+
+def async_table(out_dir, conds, metrics, seeds) -> list:
+    lines = ["", "## Asynchronous against synchronous (walk, duty 0.85)", "",
+             "| condition | stability margin mean (m) | positive share | CoM vx std (m/s) | seeds |",
+             "|---|---|---|---|---|"]
+    for c in (c for c in conds if c.walk_duty is not None):
+        ms = metrics.get(c.name, [])
+        mm = stats_of(ms, "stability_margin.mean_m")
+        pf = stats_of(ms, "stability_margin.positive_fraction")
+        vstd = []
+        for k in range(seeds):
+            s = series(out_dir, c.name, k)
+            if s is not None and ms:
+                vstd.append(float(np.std(s["v_com_d"][in_window(s, ms[0]["window"]), 0])))
+        lines.append(f"| {c.name} | {fmt(mm[0])} +- {fmt(mm[1], '.2g')} | {fmt(pf[0], '.3f')} +- "
+                     f"{fmt(pf[1], '.2g')} | planned {fmt(np.mean(vstd) if vstd else None, '.3f')} | {len(ms)} |")
+    return lines
+
+
+def plots(out_dir, conds, metrics) -> list:
+    return margin_plot(out_dir, conds, metrics) + velocity_plot(out_dir, conds)
+
+
+def margin_plot(out_dir, conds, metrics) -> list:
+    """Fig. 13: seed 0's stability margin with and without CoM planning per gait, and the
+    positive share and mean over seeds."""
+    pairs = compared_pairs(conds, metrics)
+    if not pairs:
+        return []
+    fig, axes = pyplot().subplots(1, len(pairs) + 1, figsize=(5 * (len(pairs) + 1), 4))
+    for letter, ax, (gait, base, treat) in zip("ab", axes, pairs):
+        for c, color in ((base, "C3"), (treat, "C0")):
+            s = series(out_dir, c.name)
+            if s is not None:
+                has = np.isfinite(s["stability_margin"])  # the triangle comes at marker_rate_hz
+                ax.plot(s["t"][has], s["stability_margin"][has], color=color, lw=0.8,
+                        label=f"{'without' if c.scheme == 'none' else 'with'} CoM planning ({c.scheme})")
+        ax.axhline(0, color="k", lw=0.8)
+        ax.set_title(f"({letter}) {gait}, seed 0")
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("stability margin (m)")
+        ax.legend(loc="lower right", fontsize=8)
+        ax.grid(alpha=0.3)
+    ax = axes[-1]
+    x = np.arange(len(pairs))
+    ax2 = ax.twinx()
+    for k, color in enumerate(("C3", "C0")):
+        cs = [p[1 + k] for p in pairs]
+        pf = [stats_of(metrics[c.name], "stability_margin.positive_fraction") for c in cs]
+        mm = [stats_of(metrics[c.name], "stability_margin.mean_m") for c in cs]
+        ax.bar(x + (k - 0.5) * 0.35, [100 * (p[0] or 0) for p in pf], 0.35, yerr=[100 * (p[1] or 0) for p in pf],
+               color=color, alpha=0.8, label=f"positive share, {cs[0].scheme}")
+        ax2.plot(x + (k - 0.5) * 0.35, [1000 * (v[0] or 0) for v in mm], "o", color="k" if k else "0.5",
+                 label=f"mean margin, {cs[0].scheme}")
+    ax.set_xticks(x, [gait for gait, _, _ in pairs])
+    ax.set_ylabel("positive margin share (%)")
+    ax2.set_ylabel("mean margin (mm)")
+    ax.legend(loc="upper right", fontsize=8)
+    ax2.legend(loc="center right", fontsize=8)
+    ax.set_title("(c) proportions and averages (mean +- std over seeds)")
+    return [save(fig, os.path.join(out_dir, "fig13_stability_margin_comparison.png"))]
+
+
+def velocity_plot(out_dir, conds) -> list:
+    """Fig. 4c-d: the planned and simulated CoM velocity of seed 0, asynchronous and synchronous."""
+    a = next((c for c in conds if c.scheme == "asynchronous"), None)
+    s_ = next((c for c in conds if c.name == "walk-synchronous-duty0.85"), None)
+    if not (a and s_ and series(out_dir, a.name) is not None and series(out_dir, s_.name) is not None):
+        return []
+    fig, axes = pyplot().subplots(2, 1, figsize=(10, 6), sharex=True)
+    for ax, c, tag in zip(axes, (a, s_), ("(c) asynchronous", "(d) synchronous")):
+        s = series(out_dir, c.name)
+        ax.plot(s["t"], s["v_com_d"][:, 0], "k", label="planned vx")
+        ax.plot(s["t"], s["v_world"][:, 0], "C0", lw=0.8, label="simulated vx")
+        ax.plot(s["t"], s["v_com_d"][:, 1], "0.5", label="planned vy")
+        ax.set_ylabel("CoM velocity (m/s)")
+        ax.set_title(f"Fig. 4{tag} scheme, walk duty {c.walk_duty}, vx 0.2 m/s")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("t (s)")
+    return [save(fig, os.path.join(out_dir, "fig04_com_velocity_sync_vs_async.png"))]
