@@ -130,3 +130,46 @@ def test_the_conditions_match_the_paper():
     assert [(c.gait, c.eco, c.role) for c in eco] == [
         ("walk", False, "baseline"), ("walk", True, "treatment"), ("trot", False, "baseline"),
         ("trot", True, "treatment")]
+
+
+def _write_run(out, cond, seed, metrics, params=None):
+    d = out / cond / f"seed{seed}"
+    d.mkdir(parents=True)
+    (d / "metrics.json").write_text(json.dumps(metrics))
+    (d / "run.json").write_text(json.dumps({"params": params or {}}))
+
+
+def test_the_comparison_of_hand_made_runs_has_the_hand_computed_numbers(tmp_path):
+    """finish() on metrics.json files written here (no ROS, no bag): the walk's ECO comparison,
+    two seeds each, one baseline seed fell. By hand: baseline f_z 30 and 32 N (mean 31, std
+    sqrt(2)), treatment 27 and 27.5 (27.25, sqrt(0.125)): change -3.75 N, -12.097 %, within half
+    of the paper's -13.42 %, so no note; power 20 -> 21 W, +5 % against the paper's -11.25 %: a note."""
+    from quad_stability_sim.experiment import catalog, comparison
+    params = {"grf_controller": {"qp_delta": 1.0}, "com_planner": {"stability_margin_m": 0.01}}
+    for seed, (fz, power, fell) in enumerate(((30.0, 20.0, True), (32.0, 20.0, False))):
+        _write_run(tmp_path, "walk-eco-off", seed, {"fell": fell, "mean_fz_N": fz, "average_power_W": power,
+                                                   "mass_kg": 10.5}, params)
+    for seed, fz in enumerate((27.0, 27.5)):
+        _write_run(tmp_path, "walk-eco-on", seed, {"fell": False, "mean_fz_N": fz, "average_power_W": 21.0,
+                                                  "mass_kg": 10.5}, params)
+    conds = [c for c in catalog.conditions("eco") if c.gait == "walk"]
+    comparison.finish(str(tmp_path), "eco", conds, 2, "CMD")
+    rows = {r["metric"]: r for r in json.loads((tmp_path / "comparison.json").read_text())}
+    assert list(rows) == list(experiment.COMPARED)
+    fz = rows["mean_fz_N"]
+    assert (fz["baseline"], fz["treatment"], fz["seeds"]) == ("walk-eco-off", "walk-eco-on", 2)
+    assert fz["baseline_mean"] == pytest.approx(31.0) and fz["baseline_std"] == pytest.approx(2 ** 0.5)
+    assert fz["treatment_mean"] == pytest.approx(27.25) and fz["treatment_std"] == pytest.approx(0.125 ** 0.5)
+    assert fz["change"] == pytest.approx(-3.75) and fz["change_percent"] == pytest.approx(-375 / 31)
+    assert fz["falls"] == {"baseline": 1, "treatment": 0}
+    assert rows["average_power_W"]["change_percent"] == pytest.approx(5.0)
+    assert rows["stability_margin.mean_m"]["baseline_mean"] is None  # not in these metrics
+    md = (tmp_path / "comparison.md").read_text()
+    assert "| walk | mean_fz_N | 31 +- 1.4 | 27.25 +- 0.35 | -3.75 N | -12.10 | -13.42 % | 2 (falls 1/0) |" in md
+    notes = md.split("## Where ours differ")[1]
+    assert "average_power_W: In the motor model" in notes and "ECO even costs +5.0 %" in notes
+    assert "mean_fz_N" not in notes
+    summary = json.loads((tmp_path / "summary.json").read_text())["conditions"]
+    assert summary["walk-eco-off"]["fell"] == 1 and summary["walk-eco-on"]["seeds"] == 2
+    assert summary["walk-eco-on"]["mean_fz_N"]["mean"] == pytest.approx(27.25)
+    assert (tmp_path / "fig14_eco_comparison.png").stat().st_size > 0

@@ -127,7 +127,7 @@ def run_experiment(args, out_dir, params_file, command_line) -> int:
         print(f"error: no recorded run in {out_dir}", file=sys.stderr)
         return 2
     failed = runner.execute(runs, jobs, args.domain_base, args.experiment, args.report_only)
-    finish(out_dir, args.experiment, EXPERIMENTS[args.experiment], conds, args.seeds, command_line)
+    finish(out_dir, args.experiment, conds, args.seeds, command_line)
     runner.progress(f"{args.experiment}: {len(runs) - len(failed)}/{len(runs)} runs done in "
                     f"{time.monotonic() - t0:.0f} s; see {os.path.join(out_dir, 'summary.md')}")
     if compares(args.experiment):

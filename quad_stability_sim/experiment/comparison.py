@@ -4,6 +4,7 @@ paper's."""
 import os
 from dataclasses import asdict
 
+from quad_stability_sim.experiment.catalog import EXPERIMENTS, compares
 from quad_stability_sim.experiment.results import (compared_pairs, falls, fmt, load_metrics, params_used,
                                                    stats_of)
 
@@ -106,16 +107,17 @@ def summary_table(conds, metrics):
     return table, lines
 
 
-def finish(out_dir, experiment, module, conds, seeds, command_line):
+def finish(out_dir, experiment, conds, seeds, command_line):
     """summary.{json,md}, comparison.{json,md} and the experiment's plots from the runs' outputs."""
     from quad_stability_sim.report import write_json
+    module = EXPERIMENTS[experiment]
     metrics = load_metrics(out_dir, conds, seeds)
     table, lines = summary_table(conds, metrics)
     write_json(os.path.join(out_dir, "summary.json"), {"experiment": experiment, "seeds": seeds,
                                                         "command": command_line, "conditions": table})
     md = [f"# quad-stability-experiment {experiment}", "", f"    {command_line}", "",
           "Mean +- std over seeds (std with ddof 1); fell = falls/seeds.", ""] + lines
-    if hasattr(module, "PAPER"):
+    if compares(experiment):
         rows = comparison_rows(experiment, module, conds, metrics)
         write_json(os.path.join(out_dir, "comparison.json"), rows)
         comp = comparison_lines(module, rows, metrics, params_used(out_dir, conds), command_line)
