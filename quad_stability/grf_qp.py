@@ -4,13 +4,43 @@ All vectors are in the world frame unless a name says otherwise. f_i is the
 force the ground exerts on foot i (N); leg order LF, RF, RH, LH (legs.py).
 The decision vector is f = [f_LF, f_RF, f_RH, f_LH] (12,).
 """
+import sys
 import time
+import types
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
-from proxsuite import proxqp
 
 from quad_stability.legs import N_LEGS
+
+
+def _import_proxqp_scalar_build():
+    """proxsuite's proxqp from its build without AVX2 / AVX-512, which `import proxsuite`
+    would otherwise pick on this CPU. The vectorised builds' results depend on where the
+    solver's own buffers happen to lie in memory: measured here, the same 12-variable
+    problem solved by two GrfQp instances gave forces differing by 1e-16 to 1e-12 in 35-79
+    of 100 random problems (AVX-512 and AVX2 alike), 0 of 100 with this build, at the same
+    speed (a solve took 57-60 us p50 in all three). Lockstep runs are then the same
+    wherever they run: one process or several, one machine or another."""
+    if "proxsuite" not in sys.modules:
+        # the package picks its build from proxsuite.instructionset's CPU probes
+        probe = types.ModuleType("proxsuite.instructionset")
+        probe.has_AVX512F = probe.has_AVX2 = lambda: False
+        sys.modules["proxsuite.instructionset"] = probe
+        try:
+            import proxsuite
+        finally:
+            del sys.modules["proxsuite.instructionset"]
+    import proxsuite
+    if not proxsuite.proxqp.__name__.startswith(SCALAR_BUILD + "."):
+        warnings.warn(f"proxsuite was imported before quad_stability.grf_qp and uses {proxsuite.proxqp.__name__}: "
+                      "GRF solutions may differ in their last bits from run to run", RuntimeWarning, stacklevel=2)
+    return proxsuite.proxqp
+
+
+SCALAR_BUILD = "proxsuite.proxsuite_pywrap"
+proxqp = _import_proxqp_scalar_build()
 
 
 def desired_accelerations(p_com_error, v_com_error, rpy_error_rad, omega_error,

@@ -384,3 +384,25 @@ def test_qp_matrices_in_place_equal_the_per_leg_construction(eco):
     for leg in range(4):
         np.testing.assert_array_equal(A[0:3, 3 * leg:3 * leg + 3], np.eye(3))
         np.testing.assert_allclose(A[3:6, 3 * leg:3 * leg + 3] @ [1.0, 2.0, 3.0], np.cross(r[leg], [1.0, 2.0, 3.0]))
+
+
+def test_two_solvers_give_bit_identical_forces_wherever_their_buffers_lie():
+    # lockstep's determinism across processes: proxsuite's AVX2 / AVX-512 builds gave forces that
+    # differed in their last bits between two instances on 35-79 of 100 such problems (the
+    # solver's buffers at other addresses); grf_qp loads the scalar build
+    from quad_stability import grf_qp
+    assert grf_qp.proxqp.__name__.startswith(grf_qp.SCALAR_BUILD + ".")
+    rng = np.random.default_rng(7)
+    differing = []
+    heap_shifts = []
+    for trial in range(60):
+        r = R_NOMINAL + rng.uniform(-0.1, 0.1, (4, 3))
+        contact = np.array(CONTACTS[trial % len(CONTACTS)], bool)
+        b = np.concatenate([MASS_KG * (rng.uniform(-20, 20, 3) + [0, 0, 9.81]), rng.uniform(-30, 30, 3)])
+        forces = []
+        for _ in range(4):
+            heap_shifts.append(np.empty(int(rng.integers(1, 40))))  # the next solver's buffers elsewhere
+            forces.append(make_qp(delta=1.0, fz_min=1.0, eco=trial % 2 == 0).solve(r, contact, b).f_world)
+        if any(not np.array_equal(forces[0], f) for f in forces[1:]):
+            differing.append(trial)
+    assert differing == [], f"{len(differing)} of 60 problems solved differently by identical solvers"
