@@ -225,7 +225,11 @@ SIMULATOR = (
     P("joint_commands_stall_at_s", -1.0, "Fault injection: from this sim time the controller's commands are lost "
       "for joint_commands_stall_s, as if it stalled (s); negative: off.", -1.0, 1e6, live=NEXT_TICK),
     P("joint_commands_stall_s", 0.0, "Fault injection: how long the stall lasts (sim time, s).", 0.0, 10.0, live=NEXT_TICK),
-    P("seed", 0, "Seed of the sensor noise.", 0, 2**31 - 1),
+    P("seed", 0, "Seed of the sensor noise, the initial pose offset and the heightfield (a stream each).", 0, 2**31 - 1),
+    P("initial_position_offset_m", 0.0, "Base x and y at the start: uniform in +-this about the origin, drawn from "
+      "seed (m); 0: at the origin.", 0.0, 0.1),
+    P("initial_attitude_offset_rad", 0.0, "Base roll, pitch and yaw at the start: uniform in +-this, drawn from "
+      "seed (rad); 0: level, facing +x.", 0.0, 0.2),
     P("encoder_noise_rad", 0.0, "Joint position noise std (rad).", 0.0, 1.0),
     P("encoder_velocity_noise_rad_s", 0.0, "Joint velocity noise std (rad/s).", 0.0, 10.0),
     P("gyro_noise_rad_s", 0.0, "Gyro noise std (rad/s).", 0.0, 10.0),

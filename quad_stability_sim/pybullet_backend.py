@@ -61,6 +61,7 @@ from quad_stability.paths import default_urdf_path
 
 GROUNDS = ("plane", "heightfield", "slope")
 _TERRAIN_STREAM = 1  # the heightfield's random stream: SeedSequence((1, seed)), apart from the noise's
+_POSE_STREAM = 2  # the initial pose offset's: SeedSequence((2, seed))
 
 # fell(): thresholds on the base
 FALL_BASE_HEIGHT_M = 0.12
@@ -129,6 +130,13 @@ class SimConfig:
     # initial base height: a base started in the air keeps the stand's joint angles); on a
     # heightfield or slope each foot is then moved up or down by IK onto its own ground
     initial_joint_positions: Optional[Sequence[float]] = None
+    # The base's start pose, offset at random from the stand at the origin (drawn from the seed on
+    # a stream of its own, so the noise and the heightfield are unchanged; 0: none): x and y
+    # uniform in +-initial_position_offset_m (m), roll, pitch and yaw in
+    # +-initial_attitude_offset_rad (rad); the feet then settle from there, as a robot put down
+    # by hand does. Runs of different seeds then differ from the first tick.
+    initial_position_offset_m: float = 0.0
+    initial_attitude_offset_rad: float = 0.0
     # motor model
     motor_delay_s: float = 0.0  # s, time constant of a first-order lag on the torque; 0: off
     motor_viscous_friction: float = 0.0  # N m s/rad
@@ -153,6 +161,8 @@ class SimConfig:
             physics_dt=1.0 / p["physics_rate_hz"], ground_lateral_friction=p["ground_friction"],
             ground=p["ground"], ground_height_amplitude_m=p["ground_height_amplitude_m"],
             ground_slope_deg=p["ground_slope_deg"],
+            initial_position_offset_m=p["initial_position_offset_m"],
+            initial_attitude_offset_rad=p["initial_attitude_offset_rad"],
             motor_delay_s=p["motor_delay_s"], motor_viscous_friction=p["motor_viscous_friction"],
             encoder_position_noise_std=p["encoder_noise_rad"],
             encoder_velocity_noise_std=p["encoder_velocity_noise_rad_s"],
@@ -337,6 +347,9 @@ class PybulletBackend:
 
     def _set_initial_state(self):
         cfg = self.config
+        rng = np.random.default_rng((_POSE_STREAM, cfg.seed))
+        self.initial_offset_xy_m = rng.uniform(-1.0, 1.0, 2) * cfg.initial_position_offset_m
+        self.initial_offset_rpy_rad = rng.uniform(-1.0, 1.0, 3) * cfg.initial_attitude_offset_rad
         if cfg.initial_joint_positions is None:
             q0 = nominal_joint_positions()
         else:
@@ -418,8 +431,12 @@ class PybulletBackend:
         return base_z_m
 
     def _place_base(self, z_m):
-        p_com = np.array([0.0, 0.0, z_m]) + self._base_com_in_base  # level base
-        self.client.resetBasePositionAndOrientation(self.robot_id, p_com.tolist(), [0.0, 0.0, 0.0, 1.0])
+        """base_link at z_m above the origin, plus the initial offset (level without one)."""
+        quat_xyzw = self.client.getQuaternionFromEuler(self.initial_offset_rpy_rad.tolist())
+        R_world_from_base = np.array(self.client.getMatrixFromQuaternion(quat_xyzw)).reshape(3, 3)
+        p_base_m = np.array([*self.initial_offset_xy_m, z_m])
+        p_com = p_base_m + R_world_from_base @ self._base_com_in_base
+        self.client.resetBasePositionAndOrientation(self.robot_id, p_com.tolist(), list(quat_xyzw))
         self.client.resetBaseVelocity(self.robot_id, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
 
     def _reset_bookkeeping(self):

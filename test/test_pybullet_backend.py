@@ -331,3 +331,35 @@ def test_table2_swing_gains_settle_at_the_default_physics_rate_and_ring_at_1khz(
     assert settled[:, :N_JOINTS].max() < 0.02 and settled[:, N_JOINTS:].max() < 0.5, settled.max(axis=0)
     ringing = swing_step_response(DT_1KHZ)
     assert ringing[:, N_JOINTS:].max() > 2.0, ringing.max(axis=0)  # rad/s: a limit cycle (4.5 measured), not a hold
+
+
+def _rpy_of_quat_xyzw(q):
+    """Roll, pitch, yaw (ZYX) of a quaternion, written out (not pybullet's)."""
+    x, y, z, w = q
+    return np.array([np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
+                     np.arcsin(np.clip(2 * (w * y - z * x), -1, 1)),
+                     np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))])
+
+
+def test_each_seed_starts_the_base_at_its_own_small_offset_and_it_stands_from_there():
+    offsets = dict(initial_position_offset_m=0.004, initial_attitude_offset_rad=0.003)
+    poses = []
+    for seed in (0, 1, 2, 0):
+        with PybulletBackend(SimConfig(physics_dt=DT_1KHZ, seed=seed, **offsets)) as sim:
+            gt = sim.ground_truth()
+            xy, rpy = gt.p_base_in_world[:2], _rpy_of_quat_xyzw(gt.quat_base_xyzw)
+            assert np.all(np.abs(xy) <= 0.004) and np.all(np.abs(rpy) <= 0.003 + 1e-9), (xy, rpy)
+            assert np.max(np.abs(xy)) > 1e-4 and np.max(np.abs(rpy)) > 1e-4  # drawn, not zero
+            # every foot sphere clear of the ground, the lowest within the drop clearance (+ AABB margin)
+            lowest_m = np.min(gt.p_feet_in_world[:, 2]) - FOOT_RADIUS
+            assert 0.0 <= lowest_m < 0.002 + 0.003, lowest_m
+            poses.append(np.concatenate([xy, rpy]))
+            hold_stand(sim, 500)
+            gt = sim.ground_truth()
+            assert gt.p_base_in_world[2] > 0.25 and np.all(gt.foot_normal_force > 5.0)
+    assert np.array_equal(poses[0], poses[3])  # the same seed, the same start
+    assert min(np.max(np.abs(poses[i] - poses[j])) for i, j in ((0, 1), (0, 2), (1, 2))) > 1e-4
+    with PybulletBackend(SimConfig(physics_dt=DT_1KHZ, seed=1)) as sim:  # no offset by default
+        gt = sim.ground_truth()
+        assert np.array_equal(gt.p_base_in_world[:2], [0.0, 0.0])
+        assert np.allclose(gt.quat_base_xyzw, [0, 0, 0, 1], atol=1e-12)
