@@ -1,6 +1,7 @@
 """quad-stability-experiment end to end on a tiny scenario: the ECO comparison for the walk,
 one seed, 2 s of sim time, both runs in parallel (each in its own ROS domain)."""
 import json
+import math
 import os
 import subprocess
 import sys
@@ -165,7 +166,17 @@ def test_the_comparison_of_hand_made_runs_has_the_hand_computed_numbers(tmp_path
     assert rows["average_power_W"]["change_percent"] == pytest.approx(5.0)
     assert rows["stability_margin.mean_m"]["baseline_mean"] is None  # not in these metrics
     md = (tmp_path / "comparison.md").read_text()
-    assert "| walk | mean_fz_N | 31 +- 1.4 | 27.25 +- 0.35 | -3.75 N | -12.10 | -13.42 % | 2 (falls 1/0) |" in md
+    # two pairs, differences -3 and -4.5: t = -3.75 / 0.75 = -5 on 1 degree of freedom (a Cauchy
+    # law: p = 1 - 2 atan(5) / pi), CI -3.75 +- 12.7062 * 0.75 (t(0.975, 1) = tan(0.475 pi))
+    half = math.tan(0.475 * math.pi) * 0.75
+    assert fz["n"] == 2 and fz["p_value"] == pytest.approx(1 - 2 * math.atan(5) / math.pi)
+    assert (fz["ci95_low"], fz["ci95_high"]) == pytest.approx((-3.75 - half, -3.75 + half))
+    power = rows["average_power_W"]
+    assert power["n"] == 2 and power["p_value"] is None  # the same +1 W in both pairs: no spread, no test
+    assert power["ci95_low"] == power["ci95_high"] == pytest.approx(1.0)
+    assert rows["stability_margin.mean_m"]["n"] == 0 and rows["stability_margin.mean_m"]["ci95_low"] is None
+    assert ("| walk | mean_fz_N | 31 +- 1.4 | 27.25 +- 0.35 | -3.75 N | [-13.28, +5.78] | 0.13 | -12.10 | -13.42 % "
+            "| 2 (falls 1/0) |") in md
     notes = md.split("## Where ours differ")[1]
     assert "average_power_W: In the motor model" in notes and "ECO even costs +5.0 %" in notes
     assert "mean_fz_N" not in notes
@@ -173,3 +184,27 @@ def test_the_comparison_of_hand_made_runs_has_the_hand_computed_numbers(tmp_path
     assert summary["walk-eco-off"]["fell"] == 1 and summary["walk-eco-on"]["seeds"] == 2
     assert summary["walk-eco-on"]["mean_fz_N"]["mean"] == pytest.approx(27.25)
     assert (tmp_path / "fig14_eco_comparison.png").stat().st_size > 0
+
+
+def test_the_change_is_tested_on_the_seeds_paired(tmp_path):
+    """Baseline seeds 0-3, the treatment's seed 2 missing: the pairs are seeds 0, 1 and 3, with
+    differences 1, 2 and 3 (mean 2, std 1, t = 2 sqrt(3) on 2 degrees of freedom). For 2 degrees
+    of freedom Student's law is in closed form: P(|T| > t) = 1 - t / sqrt(2 + t^2), and
+    t(0.975, 2) = 0.95 sqrt(2 / (4 * 0.975 * 0.025)). An unpaired test, or seeds paired in
+    list order, gives other numbers."""
+    from quad_stability_sim.experiment import catalog, comparison
+    params = {"grf_controller": {"qp_delta": 1.0}}
+    for seed, power in enumerate((10.0, 20.0, 99.0, 5.0)):
+        _write_run(tmp_path, "walk-eco-off", seed, {"fell": False, "average_power_W": power, "mean_fz_N": 30.0,
+                                                   "mass_kg": 10.5}, params)
+    for seed, power in ((0, 11.0), (1, 22.0), (3, 8.0)):
+        _write_run(tmp_path, "walk-eco-on", seed, {"fell": False, "average_power_W": power, "mean_fz_N": 30.0,
+                                                  "mass_kg": 10.5}, params)
+    conds = [c for c in catalog.conditions("eco") if c.gait == "walk"]
+    comparison.finish(str(tmp_path), "eco", conds, 4, "CMD")
+    row = {r["metric"]: r for r in json.loads((tmp_path / "comparison.json").read_text())}["average_power_W"]
+    t = 2 * math.sqrt(3)
+    half = 0.95 * math.sqrt(2 / (4 * 0.975 * 0.025)) / math.sqrt(3)
+    assert row["n"] == 3
+    assert row["p_value"] == pytest.approx(1 - t / math.sqrt(2 + t * t), rel=1e-9)
+    assert (row["ci95_low"], row["ci95_high"]) == pytest.approx((2 - half, 2 + half), rel=1e-9)

@@ -5,8 +5,8 @@ import os
 from dataclasses import asdict
 
 from quad_stability_sim.experiment.catalog import EXPERIMENTS, compares
-from quad_stability_sim.experiment.results import (compared_pairs, falls, fmt, load_metrics, params_used,
-                                                   stats_of)
+from quad_stability_sim.experiment.results import (compared_pairs, falls, fmt, load_metrics, paired_change,
+                                                   params_used, stats_of)
 
 COMPARED = ("stability_margin.mean_m", "stability_margin.positive_fraction", "mean_fz_N", "average_power_W")
 UNITS = {"stability_margin.mean_m": "m", "stability_margin.positive_fraction": "", "mean_fz_N": "N",
@@ -20,8 +20,9 @@ SUMMARY_KEYS = [("fell", None), ("mean_velocity.vx", ".3f"), ("mean_velocity.vy"
 
 
 def comparison_rows(experiment, module, conds, metrics):
-    """comparison.json's rows: per gait and metric, treatment against baseline. module: the
-    experiment's (its PAPER holds the paper's changes)."""
+    """comparison.json's rows: per gait and metric, treatment against baseline, with the
+    statistics of the change over the paired seeds (n, ci95_low, ci95_high, p_value:
+    results.paired_change). module: the experiment's (its PAPER holds the paper's changes)."""
     rows = []
     for gait, base, treat in compared_pairs(conds, metrics):
         for metric in COMPARED:
@@ -39,6 +40,7 @@ def comparison_rows(experiment, module, conds, metrics):
                 "paper_change_percent": paper.get("paper_change_percent"),
                 "seeds": min(len(metrics[base.name]), len(metrics[treat.name])),
                 "falls": {"baseline": falls(metrics[base.name]), "treatment": falls(metrics[treat.name])},
+                **paired_change(metrics[base.name], metrics[treat.name], metric),
             })
     return rows
 
@@ -63,13 +65,23 @@ def why_ours_differs(module, row, metrics, params):
     return module.why(row, metrics, params)
 
 
+def ci95(row):
+    """A row's 95 % CI of the change, as text."""
+    if row["ci95_low"] is None:
+        return "n/a"
+    return f"[{row['ci95_low']:+.4g}, {row['ci95_high']:+.4g}]"
+
+
 def comparison_lines(module, rows, metrics, params, command_line):
     """comparison.md's title, table and notes on where ours differ."""
     lines = [f"# {module.TITLE}", "", f"    {command_line}", "",
-             "Change = treatment - baseline (mean over seeds); percent relative to the baseline's mean. "
+             "Change = treatment - baseline (mean over seeds); percent relative to the baseline's mean; "
+             "95 % CI of the change and p of a two-sided paired t-test over the n seeds both conditions "
+             "ran (seed k of each starts from the same pose offset and hears the same noise). "
              "Paper: Han et al. 2023, Sec. 4.4.", "",
-             "| gait | metric | baseline mean +- std | treatment mean +- std | change | change % | paper | seeds |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| gait | metric | baseline mean +- std | treatment mean +- std | change | 95 % CI | p | change % "
+             "| paper | seeds |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         unit = f" {r['unit']}" if r["unit"] else ""
         paper = ("-" if r["paper_change"] is None and r["paper_change_percent"] is None else
@@ -79,7 +91,8 @@ def comparison_lines(module, rows, metrics, params, command_line):
         fall_note = f" (falls {n['baseline']}/{n['treatment']})" if n["baseline"] or n["treatment"] else ""
         lines.append(f"| {r['gait']} | {r['metric']} | {fmt(r['baseline_mean'])} +- {fmt(r['baseline_std'], '.2g')} | "
                      f"{fmt(r['treatment_mean'])} +- {fmt(r['treatment_std'], '.2g')} | "
-                     f"{fmt(r['change'], '+.4g')}{unit} | {fmt(r['change_percent'], '+.2f')} | {paper} | "
+                     f"{fmt(r['change'], '+.4g')}{unit} | {ci95(r)} | {fmt(r['p_value'], '.2g')} | "
+                     f"{fmt(r['change_percent'], '+.2f')} | {paper} | "
                      f"{r['seeds']}{fall_note} |")
     notes = [(r, why_ours_differs(module, r, metrics, params)) for r in rows]
     notes = [(r, w) for r, w in notes if w]

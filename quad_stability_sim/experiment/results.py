@@ -21,10 +21,42 @@ def get(m, dotted):
 
 def stats(values):
     """(mean, std with ddof 1) of the finite values; (None, None) if there is none."""
-    v = np.array([x for x in values if x is not None and math.isfinite(x)], dtype=float)
+    v = _finite(values)
     if v.size == 0:
         return None, None
     return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0
+
+
+def _finite(values):
+    return np.array([x for x in values if x is not None and math.isfinite(x)], dtype=float)
+
+
+def mean_ci95(values):
+    """(n, low, high): the 95 % confidence interval of the mean of the finite values, Student's t
+    (mean +- t(0.975, n-1) s / sqrt(n)); low = high = None for fewer than two values."""
+    from scipy import stats as st
+    v = _finite(values)
+    if v.size < 2:
+        return int(v.size), None, None
+    half = float(st.t.ppf(0.975, v.size - 1) * v.std(ddof=1) / math.sqrt(v.size))
+    return int(v.size), float(v.mean()) - half, float(v.mean()) + half
+
+
+def paired_change(base_ms, treat_ms, dotted):
+    """The change of a metric from baseline to treatment over the seeds both have (seed k of one
+    against seed k of the other: they start alike and hear the same noise): {"n", "ci95_low",
+    "ci95_high" (of the mean change, Student's t on the differences), "p_value" (two-sided paired
+    t-test, scipy.stats.ttest_rel)}; None where n < 2 or the differences do not vary."""
+    from scipy import stats as st
+    base = {m.get("seed"): get(m, dotted) for m in base_ms}
+    treat = {m.get("seed"): get(m, dotted) for m in treat_ms}
+    pairs = [(base[k], treat[k]) for k in sorted(set(base) & set(treat), key=str)
+             if None not in (base[k], treat[k]) and math.isfinite(base[k]) and math.isfinite(treat[k])]
+    n, low, high = mean_ci95([t - b for b, t in pairs])
+    p = None
+    if n >= 2 and np.std([t - b for b, t in pairs]) > 0:
+        p = float(st.ttest_rel([t for _, t in pairs], [b for b, _ in pairs]).pvalue)
+    return {"n": n, "ci95_low": low, "ci95_high": high, "p_value": p}
 
 
 def stats_of(ms, dotted):
@@ -53,7 +85,9 @@ def load_metrics(out_dir, conds, seeds):
             path = os.path.join(run_dir(out_dir, c.name, k), "metrics.json")
             if os.path.isfile(path):
                 with open(path) as f:
-                    result[c.name].append(json.load(f))
+                    m = json.load(f)
+                m.setdefault("seed", k)  # pairs seed k of two conditions (paired_change)
+                result[c.name].append(m)
     return result
 
 
