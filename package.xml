@@ -36,10 +36,10 @@
   <exec_depend>pinocchio</exec_depend>
   <exec_depend>proxsuite</exec_depend>
   <exec_depend>python3-pybullet-pip</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
-  <test_depend>python3-scipy</test_depend>
   <test_depend>quadprog-pip</test_depend>
   <test_depend>python3-rosbags-pip</test_depend>
   <test_depend>mcap-ros2-support</test_depend>

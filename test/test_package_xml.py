@@ -28,8 +28,9 @@ ROSDEP_KEYS = {
     "matplotlib": ["python3-matplotlib", "python3-pil"],
     "pytest": ["python3-pytest"],
     "hypothesis": ["python3-hypothesis"],
+    "scipy": ["python3-scipy"],
 }
-PIP_ONLY = ["mcap", "osqp", "foxglove-sdk", "websockets"]  # no rosdep key: docs/running.md says how to install them
+PIP_ONLY = ["mcap", "osqp", "foxglove-sdk", "websockets", "ray"]  # no rosdep key: docs/running.md says how to install them
 NOT_DEPENDENCIES = {"setuptools", "wheel"}  # the venv's build tools
 TOOLS = re.compile(r"^(colcon-|distlib$|coverage$|pytest-)")  # colcon and what it pulls in: not the package's
 
