@@ -7,7 +7,7 @@ must not hear the next test).
 """
 import os
 
-BLOCK_SIZE = 32  # ids per pytest run: ROS_DOMAIN_ID and 31 slots (the table below uses 27)
+BLOCK_SIZE = 32  # ids per pytest run: ROS_DOMAIN_ID and 31 slots (the table below uses 29)
 MAX_DOMAIN_ID = 232  # Fast DDS refuses larger ids (its port formula overflows)
 
 SLOTS = {
@@ -27,6 +27,7 @@ SLOTS = {
     "colcon": 24,
     "lockstep_order": 25,
     "namespaces_bag": 26,
+    "sweep": 27,  # and 28: a two-job sweep on a local Ray
 }
 
 

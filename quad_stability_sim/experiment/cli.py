@@ -2,7 +2,8 @@
 
     quad-stability-experiment {omni,speeds,com-planning,eco} [--seeds N] [--duration S]
                               [--out DIR] [--jobs J] [--gaits walk,trot] [--conditions A,B]
-                              [--no-render] [--domain-base ID]
+                              [--no-render] [--domain-base ID] [--address RAY] [--ground G]
+    quad-stability-experiment sweep --grid KEY=V1,V2,... [--grid ...] [the same options]
     quad-stability-experiment push --gait walk|trot --direction lateral|longitudinal [--out DIR]
                               [--step NS] [--max-impulse NS] [--refine N] [--domain-base ID]
 
@@ -13,11 +14,16 @@ Experiments (base parameters config/tuned.yaml; the command starts at t = 0):
                 none; and, for the walk at duty 0.85 (the asynchronous scheme needs four-leg
                 support windows), asynchronous against synchronous (Fig. 4c-d)
   eco           Fig. 14: vx 0.2 m/s, walk and trot, the QP's energy term (ECO) on against off
+  sweep         a grid of parameters given with --grid (see quad_stability_sim/experiment/sweep.py):
+                --grid com_planner.d=0,0.02,0.04,0.06 --grid gait=walk,trot
 
-Every condition x seed is one run in its own subprocess, with its own ROS_DOMAIN_ID
-(--domain-base + the job slot, so parallel runs never hear each other) and
-ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST: the in-process stack and a bag recorder on
-one executor, lockstep, sensor noise seeded with the seed (NOISE below). It writes
+Every condition x seed is one run: a Ray task (a local Ray of --jobs CPUs, or the cluster at
+--address) that starts a child process with its own ROS_DOMAIN_ID (--domain-base + the job
+slot, so parallel runs never hear each other) and ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST:
+the in-process stack and a bag recorder on one executor, lockstep. Seed k sets the sensor
+noise (NOISE), the base's start pose offset (INITIAL_POSE_SPREAD: a few mm and mrad) and,
+with --ground heightfield, the terrain, each drawn from k: seed k of two conditions starts
+alike, and comparisons test the change on the seeds paired. It writes
 
   DIR/<condition>/seed<k>/bag/          the MCAP bag of every topic but /clock
   DIR/<condition>/seed<k>/run.json      the condition, parameters, monitor summary, wall time
@@ -27,7 +33,9 @@ one executor, lockstep, sensor noise seeded with the seed (NOISE below). It writ
 
 then, in DIR: summary.json and summary.md (every condition's metrics, mean and std over
 seeds), the experiment's comparison plots, and for com-planning and eco comparison.json
-and comparison.md (our change from the baseline next to the paper's).
+and comparison.md (our change from the baseline next to the paper's, with its 95 % CI and a
+paired t-test's p over the seeds); for sweep, sweep.json, sweep.md and one figure per numeric
+axis, sweep_<KEY>.png (default DIR out/experiments/<experiment>).
 
 push: push recovery. Walk (vx 0.1 m/s) or trot (0.2 m/s); after 2 s one push along world
 +y (lateral) or +x (longitudinal) of push_duration_s (0.1 s), centred on mid-stance (trot:
@@ -45,7 +53,7 @@ import os
 import sys
 import time
 
-from quad_stability_sim.experiment import push, runner
+from quad_stability_sim.experiment import push, runner, sweep
 from quad_stability_sim.experiment.catalog import EXPERIMENTS, compares, conditions
 from quad_stability_sim.experiment.comparison import finish
 
@@ -56,8 +64,8 @@ DEFAULT_DOMAIN_BASE = 171
 def _parser():
     p = argparse.ArgumentParser(prog="quad-stability-experiment", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("experiment", nargs="?", choices=tuple(EXPERIMENTS) + ("push",))
-    p.add_argument("--seeds", type=int, default=3, help="seeds per condition (default 3)")
+    p.add_argument("experiment", nargs="?", choices=tuple(EXPERIMENTS) + ("sweep", "push"))
+    p.add_argument("--seeds", type=int, default=10, help="seeds per condition (default 10)")
     p.add_argument("--duration", type=float, default=10.0, help="sim seconds per run (default 10)")
     p.add_argument("--out", help=f"output directory (default {DEFAULT_OUT}/<experiment>)")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="parallel runs (default: the cores)")
@@ -67,6 +75,13 @@ def _parser():
     p.add_argument("--no-render", action="store_true", help="no robot snapshots or GIF (else seed 0 of each)")
     p.add_argument("--domain-base", type=int, default=DEFAULT_DOMAIN_BASE,
                    help=f"ROS_DOMAIN_ID of job slot 0; slot j uses base + j (default {DEFAULT_DOMAIN_BASE})")
+    p.add_argument("--address", default=None,
+                   help="Ray cluster to run on (ray.init's address; 'auto': the one `ray start` runs here); "
+                        "default: a local Ray of --jobs CPUs, stopped at the end")
+    p.add_argument("--ground", choices=("plane", "heightfield"), default="plane",
+                   help="the simulator's ground; heightfield: a terrain of its own per seed (default plane)")
+    p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
+                   help="sweep: one axis of the grid (repeat for more); see sweep.py for the keys")
     p.add_argument("--report-only", action="store_true",
                    help="no new runs: the reports and comparisons again from the bags already in --out")
     p.add_argument("--run-one", metavar="RUN_DIR", help=argparse.SUPPRESS)  # the child process
@@ -95,6 +110,13 @@ def _check(p, args):
             p.error("push: --refine must be >= 0")
     elif args.gait is not None or args.direction is not None:
         p.error("--gait and --direction are the push experiment's (the others take --gaits)")
+    if args.experiment == "sweep":
+        try:
+            sweep.conditions(args.grid)
+        except sweep.GridError as e:
+            p.error(str(e))
+    elif args.grid:
+        p.error("--grid is the sweep's")
     if args.seeds < 1 or args.jobs < 1 or args.duration <= 0:
         p.error("--seeds and --jobs must be >= 1 and --duration > 0")
     if not 0 <= args.domain_base or args.domain_base + args.jobs - 1 > 232:
@@ -113,7 +135,11 @@ def run_experiment(args, out_dir, params_file, command_line) -> int:
     the summary, comparison and plots in out_dir."""
     gaits = set(args.gaits.split(","))
     names = set(args.conditions.split(",")) if args.conditions else None
-    conds = [c for c in conditions(args.experiment) if c.gait in gaits and (names is None or c.name in names)]
+    every = sweep.conditions(args.grid) if args.experiment == "sweep" else conditions(args.experiment)
+    conds = [c for c in every if c.gait in gaits and (names is None or c.name in names)]
+    if args.ground != "plane":
+        for c in conds:
+            c.params.setdefault("pybullet_sim", {})["ground"] = args.ground
     if not conds:
         print("error: no condition left after --gaits/--conditions", file=sys.stderr)
         return 2
@@ -126,12 +152,17 @@ def run_experiment(args, out_dir, params_file, command_line) -> int:
     if not runs:
         print(f"error: no recorded run in {out_dir}", file=sys.stderr)
         return 2
-    failed = runner.execute(runs, jobs, args.domain_base, args.experiment, args.report_only)
-    finish(out_dir, args.experiment, conds, args.seeds, command_line)
+    failed = runner.execute(runs, jobs, args.domain_base, args.experiment, args.report_only, args.address)
+    if args.experiment == "sweep":
+        sweep.finish(out_dir, conds, args.seeds, command_line)
+        summary = os.path.join(out_dir, "sweep.md")
+    else:
+        finish(out_dir, args.experiment, conds, args.seeds, command_line)
+        summary = os.path.join(out_dir, "summary.md")
     runner.progress(f"{args.experiment}: {len(runs) - len(failed)}/{len(runs)} runs done in "
-                    f"{time.monotonic() - t0:.0f} s; see {os.path.join(out_dir, 'summary.md')}")
-    if compares(args.experiment):
-        with open(os.path.join(out_dir, "comparison.md")) as f:
+                    f"{time.monotonic() - t0:.0f} s; see {summary}")
+    if args.experiment == "sweep" or compares(args.experiment):
+        with open(summary if args.experiment == "sweep" else os.path.join(out_dir, "comparison.md")) as f:
             print(f.read())
     return 1 if failed else 0
 

@@ -1,6 +1,7 @@
-"""Running an experiment's conditions x seeds: each run in a child process of its own ROS
-domain, at most `jobs` at a time, with a progress line as each starts and ends. The child
-(`--run-one RUN_DIR`) runs the in-process stack with a bag recorder and writes the run's report."""
+"""Running an experiment's conditions x seeds: each run a Ray task (a local Ray by default, or a
+cluster's) that starts a child process on the ROS domain of its job slot, at most `jobs` at a
+time, with a progress line as each starts and ends. The child (`--run-one RUN_DIR`) runs the
+in-process stack with a bag recorder and writes the run's report."""
 import json
 import os
 import shutil
@@ -63,6 +64,7 @@ def run_one(run_dir: str) -> int:
         "sim_time_s": summary["sim_time_s"], "wall_time_s": wall_run,
         "real_time_factor": summary["sim_time_s"] / wall_run if wall_run > 0 else None,
         "deadline_misses": summary["deadline_misses"], "mass_kg": mass, "params": params_used,
+        "ros_domain_id": int(os.environ.get("ROS_DOMAIN_ID", "0")),
         "monitor_summary": summary})
     report.write_json(os.path.join(run_dir, "run.json"), info)
     metrics = report.report_dir(run_dir, render=bool(info.get("render")))
@@ -100,11 +102,10 @@ class Run:
     condition: Condition
     seed: int
     dir: str
-    proc: subprocess.Popen | None = None
     slot: int = -1
     started: float = 0.0
     code: int | None = None
-    log: object = None
+    error: str = ""  # Ray's, when the task itself failed
 
 
 def plan_runs(experiment, conds, seeds, out_dir, duration_s, params_file, render=True, report_only=False):
@@ -135,61 +136,108 @@ def _label(run, total, experiment):
     return f"[{run.index}/{total}] {experiment} {run.condition.name} seed {run.seed} ..."
 
 
-def _start(run, slot, domain_base, report_only):
-    run.slot = slot
-    run.log = open(os.path.join(run.dir, "report_log.txt" if report_only else "log.txt"), "w")
-    argv = [sys.executable, "-m", "quad_stability_sim.experiment", "--run-one", run.dir] + (
+def run_in_child(run_dir: str, domain_id: int, report_only: bool) -> int:
+    """One run (a Ray task): `--run-one RUN_DIR` in a child process on ROS domain domain_id, its
+    output in RUN_DIR/log.txt; returns its exit code.
+
+    A child rather than the run in the Ray worker itself: Ray keeps a worker for task after task,
+    while a run needs a process of its own. The ROS wheels re-exec the interpreter at start-up,
+    the domain id and the discovery range are read from the environment when DDS starts,
+    rclpy's logging and Fast DDS's participants are per process, and a run that hangs or
+    crashes (pybullet, DDS) must take down only itself, with its output in its own log."""
+    argv = [sys.executable, "-m", "quad_stability_sim.experiment", "--run-one", run_dir] + (
         ["--report-only"] if report_only else [])
-    run.proc = subprocess.Popen(argv, stdout=run.log, stderr=subprocess.STDOUT,
-                                env=child_env(domain_base + slot), cwd=source_root())
-    run.started = time.monotonic()
+    with open(os.path.join(run_dir, "report_log.txt" if report_only else "log.txt"), "w") as log:
+        proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=child_env(domain_id),
+                                cwd=source_root())
+        try:
+            return proc.wait()
+        finally:  # cancelled (Ctrl-C in the driver: ray.cancel): our child goes too
+            if proc.poll() is None:
+                proc.terminate()
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+
+
+# Ray on this machine: no dashboard, a small object store (the tasks pass only paths and exit
+# codes; the runs write their files themselves), bound to loopback, no usage report.
+OBJECT_STORE_BYTES = 80 * 1024 * 1024  # about Ray's minimum
+
+
+def start_ray(jobs: int, address: str | None):
+    """A local Ray of `jobs` CPUs, or joins the cluster at address ("auto": the one `ray start`
+    left running here). Returns the seconds it took."""
+    import logging
+
+    import ray
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    t0 = time.monotonic()
+    if address:
+        ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
+    else:
+        # the local workers inherit the environment: they import this very code
+        os.environ["PYTHONPATH"] = os.pathsep.join(
+            [source_root()] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])
+        ray.init(num_cpus=jobs, include_dashboard=False, object_store_memory=OBJECT_STORE_BYTES,
+                 _node_ip_address="127.0.0.1", log_to_driver=False, logging_level=logging.WARNING)
+    return time.monotonic() - t0
 
 
 def _outcome(run):
-    """The progress line's end for a run that has exited."""
+    """The progress line's end for a run that has finished."""
     wall = time.monotonic() - run.started
     if run.code != 0:
-        return f"FAILED (exit {run.code}, see {os.path.join(run.dir, 'log.txt')}) {wall:.0f} s"
+        why = run.error or f"exit {run.code}, see {os.path.join(run.dir, 'log.txt')}"
+        return f"FAILED ({why}) {wall:.0f} s"
     with open(os.path.join(run.dir, "metrics.json")) as f:
         m = json.load(f)
     fell = f", fell at {m['fell_at_s']:.2f} s" if m["fell"] else ""
     return f"done {wall:.0f} s{fell}"
 
 
-def _stop(active):
-    for run in active:  # our own children, by their process
-        run.proc.terminate()
-    for run in active:
-        try:
-            run.proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            run.proc.kill()
-
-
-def execute(runs, jobs: int, domain_base: int, experiment: str, report_only=False):
-    """Runs each Run in a child process, at most `jobs` at a time; returns the failed ones."""
+def execute(runs, jobs: int, domain_base: int, experiment: str, report_only=False, address=None):
+    """Runs each Run as a Ray task (run_in_child), at most `jobs` at a time, each on the ROS
+    domain of its job slot (domain_base + slot: a slot is free again when its run ends, so no two
+    runs at a time share a domain); a progress line as each starts and ends. Ray is local (jobs
+    CPUs) unless address names a cluster, whose nodes need this package and --out on a shared
+    file system. Returns the failed runs."""
+    import ray
+    started_here = not ray.is_initialized()
+    if started_here:
+        took = start_ray(jobs, address)
+        progress(f"ray: {'joined ' + address if address else f'local, {jobs} CPUs'}, up in {took:.1f} s")
+    task = ray.remote(num_cpus=1, max_retries=0)(run_in_child)
     pending = list(runs)
-    active = []
     free_slots = list(range(jobs))
+    active = {}  # Ray object ref -> Run
     failed = []
     try:
         while pending or active:
             while pending and free_slots:
                 run = pending.pop(0)
-                _start(run, free_slots.pop(0), domain_base, report_only)
+                run.slot, run.started = free_slots.pop(0), time.monotonic()
+                active[task.remote(run.dir, domain_base + run.slot, report_only)] = run
                 progress(f"{_label(run, len(runs), experiment)} started (domain {domain_base + run.slot})")
-                active.append(run)
-            time.sleep(0.2)
-            for run in [r for r in active if r.proc.poll() is not None]:
-                run.code = run.proc.returncode
-                run.log.close()
-                active.remove(run)
+            done, _ = ray.wait(list(active), num_returns=1)
+            for ref in done:
+                run = active.pop(ref)
+                try:
+                    run.code = ray.get(ref)
+                except ray.exceptions.RayError as e:
+                    run.code, run.error = -1, f"{type(e).__name__}: {str(e).splitlines()[0]}"
                 free_slots.append(run.slot)
                 free_slots.sort()
                 if run.code != 0:
                     failed.append(run)
                 progress(f"{_label(run, len(runs), experiment)} {_outcome(run)}")
     except KeyboardInterrupt:
-        _stop(active)
+        for ref in active:  # each task then stops its child (run_in_child's finally)
+            ray.cancel(ref)
+        ray.wait(list(active), num_returns=len(active), timeout=15)
         raise
+    finally:
+        if started_here:
+            ray.shutdown()
     return failed
