@@ -208,3 +208,16 @@ def test_the_change_is_tested_on_the_seeds_paired(tmp_path):
     assert row["n"] == 3
     assert row["p_value"] == pytest.approx(1 - t / math.sqrt(2 + t * t), rel=1e-9)
     assert (row["ci95_low"], row["ci95_high"]) == pytest.approx((2 - half, 2 + half), rel=1e-9)
+
+
+def test_the_figures_error_bars_are_the_95_percent_ci_of_the_mean():
+    """Figs. 13-14's error bars: 10, 11, 12 (mean 11, std 1) -> 11 -+ t(0.975, 2) / sqrt(3), with
+    t(0.975, 2) = 0.95 sqrt(2 / (4 0.975 0.025)) in closed form; scaled like the mean (m -> mm)."""
+    from quad_stability_sim.experiment import plots
+    ms = [{"stability_margin": {"mean_m": v}} for v in (0.010, 0.011, 0.012)]
+    half_mm = 0.95 * math.sqrt(2 / (4 * 0.975 * 0.025)) / math.sqrt(3)
+    mean, (below, above) = plots.mean_and_ci95(ms, "stability_margin.mean_m", 1000)
+    assert mean == pytest.approx(11.0) and (below, above) == pytest.approx((half_mm, half_mm), rel=1e-9)
+    assert plots.mean_and_ci95(ms[:1], "stability_margin.mean_m") == (pytest.approx(0.01), (0.0, 0.0))
+    means, yerr = plots.error_bars([(1.0, (0.1, 0.2)), (2.0, (0.3, 0.4))])
+    assert means == [1.0, 2.0] and yerr.tolist() == [[0.1, 0.3], [0.2, 0.4]]

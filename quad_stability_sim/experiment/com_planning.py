@@ -6,7 +6,7 @@ import os
 import numpy as np
 
 from quad_stability_sim.experiment.condition import Condition
-from quad_stability_sim.experiment.plots import pyplot, save
+from quad_stability_sim.experiment.plots import error_bars, mean_and_ci95, pyplot, save
 from quad_stability_sim.experiment.results import (compared_pairs, fmt, in_window, mean_of, series,
                                                    stats_of)
 
@@ -128,7 +128,7 @@ def plots(out_dir, conds, metrics) -> list:
 
 def margin_plot(out_dir, conds, metrics) -> list:
     """Fig. 13: seed 0's stability margin with and without CoM planning per gait, and the
-    positive share and mean over seeds."""
+    positive share and mean over seeds with their 95 % CIs."""
     pairs = compared_pairs(conds, metrics)
     if not pairs:
         return []
@@ -151,18 +151,18 @@ def margin_plot(out_dir, conds, metrics) -> list:
     ax2 = ax.twinx()
     for k, color in enumerate(("C3", "C0")):
         cs = [p[1 + k] for p in pairs]
-        pf = [stats_of(metrics[c.name], "stability_margin.positive_fraction") for c in cs]
-        mm = [stats_of(metrics[c.name], "stability_margin.mean_m") for c in cs]
-        ax.bar(x + (k - 0.5) * 0.35, [100 * (p[0] or 0) for p in pf], 0.35, yerr=[100 * (p[1] or 0) for p in pf],
-               color=color, alpha=0.8, label=f"positive share, {cs[0].scheme}")
-        ax2.plot(x + (k - 0.5) * 0.35, [1000 * (v[0] or 0) for v in mm], "o", color="k" if k else "0.5",
-                 label=f"mean margin, {cs[0].scheme}")
+        pf, pf_err = error_bars([mean_and_ci95(metrics[c.name], "stability_margin.positive_fraction", 100) for c in cs])
+        mm, mm_err = error_bars([mean_and_ci95(metrics[c.name], "stability_margin.mean_m", 1000) for c in cs])
+        ax.bar(x + (k - 0.5) * 0.35, pf, 0.35, yerr=pf_err, capsize=3, color=color, alpha=0.8,
+               label=f"positive share, {cs[0].scheme}")
+        ax2.errorbar(x + (k - 0.5) * 0.35 + 0.07, mm, yerr=mm_err, fmt="o", capsize=3, color="k" if k else "0.5",
+                     label=f"mean margin, {cs[0].scheme}")
     ax.set_xticks(x, [gait for gait, _, _ in pairs])
     ax.set_ylabel("positive margin share (%)")
     ax2.set_ylabel("mean margin (mm)")
     ax.legend(loc="upper right", fontsize=8)
     ax2.legend(loc="center right", fontsize=8)
-    ax.set_title("(c) proportions and averages (mean +- std over seeds)")
+    ax.set_title("(c) proportions and averages (mean, 95 % CI over seeds)")
     return [save(fig, os.path.join(out_dir, "fig13_stability_margin_comparison.png"))]
 
 

@@ -4,7 +4,7 @@ import os
 import numpy as np
 
 from quad_stability_sim.experiment.condition import Condition
-from quad_stability_sim.experiment.plots import pyplot, save
+from quad_stability_sim.experiment.plots import error_bars, mean_and_ci95, pyplot, save
 from quad_stability_sim.experiment.results import compared_pairs, fmt, mean_of, series, stats_of
 
 TITLE = "Energy-consumption optimisation: ECO on against off (Sec. 4.4, Fig. 14)"
@@ -69,7 +69,8 @@ def sections(out_dir, conds, metrics, seeds) -> list:
 
 
 def plots(out_dir, conds, metrics) -> list:
-    """Fig. 14: the mean f_z with and without ECO, and each gait's power over seed 0's run."""
+    """Fig. 14: the mean f_z with and without ECO (95 % CI over seeds), and each gait's power over
+    seed 0's run with the average power's mean and 95 % CI over seeds."""
     pairs = compared_pairs(conds, metrics)
     if not pairs:
         return []
@@ -77,22 +78,23 @@ def plots(out_dir, conds, metrics) -> list:
     ax = axes[0]
     x = np.arange(len(pairs))
     for k, (label, color) in enumerate((("without ECO", "C3"), ("with ECO", "C0"))):
-        fz = [stats_of(metrics[p[1 + k].name], "mean_fz_N") for p in pairs]
-        ax.bar(x + (k - 0.5) * 0.35, [v[0] or 0 for v in fz], 0.35, yerr=[v[1] or 0 for v in fz], color=color,
-               label=label)
+        fz, fz_err = error_bars([mean_and_ci95(metrics[p[1 + k].name], "mean_fz_N") for p in pairs])
+        ax.bar(x + (k - 0.5) * 0.35, fz, 0.35, yerr=fz_err, capsize=3, color=color, label=label)
     ax.set_xticks(x, [gait for gait, _, _ in pairs])
     ax.set_ylabel("mean f_z (N)")
-    ax.set_title("(a) mean f_z (mean +- std over seeds)")
+    ax.set_title("(a) mean f_z (mean, 95 % CI over seeds)")
     ax.legend(fontsize=8)
     for letter, ax, (gait, base, treat) in zip("bc", axes[1:], pairs):
         for c, color in ((base, "C3"), (treat, "C0")):
             s = series(out_dir, c.name)
             ap = stats_of(metrics[c.name], "average_power_W")[0]
+            _, (below, above) = mean_and_ci95(metrics[c.name], "average_power_W")
             if s is not None:
                 ax.plot(s["t"], s["power_W"], color=color, lw=0.6, alpha=0.8,
-                        label=f"IP, ECO {'on' if c.eco else 'off'}")
+                        label=f"IP, ECO {'on' if c.eco else 'off'}, seed 0")
             if ap is not None:
-                ax.axhline(ap, color=color, ls="--", label=f"AP {ap:.1f} W")
+                ax.axhline(ap, color=color, ls="--", label=f"AP {ap:.1f} W (mean over seeds)")
+                ax.axhspan(ap - below, ap + above, color=color, alpha=0.2, lw=0)  # its 95 % CI
         ax.set_title(f"({letter}) power during {dict(walk='walking', trot='trotting')[gait]}")
         ax.set_xlabel("t (s)")
         ax.set_ylabel("power (W)")

@@ -4,7 +4,7 @@ import os
 
 import numpy as np
 
-from quad_stability_sim.experiment.results import in_window, series, stats_of
+from quad_stability_sim.experiment.results import get, in_window, mean_ci95, series, stats_of
 
 
 def pyplot():
@@ -19,6 +19,23 @@ def save(fig, path):
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def mean_and_ci95(ms, dotted, scale=1.0):
+    """(mean, (below, above)) of a metric over seeds, times scale: the error bar of its 95 % CI
+    (zero length for fewer than two seeds); mean 0 where there is none."""
+    mean = stats_of(ms, dotted)[0]
+    _, low, high = mean_ci95([get(m, dotted) for m in ms])
+    if mean is None:
+        return 0.0, (0.0, 0.0)
+    if low is None:
+        return scale * mean, (0.0, 0.0)
+    return scale * mean, (scale * (mean - low), scale * (high - mean))
+
+
+def error_bars(points):
+    """[(mean, (below, above))] -> (means, yerr of shape (2, n)) for bar() and errorbar()."""
+    return [m for m, _ in points], np.array([e for _, e in points]).T.reshape(2, -1)
 
 
 def orientation_comparison(out_dir, conds, metrics):
