@@ -179,4 +179,8 @@ def main(argv=None) -> int:
         out_dir = os.path.abspath(args.out or os.path.join(DEFAULT_OUT, "push", f"{args.gait}-{args.direction}"))
         return push.main(args, out_dir, params_file, command_line)
     out_dir = os.path.abspath(args.out or os.path.join(DEFAULT_OUT, args.experiment))
-    return run_experiment(args, out_dir, params_file, command_line)
+    try:
+        return run_experiment(args, out_dir, params_file, command_line)
+    except KeyboardInterrupt:  # Ctrl-C or kill: the runs were stopped (runner.execute)
+        runner.progress(f"{args.experiment}: interrupted; the runs were stopped")
+        return 130

@@ -5,6 +5,7 @@ in-process stack with a bag recorder and writes the run's report."""
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -204,10 +205,14 @@ def execute(runs, jobs: int, domain_base: int, experiment: str, report_only=Fals
     CPUs) unless address names a cluster, whose nodes need this package and --out on a shared
     file system. Returns the failed runs."""
     import ray
+
+    def stop(signum, frame):  # `kill` as Ctrl-C: cancel the tasks, which stop their children
+        raise KeyboardInterrupt
     started_here = not ray.is_initialized()
     if started_here:
         took = start_ray(jobs, address)
         progress(f"ray: {'joined ' + address if address else f'local, {jobs} CPUs'}, up in {took:.1f} s")
+    previous = signal.signal(signal.SIGTERM, stop)  # after ray.init, which sets a handler of its own
     task = ray.remote(num_cpus=1, max_retries=0)(run_in_child)
     pending = list(runs)
     free_slots = list(range(jobs))
@@ -238,6 +243,7 @@ def execute(runs, jobs: int, domain_base: int, experiment: str, report_only=Fals
         ray.wait(list(active), num_returns=len(active), timeout=15)
         raise
     finally:
+        signal.signal(signal.SIGTERM, previous)
         if started_here:
             ray.shutdown()
     return failed
