@@ -240,7 +240,8 @@ def execute(runs, jobs: int, domain_base: int, experiment: str, report_only=Fals
     except KeyboardInterrupt:
         for ref in active:  # each task then stops its child (run_in_child's finally)
             ray.cancel(ref)
-        ray.wait(list(active), num_returns=len(active), timeout=15)
+        if active:
+            ray.wait(list(active), num_returns=len(active), timeout=15)
         raise
     finally:
         signal.signal(signal.SIGTERM, previous)
