@@ -163,7 +163,8 @@ def run_in_child(run_dir: str, domain_id: int, report_only: bool) -> int:
 
 
 # Ray on this machine: no dashboard, a small object store (the tasks pass only paths and exit
-# codes; the runs write their files themselves), bound to loopback, no usage report.
+# codes; the runs write their files themselves), node address 127.0.0.1 (its servers still listen
+# on every interface, behind Ray's token authentication), no usage report.
 OBJECT_STORE_BYTES = 80 * 1024 * 1024  # about Ray's minimum
 
 
