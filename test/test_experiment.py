@@ -13,7 +13,7 @@ from quad_stability_sim import experiment
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ROW_KEYS = {"experiment", "gait", "metric", "baseline_mean", "baseline_std", "treatment_mean", "treatment_std",
-            "change_percent", "paper_change_percent", "seeds"}
+            "change_percent", "paper_change_percent", "seeds", "n", "ci95_low", "ci95_high", "p_value"}
 
 
 @pytest.fixture(scope="module")
@@ -67,6 +67,7 @@ def test_the_comparison_files_hold_one_row_per_gait_and_metric(eco_walk):
         assert ROW_KEYS <= set(r)
         assert (r["experiment"], r["gait"], r["seeds"]) == ("eco", "walk", 1)
         assert r["baseline_std"] == 0.0  # one seed
+        assert r["n"] == 1 and r["ci95_low"] is None and r["p_value"] is None  # no statistics of one pair
     by_metric = {r["metric"]: r for r in rows}
     assert by_metric["mean_fz_N"]["paper_change_percent"] == -13.42
     assert by_metric["average_power_W"]["paper_change_percent"] == -11.25
