@@ -31,7 +31,7 @@ alike, and comparisons test the change on the seeds paired. It writes
                                         (and, for seed 0, snapshots and a GIF of the robot)
   DIR/log.txt per run: DIR/<condition>/seed<k>/log.txt
 
-then, in DIR: summary.json and summary.md (every condition's metrics, mean and std over
+then, in DIR (a sweep: below): summary.json and summary.md (every condition's metrics, mean and std over
 seeds), the experiment's comparison plots, and for com-planning and eco comparison.json
 and comparison.md (our change from the baseline next to the paper's, with its 95 % CI and a
 paired t-test's p over the seeds); for sweep, sweep.json, sweep.md and one figure per numeric
