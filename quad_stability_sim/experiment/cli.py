@@ -31,11 +31,11 @@ alike, and comparisons test the change on the seeds paired. It writes
                                         (and, for seed 0, snapshots and a GIF of the robot)
   DIR/log.txt per run: DIR/<condition>/seed<k>/log.txt
 
-then, in DIR (a sweep: below): summary.json and summary.md (every condition's metrics, mean and std over
-seeds), the experiment's comparison plots, and for com-planning and eco comparison.json
-and comparison.md (our change from the baseline next to the paper's, with its 95 % CI and a
-paired t-test's p over the seeds); for sweep, sweep.json, sweep.md and one figure per numeric
-axis, sweep_<KEY>.png (default DIR out/experiments/<experiment>).
+then, in DIR (a sweep: below): summary.json and summary.md (every condition's metrics,
+mean and std over seeds), the experiment's comparison plots, and for com-planning and eco
+comparison.json and comparison.md (our change from the baseline next to the paper's, with
+its 95 % CI and a paired t-test's p over the seeds); for sweep, sweep.json, sweep.md and
+one figure per numeric axis, sweep_<KEY>.png (default DIR out/experiments/<experiment>).
 
 push: push recovery. Walk (vx 0.1 m/s) or trot (0.2 m/s); after 2 s one push along world
 +y (lateral) or +x (longitudinal) of push_duration_s (0.1 s), centred on mid-stance (trot:
