@@ -45,7 +45,8 @@ from std_srvs.srv import Trigger
 from quad_stability.nodes import common
 from quad_stability.legs import JOINT_NAMES
 from quad_stability.nodes.conversions import (SIM_WORLD_FRAME, TRUTH_BASE_FRAME, MalformedMessage, joint_command_arrays,
-                                              joint_state_msg, odometry_msg, set_quaternion, set_vector3, vec)
+                                              joint_state_msg, odometry_msg, push_force, set_quaternion, set_vector3)
+from quad_stability.nodes.validate import InputGuard
 from quad_stability_msgs.msg import JointCommand
 from quad_stability_sim.pybullet_backend import DriveCommand, PybulletBackend, SimConfig
 
@@ -74,7 +75,9 @@ class PybulletSimNode(common.ParameterNode):
         self.commands_lost = 0  # by the fault injection below
         self.command_bus_rng = np.random.default_rng(self.p["seed"] + 2)
         self.deadline_misses = 0
-        self.rejected_commands = 0
+        # the stamp gate's lead is never reached: a command for a tick not yet sent is rejected before
+        self.guard = InputGuard(self, {"joint_commands": "joint_commands", "push": "sim/push"}, 2**62,
+                                self.command_older)
         self.damping = False
         self.free_running = None  # the wall timer that steps while commands are missing (lockstep)
         self.bus_rng = np.random.default_rng(self.p["seed"] + 1)  # not the sensor-noise stream
@@ -209,20 +212,31 @@ class PybulletSimNode(common.ParameterNode):
              "deadline_misses": self.deadline_misses, "commands_received": self.commands_received,
              "rejected_commands": self.rejected_commands, "commands_lost": self.commands_lost,
              "motors_damping": self.damping, "dropped_joint_states": self.dropped_joint_states,
-             "fell": fell})])
+             "fell": fell, **self.guard.diagnostic_values()})])
 
     # -- callbacks --
+    @property
+    def rejected_commands(self) -> int:
+        return self.guard.rejected("joint_commands")
+
+    def command_older(self, name, ns) -> str:
+        """Why a command stamped ns is too old to apply ('' if it is not): older than the last one
+        received, whose tick the drives hold (a command of the future is rejected in on_command)."""
+        return f"the last command received (tick {self.command_tick})" if ns // self.tick_ns < self.command_tick else ""
+
     def on_command(self, msg: JointCommand):
-        try:
-            command = DriveCommand(*joint_command_arrays(msg))
-        except MalformedMessage as e:
-            self.rejected_commands += 1
-            self.get_logger().warn(f"/joint_commands rejected: {e}", throttle_duration_sec=1.0)
+        stamp = msg.header.stamp
+        tick = common.stamp_ns(stamp) // self.tick_ns
+        if tick > self.tick:  # exact here: the simulator is the clock
+            self.guard.reject("joint_commands", MalformedMessage(
+                f"stamp {common.stamp_s(stamp):.6f} s is for tick {tick}, whose sensors were not sent yet "
+                f"(now tick {self.tick})", "stamp_future"))
             return
-        tick = common.stamp_ns(msg.header.stamp) // self.tick_ns
+        taken = self.guard.take("joint_commands", stamp, lambda m: DriveCommand(*joint_command_arrays(m)), msg)
+        if taken is None or taken[1] is None:
+            return  # counted and said: the drives hold the last command; lockstep waits for a good one
+        command = taken[1]
         lockstep = self.p["mode"] == "lockstep"
-        if lockstep and tick < self.command_tick:
-            return  # older than one already applied: late
         newer = tick > self.command_tick
         if tick > 0 and self.command_lost(tick):
             self.commands_lost += 1
@@ -306,9 +320,10 @@ class PybulletSimNode(common.ParameterNode):
         return True
 
     def on_push(self, msg: WrenchStamped):
-        force = vec(msg.wrench.force)
-        if not np.all(np.isfinite(force)):
-            self.get_logger().warn("/sim/push with a non-finite force ignored")
+        try:
+            force = push_force(msg)  # applied when it comes: the stamp is not looked at
+        except MalformedMessage as e:
+            self.guard.reject("push", e)
             return
         self.backend.apply_external_force(force, self.push_point, self.push_duration)
         self.get_logger().info(f"push {force.round(2).tolist()} N for {self.push_duration} s")

@@ -329,21 +329,22 @@ def test_controller_maps_shuffled_joint_states_by_name(ctx):
                             ("kd", out.kd)):
         np.testing.assert_allclose(by_name(sent.name, getattr(sent, field)), expected, rtol=0, atol=1e-9,
                                    err_msg=field)
-    assert ticks.node.counts["rejected_inputs"] == 0
+    assert ticks.node.guard.total == 0
     ticks.close()
 
 
 def test_controller_counts_limited_inputs_and_qp_iteration_limits(ctx):
-    """An estimate 1e6 m/s off is limited (counted, the QP solves it); a QP stopped by its iteration
-    bound gives the fallback forces (counted; the command stays finite)."""
+    """An estimate 15 m/s off (within the input checks' 20 m/s: a 1e6 m/s /odom is rejected,
+    test_bad_input) is limited (counted, the QP solves it); a QP stopped by its iteration bound
+    gives the fallback forces (counted; the command stays finite)."""
     ticks = ControllerTicks(ctx)
     q, qd = random_joints(8)
     p_base = np.array([0.0, 0.0, 0.31])
-    ticks.tick(0.0, q, qd, JOINT_NAMES, p_base, np.array([1e6, 0.0, 0.0]))
+    ticks.tick(0.0, q, qd, JOINT_NAMES, p_base, np.array([15.0, 0.0, 0.0]))
     counts = ticks.node.counts
     assert counts["limited_inputs"] == 1 and counts["qp_iteration_limit"] == 0 and counts["qp_failures"] == 0
     ticks.node.controller.qp.solver_settings.max_iter = 1  # one outer iteration never meets eps_abs
-    sent = ticks.tick(0.002, q, qd, JOINT_NAMES, p_base, np.array([1e6, 0.0, 0.0]))
+    sent = ticks.tick(0.002, q, qd, JOINT_NAMES, p_base, np.array([15.0, 0.0, 0.0]))
     assert counts["qp_iteration_limit"] == 1 and counts["qp_failures"] == 1 and counts["limited_inputs"] == 2
     assert ticks.node.last_qp.fallback and ticks.node.last_qp.status == "PROXQP_MAX_ITER_REACHED"
     assert np.all(np.isfinite(np.array(sent.effort)))

@@ -7,7 +7,6 @@ than the whole plan).
 """
 import math
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
@@ -18,10 +17,10 @@ from visualization_msgs.msg import MarkerArray
 from quad_stability.command import CommandFilter
 from quad_stability.gait_scheduler import gait_state_from_phases
 from quad_stability.kinematics import feet_positions_in_world
-from quad_stability.nodes import common
+from quad_stability.nodes import common, validate
 from quad_stability.nodes.state_estimator import joint_states_sync
-from quad_stability.nodes.conversions import (MalformedMessage, gait_arrays, joint_state_arrays, odometry_arrays,
-                                              plan_msg, triangle_markers)
+from quad_stability.nodes.conversions import (MalformedMessage, cmd_vel_arrays, gait_arrays, joint_state_arrays,
+                                              odometry_arrays, plan_msg, triangle_markers)
 from quad_stability.rotations import rotation_to_rpy
 from quad_stability.state_machine import LocomotionPlanner
 
@@ -40,7 +39,8 @@ class ComPlannerNode(common.ParameterNode):
         self.planner = make_planner(self.p)
         self.command = CommandFilter.from_params(self.p)
         self.sync = joint_states_sync(self.p, ["odom", "gait"])
-        self.rejected = 0
+        self.guard = validate.InputGuard(self, {"odom": "odom", "gait": "gait/state", "joints": "joint_states",
+                                                "cmd_vel": "cmd_vel"}, validate.lead_ns(self.p), self.sync.older)
         self.ticks = 0
         self.marker_every_ticks = self.marker_period_ticks()
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])
@@ -72,14 +72,31 @@ class ComPlannerNode(common.ParameterNode):
         self.marker_every_ticks = self.marker_period_ticks()
 
     def on_cmd(self, msg: Twist):
-        note = self.command.set(self.get_clock().now().nanoseconds * 1e-9, msg.linear.x, msg.linear.y, msg.angular.z)
+        try:
+            vx, vy, wz = cmd_vel_arrays(msg)
+        except MalformedMessage as e:
+            self.guard.reject("cmd_vel", e)
+            return
+        note = self.command.set(self.get_clock().now().nanoseconds * 1e-9, vx, vy, wz)
         if note:
             self.get_logger().warn(f"/cmd_vel {note}", throttle_duration_sec=1.0)
 
+    @staticmethod
+    def parse(name, msg):
+        if name == "odom":
+            p_com, _, R, v_com, _ = odometry_arrays(msg)
+            return p_com, R, v_com
+        if name == "gait":
+            return gait_arrays(msg)
+        return joint_state_arrays(msg, ("position",))[0]
+
     def on_input(self, name, msg):
         self.apply_parameter_changes()
-        self.sim_clock.advance(common.stamp_ns(msg.header.stamp))
-        tick = self.sync.put(name, msg)
+        taken = self.guard.take(name, msg.header.stamp, lambda m: self.parse(name, m), msg)
+        if taken is None or taken[1] is None:
+            return  # rejected: counted and said (validate.InputGuard); the tick waits for a good one
+        self.sim_clock.advance(taken[0])
+        tick = self.sync.put(name, taken[1], taken[0])
         if tick is None:
             return
         ns, m = tick
@@ -89,22 +106,13 @@ class ComPlannerNode(common.ParameterNode):
             self.pub.publish(self.plan_msg)
             return
         t = ns * 1e-9
-        try:
-            p_com, _, R, v_com, _ = odometry_arrays(m["odom"])
-            gait = gait_state_from_phases(t, *gait_arrays(m["gait"]))
-            (q,) = joint_state_arrays(m["joints"], ("position",))
-        except MalformedMessage as e:
-            self.rejected += 1
-            self.get_logger().warn(f"input rejected: {e}", throttle_duration_sec=1.0)
-            return
-        if not (np.all(np.isfinite(p_com)) and np.all(np.isfinite(v_com))):
-            self.rejected += 1
-            self.get_logger().warn("input rejected: /odom is not finite", throttle_duration_sec=1.0)
-            return
+        p_com, R, v_com = m["odom"]
+        gait = gait_state_from_phases(t, *m["gait"])
+        q = m["joints"]
         v_cmd = self.command.update(t, standing=gait.next_swing_leg < 0)
         p_feet = feet_positions_in_world(p_com, R, q)  # Eq. 8
         plan = self.planner.update(t, p_com, v_com, rotation_to_rpy(R)[2], p_feet, v_cmd, gait=gait)
-        stamp = m["odom"].header.stamp
+        stamp = common.time_msg(ns)
         self.plan_msg = plan_msg(stamp, plan.p_com_d, plan.v_com_d, plan.a_com_d, plan.yaw_d, plan.yaw_rate_d,
                                   plan.p_feet_d, plan.v_feet_d, plan.a_feet_d, out=self.plan_msg)
         self.pub.publish(self.plan_msg)
@@ -116,12 +124,16 @@ class ComPlannerNode(common.ParameterNode):
         self.pulled_in += "target pulled in" in plan.events
         if self.ticks % 50 == 1:
             timed_out = self.command.timed_out(t)
-            level = DiagnosticStatus.WARN if timed_out or self.rejected else DiagnosticStatus.OK
+            level = DiagnosticStatus.WARN if timed_out or self.guard.total else DiagnosticStatus.OK
             common.publish_diagnostics(self, self.diag_pub, [common.diagnostic_status(
                 "com_planner", "quad_stability", level, "cmd_vel timed out" if timed_out else "ok",
                 {"scheme": self.p["scheme"], "cmd_vx": v_cmd[0], "cmd_vy": v_cmd[1], "cmd_wz": v_cmd[2],
                  "cmd_vel_timeout": timed_out, "targets_pulled_in": self.pulled_in,
-                 "rejected_inputs": self.rejected, "yaw_d": math.remainder(plan.yaw_d, 2 * math.pi)})])
+                 "yaw_d": math.remainder(plan.yaw_d, 2 * math.pi), **self.guard.diagnostic_values()})])
+
+    @property
+    def rejected(self) -> int:
+        return self.guard.total
 
 
 def main(args=None):

@@ -176,13 +176,18 @@ def time_msg(ns: int) -> TimeMsg:
     return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
-def header_stamp_ns(raw: bytes) -> int:
-    """header.stamp of a serialized message whose first field is a std_msgs/Header (or of a
-    rosgraph_msgs/Clock), read from the bytes: CDR's 4-byte encapsulation header (little-endian
-    here: byte 1 is 1), then int32 sec, uint32 nanosec."""
+def header_stamp(raw: bytes) -> tuple:
+    """(sec, nanosec) of header.stamp of a serialized message whose first field is a std_msgs/Header
+    (or of a rosgraph_msgs/Clock), read from the bytes: CDR's 4-byte encapsulation header
+    (little-endian here: byte 1 is 1), then int32 sec, uint32 nanosec."""
     if raw[1] != 1:
         raise ValueError("not little-endian CDR")
-    sec, nanosec = struct.unpack_from("<iI", raw, 4)
+    return struct.unpack_from("<iI", raw, 4)
+
+
+def header_stamp_ns(raw: bytes) -> int:
+    """header_stamp() in ns."""
+    sec, nanosec = header_stamp(raw)
     return sec * 1_000_000_000 + nanosec
 
 
@@ -210,7 +215,8 @@ class StampSync:
     tick if that is later (the first one, or after messages were lost: a message is never
     sent before its sample was taken). So tick k waits for the message of tick k whatever
     the order in which topics are delivered; one older than max_age_ns does not complete
-    the tick. An item None (a malformed message) counts but does not complete it either.
+    the tick. A message rejected before it is put (validate.InputGuard, which asks older())
+    is not counted: the next one, stamped with its own tick, takes that tick's place.
 
     held inputs are sampled (real time, where nothing is counted): the newest one stamped
     at most k and not older than max_age_ns, so that a lost or late /joint_states does not
@@ -264,9 +270,22 @@ class StampSync:
                     return tick
         return None
 
-    def counts(self, name) -> bool:
-        """Whether every message of input `name` must be put, a malformed one too (as None)."""
-        return name in self.per_tick
+    def older(self, name, ns) -> str:
+        """Why a message of input `name` stamped ns can no longer be used ('' if it can): a
+        synced one older than the last tick completed, a lagged one older than that tick's, a
+        per_tick one older than the last one counted (it would take the next tick's place: the
+        simulator's bus never sends an older sample after a newer one), a held one older than
+        the newest kept. (The same stamp again is a start-up re-offer or the bus's repeat.)"""
+        last = self.last_tick_ns
+        if name in self.synced:
+            return "the last tick computed" if last is not None and ns < last else ""
+        if name in self.lagged:
+            return "the last tick's" if last is not None and ns < last - self.lag_ns else ""
+        if name in self.per_tick:
+            tick_ns = self.last_per_tick_ns[name]
+            return "the last one counted" if tick_ns is not None and ns < self.per_tick[name][tick_ns][0] else ""
+        box = self.held[name]
+        return "the newest one kept" if box and ns < max(k for k, _ in box) else ""
 
     def synced_at(self, name, ns):
         """The kept item of synced input `name` stamped ns, or None."""

@@ -3,6 +3,7 @@
 The README's topic table documents the same meanings.
 """
 import functools
+import math
 from array import array
 
 import numpy as np
@@ -14,6 +15,8 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
 from quad_stability.legs import FOOT_NAMES, JOINT_NAMES, LEG_NAMES, N_LEGS
+from quad_stability.nodes import validate as v
+from quad_stability.nodes.validate import MalformedMessage
 from quad_stability.rotations import quat_to_rotation, rotation_to_rpy
 
 WORLD_FRAME = "odom"  # the estimate's world (REP 105)
@@ -32,25 +35,29 @@ FORCE_NAMES = tuple(f"{leg}_f{axis}" for leg in LEG_NAMES for axis in "xyz")
 JOINT_COMMAND_FIELDS = ("position", "velocity", "effort", "kp", "kd")
 
 
-class MalformedMessage(ValueError):
-    """A message that cannot be used; the text says why."""
+# /joint_states' fields: the bound of each value (validate.py)
+JOINT_STATE_BOUNDS = {"position": v.MAX_JOINT_ANGLE_RAD, "velocity": v.MAX_JOINT_RATE_RAD_S,
+                      "effort": v.MAX_JOINT_TORQUE_NM}
+JOINT_COMMAND_BOUNDS = {"position": v.MAX_JOINT_ANGLE_RAD, "velocity": v.MAX_JOINT_RATE_RAD_S,
+                        "effort": v.MAX_JOINT_TORQUE_NM, "kp": v.MAX_JOINT_KP, "kd": v.MAX_JOINT_KD}
+GAIT_BOUNDS = {"position": 1.0, "velocity": v.MAX_GAIT_PERIOD_S, "effort": 1.0}
 
 
-def joint_state_arrays(msg: JointState, fields=("position", "velocity"), names=JOINT_NAMES):
+def joint_state_arrays(msg: JointState, fields=("position", "velocity"), names=JOINT_NAMES,
+                       bounds=JOINT_STATE_BOUNDS):
     """The named fields of a JointState as arrays in `names` order.
 
-    Rejects unknown or missing joint names, wrong lengths and non-finite values.
+    Rejects unknown, duplicate or missing joint names, wrong lengths, non-finite values and
+    values beyond `bounds` (field -> largest |value|).
     """
     order = _order(tuple(msg.name), tuple(names))
     out = []
     for field in fields:
         values = getattr(msg, field)
         if len(values) != len(order):
-            raise MalformedMessage(f"{field} has {len(values)} values for {len(order)} names")
+            raise MalformedMessage(f"{field} has {len(values)} values for {len(order)} names", "length")
         a = np.frombuffer(values, float)[order] if isinstance(values, array) else np.asarray(values, float)[order]
-        if not np.isfinite(a).all():
-            raise MalformedMessage(f"{field} is not finite")
-        out.append(a)
+        out.append(v.check_values(field, a, bounds[field]))
     return out
 
 
@@ -59,20 +66,20 @@ def _order(msg_names: tuple, names: tuple) -> np.ndarray:
     """Index of each of `names` in a message's name list (the same few lists come every tick)."""
     index = {n: i for i, n in enumerate(msg_names)}
     if len(index) != len(msg_names):
-        raise MalformedMessage("duplicate joint names")
+        raise MalformedMessage(f"duplicate names {sorted({n for n in msg_names if msg_names.count(n) > 1})}", "names")
     unknown = set(index) - set(names)
     missing = [n for n in names if n not in index]
     if unknown or missing:
-        raise MalformedMessage(f"unknown joints {sorted(unknown)}, missing joints {missing}")
+        raise MalformedMessage(f"unknown names {sorted(unknown)}, missing names {missing}", "names")
     return np.array([index[n] for n in names])
 
 
 def joint_command_arrays(msg):
     """(q_d, qd_d, tau_ff, kp, kd) of a quad_stability_msgs/JointCommand in JOINT_NAMES order; the
     same checks as joint_state_arrays (any joint order), and gains must not be negative."""
-    arrays = joint_state_arrays(msg, JOINT_COMMAND_FIELDS)
+    arrays = joint_state_arrays(msg, JOINT_COMMAND_FIELDS, bounds=JOINT_COMMAND_BOUNDS)
     if np.any(arrays[3] < 0.0) or np.any(arrays[4] < 0.0):
-        raise MalformedMessage("negative gains")
+        raise MalformedMessage("negative gains", "implausible")
     return arrays
 
 
@@ -143,15 +150,26 @@ def set_transform(t: TransformStamped, translation, quat) -> None:
     set_quaternion(t.transform.rotation, quat)
 
 
+def unit_quaternion(what: str, quat: np.ndarray) -> np.ndarray:
+    """quat normalised; MalformedMessage if not finite or its norm is not near 1."""
+    norm = math.sqrt(quat @ quat)
+    if abs(norm - 1.0) < v.MAX_QUAT_NORM_ERROR:  # False for NaN
+        return quat / norm
+    v.check_values(what, quat, 2.0)  # not finite?
+    raise MalformedMessage(f"{what} norm {norm:.6g} is not 1", "implausible")
+
+
+IMU_BOUNDS = np.array([v.MAX_ANGULAR_VELOCITY_RAD_S] * 3 + [v.MAX_SPECIFIC_FORCE_M_S2] * 3)
+
+
 def imu_arrays(msg: Imu):
-    """(quat_xyzw base->world, gyro in base, specific force in base); rejects non-finite data."""
-    quat, gyro, accel = quat_xyzw(msg.orientation), vec(msg.angular_velocity), vec(msg.linear_acceleration)
-    if not (np.all(np.isfinite(quat)) and np.all(np.isfinite(gyro)) and np.all(np.isfinite(accel))):
-        raise MalformedMessage("IMU data is not finite")
-    norm = np.linalg.norm(quat)
-    if not 0.9 < norm < 1.1:
-        raise MalformedMessage(f"IMU quaternion norm {norm:.3f} is not 1")
-    return quat / norm, gyro, accel
+    """(quat_xyzw base->world, gyro in base, specific force in base); rejects non-finite data,
+    a quaternion whose norm is not near 1 and values beyond validate.py's bounds."""
+    o, w, a = msg.orientation, msg.angular_velocity, msg.linear_acceleration
+    quat = unit_quaternion("orientation", np.array([o.x, o.y, o.z, o.w]))
+    rates = v.check_values("angular_velocity, linear_acceleration", np.array([w.x, w.y, w.z, a.x, a.y, a.z]),
+                           IMU_BOUNDS)
+    return quat, rates[:3], rates[3:]
 
 
 def odometry_msg(stamp, p_in_world, quat, v_in_world, omega_in_base, child=BASE_FRAME, out=None,
@@ -169,14 +187,19 @@ def odometry_msg(stamp, p_in_world, quat, v_in_world, omega_in_base, child=BASE_
     return msg
 
 
+ODOM_BOUNDS = np.array([v.MAX_POSITION_M] * 3 + [v.MAX_LINEAR_VELOCITY_M_S] * 3 + [v.MAX_ANGULAR_VELOCITY_RAD_S] * 3)
+
+
 def odometry_arrays(msg: Odometry):
-    """(p_in_world, quat_xyzw, R_world_from_base, v_in_world, omega_in_world)."""
-    p = vec(msg.pose.pose.position)
-    quat = quat_xyzw(msg.pose.pose.orientation)
+    """(p_in_world, quat_xyzw, R_world_from_base, v_in_world, omega_in_world); rejects what
+    imu_arrays does, with validate.py's bounds on position and velocities."""
+    pose, twist = msg.pose.pose, msg.twist.twist
+    p, q, lin, ang = pose.position, pose.orientation, twist.linear, twist.angular
+    quat = unit_quaternion("orientation", np.array([q.x, q.y, q.z, q.w]))
+    values = v.check_values("position, twist", np.array([p.x, p.y, p.z, lin.x, lin.y, lin.z, ang.x, ang.y, ang.z]),
+                            ODOM_BOUNDS)
     R = quat_to_rotation(quat)
-    v_world = R @ vec(msg.twist.twist.linear)
-    omega_world = R @ vec(msg.twist.twist.angular)
-    return p, quat, R, v_world, omega_world
+    return values[:3], quat, R, R @ values[3:6], R @ values[6:]
 
 
 def gait_msg(stamp, phase, period_s, duty) -> JointState:
@@ -186,7 +209,12 @@ def gait_msg(stamp, phase, period_s, duty) -> JointState:
 
 
 def gait_arrays(msg: JointState):
-    phase, period, duty = joint_state_arrays(msg, ("position", "velocity", "effort"), names=LEG_NAMES)
+    """(phase, period_s, duty) per leg of /gait/state; rejects what joint_state_arrays does and a
+    phase outside [0, 1], a negative period or a duty outside [0, 1]."""
+    phase, period, duty = joint_state_arrays(msg, ("position", "velocity", "effort"), names=LEG_NAMES,
+                                             bounds=GAIT_BOUNDS)
+    if phase.min() < 0.0 or period.min() < 0.0 or duty.min() < 0.0:
+        raise MalformedMessage("negative phase, period or duty", "implausible")
     return phase, period, duty
 
 
@@ -208,15 +236,44 @@ def plan_msg(stamp, p_com, v_com, a_com, yaw, yaw_rate, p_feet, v_feet, a_feet, 
 
 def plan_arrays(msg: JointTrajectory):
     """(p_com, v_com, yaw, yaw_rate, p_feet (4,3), v_feet (4,3)) from /plan/reference."""
-    if list(msg.joint_names) != list(PLAN_COORDINATES) or len(msg.points) != 1:
-        raise MalformedMessage(f"plan must name {len(PLAN_COORDINATES)} coordinates {PLAN_COORDINATES[:4]}... "
-                               "and hold one point")
+    if list(msg.joint_names) != list(PLAN_COORDINATES):
+        raise MalformedMessage(f"plan must name the {len(PLAN_COORDINATES)} coordinates {PLAN_COORDINATES[:4]}... "
+                               "in that order", "names")
+    if len(msg.points) != 1:
+        raise MalformedMessage(f"plan holds {len(msg.points)} points, not one", "length")
     point = msg.points[0]
     n = len(PLAN_COORDINATES)
     if len(point.positions) != n or len(point.velocities) != n:
-        raise MalformedMessage("plan point has the wrong number of positions or velocities")
-    p, v = np.frombuffer(point.positions, float), np.frombuffer(point.velocities, float)
-    return p[:3].copy(), v[:3].copy(), float(p[3]), float(v[3]), p[4:].reshape(N_LEGS, 3), v[4:].reshape(N_LEGS, 3)
+        raise MalformedMessage(f"plan point has {len(point.positions)} positions and {len(point.velocities)} "
+                               f"velocities for {n} coordinates", "length")
+    pv = np.empty(2 * n)
+    pv[:n], pv[n:] = point.positions, point.velocities
+    v.check_values("plan positions, velocities", pv, PLAN_BOUNDS)
+    p, vel = pv[:n], pv[n:]
+    return p[:3], vel[:3], float(p[3]), float(vel[3]), p[4:].reshape(N_LEGS, 3), vel[4:].reshape(N_LEGS, 3)
+
+
+# /plan/reference's bounds: positions (CoM, yaw, feet), then their velocities (validate.py)
+PLAN_BOUNDS = np.r_[[v.MAX_POSITION_M] * 3, v.MAX_YAW_RAD, [v.MAX_POSITION_M] * (3 * N_LEGS),
+                    [v.MAX_LINEAR_VELOCITY_M_S] * 3, v.MAX_ANGULAR_VELOCITY_RAD_S,
+                    [v.MAX_LINEAR_VELOCITY_M_S] * (3 * N_LEGS)]
+
+
+def cmd_vel_arrays(msg) -> tuple:
+    """(vx, vy, wz) of a /cmd_vel geometry_msgs/Twist: all six fields finite and within
+    validate.py's bounds (the planner then clamps to its own limits), else MalformedMessage."""
+    lin, ang = msg.linear, msg.angular
+    v.check_values("twist", np.array([lin.x, lin.y, lin.z, ang.x, ang.y, ang.z]), CMD_VEL_BOUNDS)
+    return lin.x, lin.y, ang.z
+
+
+CMD_VEL_BOUNDS = np.array([v.MAX_CMD_LINEAR_M_S] * 3 + [v.MAX_CMD_ANGULAR_RAD_S] * 3)
+
+
+def push_force(msg) -> np.ndarray:
+    """The force (N) of a /sim/push geometry_msgs/WrenchStamped, finite and within
+    validate.MAX_PUSH_FORCE_N per component, else MalformedMessage."""
+    return v.check_values("force", vec(msg.wrench.force), v.MAX_PUSH_FORCE_N)
 
 
 def _flat(a) -> array:

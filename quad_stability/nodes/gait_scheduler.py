@@ -1,14 +1,12 @@
 """gait_scheduler node: publishes /gait/state, one control tick ahead of /clock."""
-import math
-
 from geometry_msgs.msg import Twist
 from rosgraph_msgs.msg import Clock
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from sensor_msgs.msg import JointState
 
 from quad_stability.gait_scheduler import GaitScheduler, patterns_from_params
-from quad_stability.nodes import common
-from quad_stability.nodes.conversions import gait_msg
+from quad_stability.nodes import common, validate
+from quad_stability.nodes.conversions import MalformedMessage, cmd_vel_arrays, gait_msg
 
 
 class GaitSchedulerNode(common.ParameterNode):
@@ -24,6 +22,9 @@ class GaitSchedulerNode(common.ParameterNode):
         self.pub = self.create_publisher(JointState, "gait/state", common.QOS_STREAM)
         self.diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", common.QOS_DIAGNOSTICS)
         self.sim_clock = common.SimClockFromStamps(self)  # its own /clock subscription sets the node's clock
+        # /clock: older than the last one is no tick (a second clock source?); far ahead is rejected too
+        self.guard = validate.InputGuard(self, {"clock": "clock", "cmd_vel": "cmd_vel"}, validate.lead_ns(self.p),
+                                         lambda name, ns: "the last /clock" if ns < (self.last_clock_ns or 0) else "")
         self.create_subscription(Clock, "/clock", self.on_clock, common.QOS_STREAM)
         self.create_subscription(Twist, "cmd_vel", self.on_cmd, common.QOS_COMMAND)
         self.idle = False
@@ -34,14 +35,21 @@ class GaitSchedulerNode(common.ParameterNode):
         self.scheduler.set_patterns(patterns_from_params(self.p))
 
     def on_cmd(self, msg: Twist):
-        if all(math.isfinite(v) for v in (msg.linear.x, msg.linear.y, msg.angular.z)):  # the planner warns
-            self.last_cmd_ns = self.get_clock().now().nanoseconds
+        try:
+            cmd_vel_arrays(msg)  # the planner's check: a command it drops does not keep the robot stepping
+        except MalformedMessage as e:
+            self.guard.reject("cmd_vel", e)
+            return
+        self.last_cmd_ns = self.get_clock().now().nanoseconds
 
     def on_clock(self, msg: Clock):
         """At tick k publishes the gait state of tick k+1 (and of k itself at the start):
         the state is a function of time and the command, so it can be ready before the
         sensors of k+1, and the estimator need not wait for this node in the chain."""
-        now_ns = common.stamp_ns(msg.clock)
+        taken = self.guard.take("clock", msg.clock, lambda m: m, msg)
+        if taken is None:
+            return  # rejected: counted and said; the next tick publishes what this one would have
+        now_ns = taken[0]
         self.sim_clock.advance(now_ns)
         if now_ns % self.tick_ns:
             return  # not a control tick
@@ -73,7 +81,7 @@ class GaitSchedulerNode(common.ParameterNode):
                 "gait_scheduler", "quad_stability", level,
                 "cmd_vel timed out: standing" if timed_out else "ok",
                 {"gait": self.scheduler.current, "requested": self.scheduler.requested,
-                 "cmd_vel_timeout": timed_out})])
+                 "cmd_vel_timeout": timed_out, **self.guard.diagnostic_values()})])
 
 
 def main(args=None):

@@ -36,8 +36,8 @@ from trajectory_msgs.msg import JointTrajectory
 from quad_stability.controller import GrfController, Reference, base_state_carried_forward
 from quad_stability.gait_scheduler import gait_state_from_phases
 from quad_stability.legs import JOINT_NAMES, LEG_NAMES
-from quad_stability.nodes import common
-from quad_stability.nodes.conversions import (FORCE_NAMES, MalformedMessage, gait_arrays, imu_arrays,
+from quad_stability.nodes import common, validate
+from quad_stability.nodes.conversions import (FORCE_NAMES, gait_arrays, imu_arrays,
                                               joint_command_msg, joint_state_arrays, joint_state_msg, odometry_arrays,
                                               plan_arrays)
 from quad_stability.rotations import quat_to_rotation
@@ -57,9 +57,15 @@ class NewestInputs:
     def __init__(self, trigger, others, max_age_ns, depth=4):
         self.trigger, self.max_age_ns, self.depth = trigger, max_age_ns, depth
         self.kept = {name: [] for name in others}  # name -> the last `depth` (stamp ns, item), by stamp
+        self.last_trigger_ns = -1
 
-    def counts(self, name) -> bool:
-        return False  # a malformed input is not filed
+    def older(self, name, ns) -> str:
+        """Why a stamp can no longer be used ('' if it can): older than the newest kept (a trigger:
+        than the last tick computed)."""
+        if name == self.trigger:
+            return "the last tick computed" if ns < self.last_trigger_ns else ""
+        box = self.kept[name]
+        return "the newest one kept" if box and ns < box[-1][0] else ""
 
     def put(self, name, item, ns):
         if name != self.trigger:
@@ -68,6 +74,7 @@ class NewestInputs:
             box.sort(key=lambda pair: pair[0])
             del box[:-self.depth]
             return None
+        self.last_trigger_ns = max(self.last_trigger_ns, ns)
         inputs = {self.trigger: item}
         for other, box in self.kept.items():
             usable = [pair for pair in box if 0 <= ns - pair[0] <= self.max_age_ns]
@@ -108,7 +115,10 @@ class GrfControllerNode(common.ParameterNode):
         self.safe_mode = False
         self.safe_reason = ""
         self.counts = {"ticks": 0, "qp_failures": 0, "qp_iteration_limit": 0, "limited_inputs": 0,
-                       "safe_ticks": 0, "rejected_inputs": 0, "saturated_ticks": 0, "watchdog_trips": 0}
+                       "safe_ticks": 0, "saturated_ticks": 0, "watchdog_trips": 0}
+        self.guard = validate.InputGuard(self, {"joints": "joint_states", "imu": "imu/data", "gait": "gait/state",
+                                                "odom": "odom", "plan": "plan/reference"},
+                                         validate.lead_ns(self.p), self.sync.older)
         self.last_input_wall = None
         self.stalled = False
         self.last_qp = None
@@ -154,18 +164,16 @@ class GrfControllerNode(common.ParameterNode):
         if self.stalled:
             self.stalled = False
             self.get_logger().info("inputs again: watchdog cleared")
-        ns = common.stamp_ns(msg.header.stamp)
-        self.sim_clock.advance(ns)
-        try:
-            item = self.parse(name, msg)
-        except MalformedMessage as e:
-            # malformed data does not count as fresh: it is not filed, and the tick waits or goes safe
-            self.counts["rejected_inputs"] += 1
-            self.get_logger().warn(f"input rejected: /{name}: {e}", throttle_duration_sec=1.0)
-            item = None
+        taken = self.guard.take(name, msg.header.stamp, lambda m: self.parse(name, m), msg)
+        if taken is None:
+            return  # a stamp it cannot use: counted and said
+        ns, item = taken
+        # a rejected content is not filed (nor counted, for joint_states): the tick waits for a good
+        # one, or goes safe when none comes within sensor_timeout_s; a tick's /imu/data still says
+        # that the tick is there
         if item is not None:
+            self.sim_clock.advance(ns)
             self.newest_ns[name] = max(ns, self.newest_ns[name] if self.newest_ns[name] is not None else ns)
-        if item is not None or self.sync.counts(name):  # a counted input counts when malformed, too
             tick = self.sync.put(name, item, ns)
             if tick is not None and tick[0] > self.last_command_ns:
                 self.compute(*tick)
@@ -185,12 +193,8 @@ class GrfControllerNode(common.ParameterNode):
             return gait_arrays(msg)
         if name == "odom":
             p_com, _, _, v_com, _ = odometry_arrays(msg)
-            arrays = (p_com, v_com)
-        else:
-            arrays = plan_arrays(msg)
-        if not all(np.all(np.isfinite(a)) for a in arrays):
-            raise MalformedMessage("not finite")
-        return arrays
+            return p_com, v_com
+        return plan_arrays(msg)
 
     def compute(self, ns, m):
         t = ns * 1e-9
@@ -274,7 +278,7 @@ class GrfControllerNode(common.ParameterNode):
         qp = self.last_qp
         level = DiagnosticStatus.ERROR if self.safe_mode or self.stalled else (
             DiagnosticStatus.WARN if qp is not None and not qp.ok else DiagnosticStatus.OK)
-        values = dict(self.counts)
+        values = dict(self.counts, **self.guard.diagnostic_values())
         values.update({"safe_mode": self.safe_mode, "stalled": self.stalled,
                        "qp_status": qp.status if qp else "none", "qp_iterations": qp.iterations if qp else 0,
                        "qp_solve_us": qp.solve_time_us if qp else 0.0, "qp_fallback": qp.fallback if qp else False})

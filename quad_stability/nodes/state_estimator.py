@@ -6,9 +6,9 @@ from sensor_msgs.msg import Imu, JointState
 
 from quad_stability.estimator import LegOdometry
 from quad_stability.gait_scheduler import gait_state_from_phases
-from quad_stability.nodes import common
-from quad_stability.nodes.conversions import (BASE_FRAME, WORLD_FRAME, MalformedMessage, gait_arrays, imu_arrays,
-                                              joint_state_arrays, odometry_msg)
+from quad_stability.nodes import common, validate
+from quad_stability.nodes.conversions import (BASE_FRAME, WORLD_FRAME, gait_arrays, imu_arrays, joint_state_arrays,
+                                              odometry_msg)
 
 
 def joint_states_sync(p, synced):
@@ -27,7 +27,8 @@ class StateEstimatorNode(common.ParameterNode):
         self.p = common.declare_parameters(self, "state_estimator")
         self.odometry = LegOdometry.from_params(self.p)
         self.sync = joint_states_sync(self.p, ["imu", "gait"])
-        self.rejected = 0
+        self.guard = validate.InputGuard(self, {"joints": "joint_states", "imu": "imu/data", "gait": "gait/state"},
+                                         validate.lead_ns(self.p), self.sync.older)
         self.published = 0
         self.state = None
         self.last_joints_ns = None
@@ -46,35 +47,38 @@ class StateEstimatorNode(common.ParameterNode):
         self.odometry.lowpass_cutoff_hz = self.p["lowpass_cutoff_hz"]
         self.sync.max_age_ns = round(self.p["joint_states_max_age_s"] * 1e9)
 
+    def parse(self, name, msg):
+        if name == "joints":
+            return joint_state_arrays(msg)
+        if name == "imu":
+            return imu_arrays(msg)[:2]
+        return gait_arrays(msg)
+
     def on_input(self, name, msg):
         self.apply_parameter_changes()
-        self.sim_clock.advance(common.stamp_ns(msg.header.stamp))
-        tick = self.sync.put(name, msg)
+        taken = self.guard.take(name, msg.header.stamp, lambda m: self.parse(name, m), msg)
+        if taken is None or taken[1] is None:
+            return  # rejected: counted and said (validate.InputGuard); the tick waits for a good one
+        msg_ns, item = taken
+        self.sim_clock.advance(msg_ns)
+        tick = self.sync.put(name, (msg_ns, item) if name == "joints" else item, msg_ns)
         if tick is None:
             return
         ns, m = tick
         # A late /joint_states sample (delayed or the last one before a loss) is paired
         # with the IMU and gait of its own tick, so the leg odometry sees one instant;
         # the position is then carried forward to this tick with the estimated velocity.
-        joints_ns = common.stamp_ns(m["joints"].header.stamp)
-        imu_then = self.sync.synced_at("imu", joints_ns) or m["imu"]
-        gait_then = self.sync.synced_at("gait", joints_ns) or m["gait"]
-        try:
-            q, qd = joint_state_arrays(m["joints"])
-            quat, gyro, _ = imu_arrays(imu_then)
-            quat_now, gyro_now, _ = imu_arrays(m["imu"])
-            gait = gait_state_from_phases(joints_ns * 1e-9, *gait_arrays(gait_then))
-        except MalformedMessage as e:
-            self.rejected += 1
-            self.get_logger().warn(f"input rejected: {e}", throttle_duration_sec=1.0)
-            return
+        joints_ns, (q, qd) = m["joints"]
+        quat, gyro = self.sync.synced_at("imu", joints_ns) or m["imu"]
+        quat_now, gyro_now = m["imu"]
+        gait = gait_state_from_phases(joints_ns * 1e-9, *(self.sync.synced_at("gait", joints_ns) or m["gait"]))
         if joints_ns != self.last_joints_ns:  # a new sample (the same one again after a loss)
             self.state = self.odometry.update(joints_ns * 1e-9, q, qd, quat, gyro, gait.contact)
             self.last_joints_ns = joints_ns
         state = self.state
         p_now = state.p_com_in_world + state.v_com_in_world * (ns - joints_ns) * 1e-9
         late = joints_ns != ns  # then the orientation and rate of this tick's IMU are the newer ones
-        self.pub.publish(odometry_msg(m["imu"].header.stamp, p_now, quat_now if late else state.quat_xyzw,
+        self.pub.publish(odometry_msg(common.time_msg(ns), p_now, quat_now if late else state.quat_xyzw,
                                       state.v_com_in_world, gyro_now if late else state.omega_in_base,
                                       out=self.odom_msg))
         self.tf.offer(ns, self.odom_msg.header.stamp, self.odom_msg.pose.pose)
@@ -83,7 +87,11 @@ class StateEstimatorNode(common.ParameterNode):
             level = DiagnosticStatus.OK if state.healthy else DiagnosticStatus.WARN
             common.publish_diagnostics(self, self.diag_pub, [common.diagnostic_status(
                 "state_estimator", "quad_stability", level, state.message or "ok",
-                {"healthy": state.healthy, "stance_legs": state.n_stance, "rejected_inputs": self.rejected})])
+                {"healthy": state.healthy, "stance_legs": state.n_stance, **self.guard.diagnostic_values()})])
+
+    @property
+    def rejected(self) -> int:
+        return self.guard.total
 
 
 def main(args=None):

@@ -31,14 +31,18 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from tf2_msgs.msg import TFMessage
 
-from quad_stability.nodes import common
+from builtin_interfaces.msg import Time as TimeMsg
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+from quad_stability.nodes import common, validate
 from quad_stability.legs import JOINT_NAMES
-from quad_stability.nodes.conversions import (SIM_WORLD_FRAME, WORLD_FRAME, MalformedMessage, joint_state_arrays,
-                                              set_transform, transform_msg)
+from quad_stability.nodes.conversions import (SIM_WORLD_FRAME, WORLD_FRAME, joint_state_arrays, set_transform,
+                                              transform_msg)
 from quad_stability.paths import default_urdf_path
 from quad_stability.robot_model import RobotModel
 
 MOVING_JOINTS = ("revolute", "continuous", "prismatic")
+STAMP_LEAD_S = 1.0  # it takes one sample per tf period, best effort: stamps may jump by several periods
 
 
 def urdf_joints(urdf_text: str):
@@ -80,25 +84,32 @@ class StatePublisherNode(Node):
 
         self.legs_msg = TFMessage(transforms=[transform_msg(*moving[name]) for name in JOINT_NAMES])  # reused
         self.last_period = -1
-        self.rejected = 0
+        # only the first sample of each tf period is looked at; one far ahead would stop tf
+        self.guard = validate.InputGuard(self, {"joints": "joint_states"}, round(STAMP_LEAD_S * 1e9))
+        self.diagnosed = 0
+        self.diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", common.QOS_DIAGNOSTICS)
         self.create_subscription(JointState, "joint_states", self.on_joints, common.QOS_SAMPLED, raw=True)
 
     def on_joints(self, raw: bytes):
-        ns = common.header_stamp_ns(raw)
-        if ns // self.period_ns <= self.last_period:
-            return  # not the first sample of a tf period
+        sec, nanosec = common.header_stamp(raw)
+        if (sec * 1_000_000_000 + nanosec) // self.period_ns <= self.last_period:
+            return  # not the first sample of a tf period (or older: tf is sent in stamp order)
+        taken = self.guard.take("joints", validate.Stamp(sec, nanosec), lambda r: joint_state_arrays(deserialize_message(r, JointState),
+                                                                            ("position",)), raw)
+        if taken is None or taken[1] is None:
+            return  # counted and said; the next period's first sample is tried
+        ns, (q12,) = taken
         self.last_period = ns // self.period_ns
         self.sim_clock.advance(ns)
-        msg = deserialize_message(raw, JointState)
-        try:
-            (q12,) = joint_state_arrays(msg, ("position",))
-        except MalformedMessage as e:
-            self.rejected += 1
-            self.get_logger().warn(f"joint_states rejected: {e}", throttle_duration_sec=1.0)
-            return
+        if self.last_period % round(self.p["tf_rate_hz"]) == 0 or (self.guard.total != self.diagnosed):
+            self.diagnosed = self.guard.total  # about once a second, and at once after a rejection
+            common.publish_diagnostics(self, self.diag_pub, [common.diagnostic_status(
+                "state_publisher", "quad_stability", DiagnosticStatus.WARN if self.guard.total else DiagnosticStatus.OK,
+                "ok", self.guard.diagnostic_values())])
+        msg_stamp = TimeMsg(sec=sec, nanosec=nanosec)
         translations, quats = self.robot.joint_transforms(q12)
         for t, p, q in zip(self.legs_msg.transforms, translations, quats):
-            t.header.stamp = msg.header.stamp
+            t.header.stamp = msg_stamp
             set_transform(t, p, q)
         self.tf_pub.publish(self.legs_msg)
 
