@@ -77,7 +77,7 @@ class PybulletSimNode(common.ParameterNode):
         self.deadline_misses = 0
         # the stamp gate's lead is never reached: a command for a tick not yet sent is rejected before
         self.guard = InputGuard(self, {"joint_commands": "joint_commands", "push": "sim/push"}, 2**62,
-                                self.command_older)
+                                self.command_older, self.command_newer)
         self.damping = False
         self.free_running = None  # the wall timer that steps while commands are missing (lockstep)
         self.bus_rng = np.random.default_rng(self.p["seed"] + 1)  # not the sensor-noise stream
@@ -224,18 +224,18 @@ class PybulletSimNode(common.ParameterNode):
         received, whose tick the drives hold (a command of the future is rejected in on_command)."""
         return f"the last command received (tick {self.command_tick})" if ns // self.tick_ns < self.command_tick else ""
 
+    def command_newer(self, name, ns) -> str:
+        """Why a command stamped ns is of the future ('' if it is not): exact here, the simulator is the clock."""
+        tick = ns // self.tick_ns
+        return f"for tick {tick}, whose sensors were not sent yet (now tick {self.tick})" if tick > self.tick else ""
+
     def on_command(self, msg: JointCommand):
-        stamp = msg.header.stamp
-        tick = common.stamp_ns(stamp) // self.tick_ns
-        if tick > self.tick:  # exact here: the simulator is the clock
-            self.guard.reject("joint_commands", MalformedMessage(
-                f"stamp {common.stamp_s(stamp):.6f} s is for tick {tick}, whose sensors were not sent yet "
-                f"(now tick {self.tick})", "stamp_future"))
-            return
-        taken = self.guard.take("joint_commands", stamp, lambda m: DriveCommand(*joint_command_arrays(m)), msg)
+        taken = self.guard.take("joint_commands", msg.header.stamp, lambda m: DriveCommand(*joint_command_arrays(m)),
+                                msg)
         if taken is None or taken[1] is None:
             return  # counted and said: the drives hold the last command; lockstep waits for a good one
-        command = taken[1]
+        ns, command = taken
+        tick = ns // self.tick_ns
         lockstep = self.p["mode"] == "lockstep"
         newer = tick > self.command_tick
         if tick > 0 and self.command_lost(tick):

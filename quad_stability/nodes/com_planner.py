@@ -88,7 +88,7 @@ class ComPlannerNode(common.ParameterNode):
             return p_com, R, v_com
         if name == "gait":
             return gait_arrays(msg)
-        return joint_state_arrays(msg, ("position",))[0]
+        return joint_state_arrays(msg)[0]  # checked as every node checks it; the velocities are not used
 
     def on_input(self, name, msg):
         self.apply_parameter_changes()

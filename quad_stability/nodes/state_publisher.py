@@ -94,11 +94,11 @@ class StatePublisherNode(Node):
         sec, nanosec = common.header_stamp(raw)
         if (sec * 1_000_000_000 + nanosec) // self.period_ns <= self.last_period:
             return  # not the first sample of a tf period (or older: tf is sent in stamp order)
-        taken = self.guard.take("joints", validate.Stamp(sec, nanosec), lambda r: joint_state_arrays(deserialize_message(r, JointState),
-                                                                            ("position",)), raw)
+        taken = self.guard.take("joints", validate.Stamp(sec, nanosec),
+                                lambda r: joint_state_arrays(deserialize_message(r, JointState)), raw)
         if taken is None or taken[1] is None:
             return  # counted and said; the next period's first sample is tried
-        ns, (q12,) = taken
+        ns, (q12, _) = taken
         self.last_period = ns // self.period_ns
         self.sim_clock.advance(ns)
         if self.last_period % round(self.p["tf_rate_hz"]) == 0 or (self.guard.total != self.diagnosed):

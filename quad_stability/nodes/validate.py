@@ -108,13 +108,15 @@ class InputGuard:
     a message that passed, (ns, None) for one whose stamp passed but whose content did not, and
     None for one whose stamp did not; each rejection counted and said. `topics` maps the node's
     input names to their topics; `older(name, ns)` says why a stamp can no longer be used ('' if
-    it can: what is older than the last one used depends on how the node matches its inputs)."""
+    it can: what is older than the last one used depends on how the node matches its inputs);
+    `newer(name, ns)`, why it is of a time that has not come (a node that knows exactly: the
+    simulator), on top of the gate's lead."""
 
-    def __init__(self, node, topics: dict, lead_ns: int, older=lambda name, ns: ""):
+    def __init__(self, node, topics: dict, lead_ns: int, older=lambda name, ns: "", newer=lambda name, ns: ""):
         self.logger = node.get_logger()
         self.topics = dict(topics)
         self.gate = StampGate(lead_ns)
-        self.older = older
+        self.older, self.newer = older, newer
         self.counts = {name: collections.Counter() for name in self.topics}
         self.last_reason = dict.fromkeys(self.topics, "")
         self.last_log = {}  # name -> (wall time of the last line, rejections since)
@@ -133,6 +135,9 @@ class InputGuard:
             why = self.older(name, ns)
             if why:
                 raise MalformedMessage(f"stamp {ns * 1e-9:.6f} s is older than {why}", "stamp_past")
+            why = self.newer(name, ns)
+            if why:
+                raise MalformedMessage(f"stamp {ns * 1e-9:.6f} s is {why}", "stamp_future")
         except MalformedMessage as e:
             self.reject(name, e)
             return None
