@@ -146,7 +146,9 @@ def joint_state_cases(make, names):
     return [
         ("length", with_field(make, position=lambda v: list(v)[:-1])),
         ("names", with_field(make, name=renamed(names, 1, "XX_unknown"))),
-        ("names", with_field(make, name=renamed(names, 1, names[0]))),  # a duplicate (and one missing)
+        ("names", with_field(make, name=list(names) + [names[0]], position=lambda v: list(v) + [0.0],
+                             velocity=lambda v: list(v) + [0.0], effort=lambda v: list(v) + [0.0])),  # a duplicate
+        ("names", with_field(make, name=renamed(names, 1, names[0]))),  # a duplicate instead of one
         ("names", with_field(make, name=list(names)[:-1], position=lambda v: list(v)[:-1],
                              velocity=lambda v: list(v)[:-1], effort=lambda v: list(v)[:-1])),  # one missing
         ("not_finite", with_field(make, position=set_index(n - 1, math.nan))),

@@ -99,8 +99,11 @@ def test_per_tick_sample_older_than_max_age_does_not_complete_the_tick():
     # the count recovers from lost messages: a sample is never sent before it is taken
     assert sync.put("joints", message(9, 9)) is None and sync.last_per_tick_ns["joints"] == 9 * TICK_NS
     assert sync.put("imu", message(9, 9))[0] == 9 * TICK_NS
-    assert sync.put("joints", None, 8 * TICK_NS) is None  # a malformed one counts (tick 10) but completes nothing
-    assert sync.last_per_tick_ns["joints"] == 10 * TICK_NS and sync.put("imu", message(10, 10)) is None
+    # a rejected one (validate.InputGuard: older than the last counted, or malformed) is not put:
+    # the next one, of its own tick, takes that tick's place
+    assert sync.older("joints", 8 * TICK_NS) and not sync.older("joints", 9 * TICK_NS)
+    assert sync.put("imu", message(10, 10)) is None and sync.put("imu", message(11, 11)) is None
+    assert sync.put("joints", message(11, 11))[0] == 11 * TICK_NS  # tick 10's was rejected: 11's is 11's
 
 
 # -- the whole stack, in process, with /joint_states delivered after the tick's other inputs --

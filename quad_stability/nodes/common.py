@@ -308,7 +308,7 @@ class StampSync:
         inputs = {name: box[ns] for name, box in self.synced.items()}
         for name, box in self.per_tick.items():
             sample_ns, item = box[ns]
-            if item is None or not 0 <= ns - sample_ns <= self.max_age_ns:
+            if not 0 <= ns - sample_ns <= self.max_age_ns:
                 return None
             inputs[name] = item
         lagged_ns = max(ns - self.lag_ns, 0)

@@ -40,7 +40,7 @@ JOINT_STATE_BOUNDS = {"position": v.MAX_JOINT_ANGLE_RAD, "velocity": v.MAX_JOINT
                       "effort": v.MAX_JOINT_TORQUE_NM}
 JOINT_COMMAND_BOUNDS = {"position": v.MAX_JOINT_ANGLE_RAD, "velocity": v.MAX_JOINT_RATE_RAD_S,
                         "effort": v.MAX_JOINT_TORQUE_NM, "kp": v.MAX_JOINT_KP, "kd": v.MAX_JOINT_KD}
-GAIT_BOUNDS = {"position": 1.0, "velocity": v.MAX_GAIT_PERIOD_S, "effort": 1.0}
+GAIT_BOUNDS = {"position": 1.0, "velocity": float(v.MAX_GAIT_PERIOD_S), "effort": 1.0}
 
 
 def joint_state_arrays(msg: JointState, fields=("position", "velocity"), names=JOINT_NAMES,
@@ -213,7 +213,7 @@ def gait_arrays(msg: JointState):
     phase outside [0, 1], a negative period or a duty outside [0, 1]."""
     phase, period, duty = joint_state_arrays(msg, ("position", "velocity", "effort"), names=LEG_NAMES,
                                              bounds=GAIT_BOUNDS)
-    if phase.min() < 0.0 or period.min() < 0.0 or duty.min() < 0.0:
+    if min(phase.min(), period.min(), duty.min()) < 0.0:
         raise MalformedMessage("negative phase, period or duty", "implausible")
     return phase, period, duty
 
@@ -273,7 +273,7 @@ CMD_VEL_BOUNDS = np.array([v.MAX_CMD_LINEAR_M_S] * 3 + [v.MAX_CMD_ANGULAR_RAD_S]
 def push_force(msg) -> np.ndarray:
     """The force (N) of a /sim/push geometry_msgs/WrenchStamped, finite and within
     validate.MAX_PUSH_FORCE_N per component, else MalformedMessage."""
-    return v.check_values("force", vec(msg.wrench.force), v.MAX_PUSH_FORCE_N)
+    return v.check_values("force", vec(msg.wrench.force), float(v.MAX_PUSH_FORCE_N))
 
 
 def _flat(a) -> array:

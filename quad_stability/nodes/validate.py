@@ -57,8 +57,9 @@ class MalformedMessage(ValueError):
 
 
 def check_values(what: str, a: np.ndarray, bound) -> np.ndarray:
-    """a itself if every |value| <= bound (a number or an array like a); else MalformedMessage."""
-    if np.all(np.abs(a) <= bound):  # False for NaN as well: one comparison in the common case
+    """a itself if every |value| <= bound (a float, or an array like a); else MalformedMessage."""
+    # False for NaN as well: two numpy calls in the common case (the 500 Hz inputs)
+    if (np.abs(a).max() <= bound) if isinstance(bound, float) else (np.abs(a) <= bound).all():
         return a
     if not np.all(np.isfinite(a)):
         raise MalformedMessage(f"{what} is not finite", "not_finite")
