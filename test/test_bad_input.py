@@ -140,14 +140,25 @@ def set_index(i, value):
     return change
 
 
+def duplicated(make):
+    """make(ns) with its first name once more, and a value for it in every array"""
+    def build(ns):
+        msg = make(ns)
+        msg.name = list(msg.name) + [msg.name[0]]
+        for field in ("position", "velocity", "effort", "kp", "kd"):
+            if hasattr(msg, field):
+                setattr(msg, field, list(getattr(msg, field)) + [0.0])
+        return msg
+    return build
+
+
 def joint_state_cases(make, names):
     """What is wrong with a JointState-like message: names, lengths, values (field 'position')."""
     n = len(names)
     return [
         ("length", with_field(make, position=lambda v: list(v)[:-1])),
         ("names", with_field(make, name=renamed(names, 1, "XX_unknown"))),
-        ("names", with_field(make, name=list(names) + [names[0]], position=lambda v: list(v) + [0.0],
-                             velocity=lambda v: list(v) + [0.0], effort=lambda v: list(v) + [0.0])),  # a duplicate
+        ("names", duplicated(make)),  # every name and one twice
         ("names", with_field(make, name=renamed(names, 1, names[0]))),  # a duplicate instead of one
         ("names", with_field(make, name=list(names)[:-1], position=lambda v: list(v)[:-1],
                              velocity=lambda v: list(v)[:-1], effort=lambda v: list(v)[:-1])),  # one missing
@@ -355,8 +366,12 @@ def test_bad_messages_on_a_topic_are_counted_and_change_nothing(topic, msg_type,
         diagnostics = stack.monitor.diagnostics
         nodes = stack.nodes
         samples = np.array(stack.monitor.samples)
-        sim = nodes["pybullet_sim"]
-        assert sim.deadline_misses == 0 and nodes["grf_controller"].counts["safe_ticks"] == 0
+        # safe: the robot did exactly what it does without them, in lockstep all the way
+        assert not summary["fell"], summary["fell_at_s"]
+        assert samples.shape == reference.shape
+        np.testing.assert_allclose(samples, reference, rtol=0, atol=1e-9)  # as test_lockstep_order: runs differ by 1e-13
+        assert nodes["pybullet_sim"].deadline_misses == 0 and nodes["grf_controller"].counts["safe_ticks"] == 0
+        # each one counted by each node that takes the topic, under its kind, on /diagnostics
         for name in takers:
             guard = nodes[name].guard
             assert guard.total == len(cases), (name, dict(guard.counts))
@@ -366,10 +381,6 @@ def test_bad_messages_on_a_topic_are_counted_and_change_nothing(topic, msg_type,
         for name, node in nodes.items():  # no node took any of them for something else
             if name not in takers and name != "state_publisher":
                 assert node.guard.total == 0, (name, dict(node.guard.counts))
-    assert not summary["fell"]
-    # safe: the robot did exactly what it does without them
-    assert samples.shape == reference.shape
-    np.testing.assert_allclose(samples, reference, rtol=0, atol=1e-9)  # as test_lockstep_order: runs differ by 1e-13
 
 
 def test_the_state_publisher_counts_bad_joint_states_and_goes_on_with_tf(ctx):
