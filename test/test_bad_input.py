@@ -474,3 +474,33 @@ def test_a_tick_without_a_good_input_costs_a_missed_deadline_not_the_run(sensor,
         assert stack.nodes["grf_controller"].counts["safe_ticks"] == 0
         assert ticks >= RUN_S * 500 - 3
     assert not summary["fell"] and summary["sim_time_s"] >= RUN_S - 1e-9
+
+
+def test_bad_imu_for_100_ms_puts_the_controller_in_safe_mode_and_the_walk_goes_on_after():
+    """No good /imu/data for 50 ticks: the estimator says so on /diagnostics at once; after
+    sensor_timeout_s (50 ms) of them the controller damps (each rejected /imu/data still marks
+    its tick), and on good ones again it leaves safe mode; the robot does not fall."""
+    overrides = {"pybullet_sim": {"lockstep_timeout_s": 0.05}}
+    first, last = INJECT_FROM_TICK, INJECT_FROM_TICK + 49
+    with InProcessStack(schedule=WALK, overrides=overrides) as stack:
+        sim = stack.nodes["pybullet_sim"]
+        publish = sim.imu_pub.publish
+
+        def spoiled(msg):
+            if first <= common.stamp_ns(msg.header.stamp) // TICK_NS <= last:
+                msg.angular_velocity.x = math.inf
+            publish(msg)
+
+        sim.imu_pub.publish = spoiled
+        stack.run((first + 20) * TICK_NS * 1e-9)  # within: the estimator has no tick to publish it with
+        estimator_diag = dict(stack.monitor.diagnostics["state_estimator"])
+        summary = stack.run(RUN_S)
+        controller = stack.nodes["grf_controller"]
+        assert controller.guard.rejected("imu", "not_finite") == 50
+        assert stack.nodes["state_estimator"].guard.rejected("imu", "not_finite") == 50
+        assert int(estimator_diag["rejected_imu_data"]) >= 1  # said while it happened
+        assert estimator_diag["rejected_imu_data_last"].startswith("not_finite: ")
+        assert controller.counts["safe_ticks"] >= 20  # from 50 ms after the first bad one
+        assert not controller.safe_mode  # and out of it again
+        assert sim.free_running is None
+    assert not summary["fell"] and summary["sim_time_s"] >= RUN_S - 1e-9

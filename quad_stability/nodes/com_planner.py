@@ -46,6 +46,7 @@ class ComPlannerNode(common.ParameterNode):
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])
         self.pulled_in = 0
         self.last_tick_ns = None  # the tick last planned
+        self.last_tick = (None, (0.0, 0.0, 0.0), 0.0)  # its (t, command used, yaw_d), for /diagnostics
         self.sim_clock = common.SimClockFromStamps(self)
         self.pub = self.create_publisher(JointTrajectory, "plan/reference", common.QOS_STREAM)
         self.plan_msg = None  # the published message, filled again every tick
@@ -94,7 +95,11 @@ class ComPlannerNode(common.ParameterNode):
         self.apply_parameter_changes()
         taken = self.guard.take(name, msg.header.stamp, lambda m: self.parse(name, m), msg)
         if taken is None or taken[1] is None:
-            return  # rejected: counted and said (validate.InputGuard); the tick waits for a good one
+            # rejected: counted and said (validate.InputGuard); the tick waits for a good one. On
+            # /diagnostics at once, and while nothing else comes every 50th, as ticks are
+            if self.guard.total % 50 == 1:
+                self.publish_diagnostics()
+            return
         self.sim_clock.advance(taken[0])
         tick = self.sync.put(name, taken[1], taken[0])
         if tick is None:
@@ -122,14 +127,20 @@ class ComPlannerNode(common.ParameterNode):
             self.triangle_pub.publish(triangle_markers(stamp, plan.triangle, plan.com_target.p_xy))
         self.ticks += 1
         self.pulled_in += "target pulled in" in plan.events
+        self.last_tick = (t, v_cmd, plan.yaw_d)
         if self.ticks % 50 == 1:
-            timed_out = self.command.timed_out(t)
-            level = DiagnosticStatus.WARN if timed_out or self.guard.total else DiagnosticStatus.OK
-            common.publish_diagnostics(self, self.diag_pub, [common.diagnostic_status(
-                "com_planner", "quad_stability", level, "cmd_vel timed out" if timed_out else "ok",
-                {"scheme": self.p["scheme"], "cmd_vx": v_cmd[0], "cmd_vy": v_cmd[1], "cmd_wz": v_cmd[2],
-                 "cmd_vel_timeout": timed_out, "targets_pulled_in": self.pulled_in,
-                 "yaw_d": math.remainder(plan.yaw_d, 2 * math.pi), **self.guard.diagnostic_values()})])
+            self.publish_diagnostics()
+
+    def publish_diagnostics(self):
+        """The node's status, with the command and heading of the last tick planned."""
+        t, v_cmd, yaw_d = self.last_tick
+        timed_out = t is None or self.command.timed_out(t)
+        level = DiagnosticStatus.WARN if timed_out or self.guard.total else DiagnosticStatus.OK
+        common.publish_diagnostics(self, self.diag_pub, [common.diagnostic_status(
+            "com_planner", "quad_stability", level, "cmd_vel timed out" if timed_out else "ok",
+            {"scheme": self.p["scheme"], "cmd_vx": v_cmd[0], "cmd_vy": v_cmd[1], "cmd_wz": v_cmd[2],
+             "cmd_vel_timeout": timed_out, "targets_pulled_in": self.pulled_in,
+             "yaw_d": math.remainder(yaw_d, 2 * math.pi), **self.guard.diagnostic_values()})])
 
     @property
     def rejected(self) -> int:

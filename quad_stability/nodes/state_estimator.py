@@ -58,7 +58,11 @@ class StateEstimatorNode(common.ParameterNode):
         self.apply_parameter_changes()
         taken = self.guard.take(name, msg.header.stamp, lambda m: self.parse(name, m), msg)
         if taken is None or taken[1] is None:
-            return  # rejected: counted and said (validate.InputGuard); the tick waits for a good one
+            # rejected: counted and said (validate.InputGuard); the tick waits for a good one. On
+            # /diagnostics at once, and while nothing else comes every 50th, as ticks are
+            if self.guard.total % 50 == 1:
+                self.publish_diagnostics()
+            return
         msg_ns, item = taken
         self.sim_clock.advance(msg_ns)
         tick = self.sync.put(name, (msg_ns, item) if name == "joints" else item, msg_ns)
@@ -84,10 +88,16 @@ class StateEstimatorNode(common.ParameterNode):
         self.tf.offer(ns, self.odom_msg.header.stamp, self.odom_msg.pose.pose)
         self.published += 1
         if self.published % 50 == 1:
-            level = DiagnosticStatus.OK if state.healthy else DiagnosticStatus.WARN
-            common.publish_diagnostics(self, self.diag_pub, [common.diagnostic_status(
-                "state_estimator", "quad_stability", level, state.message or "ok",
-                {"healthy": state.healthy, "stance_legs": state.n_stance, **self.guard.diagnostic_values()})])
+            self.publish_diagnostics()
+
+    def publish_diagnostics(self):
+        state = self.state
+        healthy = state is not None and state.healthy
+        message = "no estimate yet" if state is None else state.message or "ok"
+        common.publish_diagnostics(self, self.diag_pub, [common.diagnostic_status(
+            "state_estimator", "quad_stability", DiagnosticStatus.OK if healthy else DiagnosticStatus.WARN, message,
+            {"healthy": healthy, "stance_legs": state.n_stance if state is not None else 0,
+             **self.guard.diagnostic_values()})])
 
     @property
     def rejected(self) -> int:
