@@ -61,11 +61,11 @@ class NewestInputs:
 
     def older(self, name, ns) -> str:
         """Why a stamp can no longer be used ('' if it can): older than the newest kept (a trigger:
-        than the last tick computed)."""
+        than the last tick computed); one kept already is a start-up re-offer, not an error."""
         if name == self.trigger:
             return "the last tick computed" if ns < self.last_trigger_ns else ""
         box = self.kept[name]
-        return "the newest one kept" if box and ns < box[-1][0] else ""
+        return "the newest one kept" if box and ns < box[-1][0] and all(k != ns for k, _ in box) else ""
 
     def put(self, name, item, ns):
         if name != self.trigger:
