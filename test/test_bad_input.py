@@ -276,6 +276,33 @@ def test_the_stamp_gate_rejects_far_future_and_no_times_and_takes_a_stream_that_
             gate.check("c", 100, 0)
 
 
+def test_the_guard_counts_per_topic_and_kind_and_logs_one_line_a_second_per_topic(monkeypatch):
+    lines = []
+
+    class FakeNode:
+        def get_logger(self):
+            return type("Logger", (), {"warn": lambda self, text: lines.append(text)})()
+
+    now = [100.0]
+    monkeypatch.setattr(validate.time, "monotonic", lambda: now[0])
+    guard = validate.InputGuard(FakeNode(), {"joints": "joint_states", "imu": "imu/data"}, 3 * TICK_NS)
+    assert guard.take("joints", ts(0), joint_state_arrays, good_joint_states(0))[0] == 0
+    bad = with_field(good_joint_states, position=set_index(0, math.nan))
+    for _ in range(5):  # (a rejected one does not move the node's clock on)
+        assert guard.take("joints", ts(TICK_NS), joint_state_arrays, bad(TICK_NS)) == (TICK_NS, None)
+    assert guard.take("joints", ts(100 * TICK_NS), joint_state_arrays, good_joint_states(100 * TICK_NS)) is None
+    assert guard.take("imu", ts(TICK_NS), imu_arrays, with_field(good_imu, orientation__w=0.0)(TICK_NS)) is not None
+    assert lines == ["/joint_states rejected: not_finite: position is not finite",
+                     "/imu/data rejected: implausible: orientation norm 0 is not 1"]  # one topic does not hide another
+    now[0] += validate.LOG_PERIOD_S
+    guard.take("joints", ts(TICK_NS), joint_state_arrays, bad(TICK_NS))
+    assert lines[-1] == "/joint_states rejected: not_finite: position is not finite (5 more since the last line)"
+    values = guard.diagnostic_values()
+    assert values["rejected_inputs"] == 8 and values["rejected_joint_states"] == 7
+    assert values["rejected_joint_states_kinds"] == "not_finite: 6, stamp_future: 1"
+    assert values["rejected_imu_data"] == 1 and values["rejected_imu_data_kinds"] == "implausible: 1"
+
+
 def test_stamp_sync_says_which_stamps_can_no_longer_be_used():
     sync = common.StampSync(["imu"], per_tick=["joints"], tick_ns=TICK_NS, lagged=["odom"], lag_ns=TICK_NS,
                             max_age_ns=10 * TICK_NS)
