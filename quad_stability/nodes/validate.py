@@ -4,7 +4,7 @@ conversions.py checks each message's content as it turns it into arrays (names, 
 finite values, the bounds below) and raises MalformedMessage with a kind and a one-line
 reason; InputGuard adds the stamp checks, counts each rejection per topic and kind, logs
 it (at most once a second per topic) and gives the counts for /diagnostics. A rejected
-message is dropped: the node goes on with its other inputs (docs: doc-notes/badinput.md).
+message is dropped: the node goes on with its other inputs (the docs' "Bad input" page).
 """
 import collections
 import math
