@@ -2,10 +2,34 @@
 
 Stability margin (Sec. 4.4, after Gonzalez de Santos et al. 1998): the signed
 distance from the CoM's ground projection to the nearest edge of the support
-triangle, positive inside, negative outside. In trot the triangle is the two
-stance feet plus the forward swing leg's planned foothold (the caller passes
-the planner's triangle). support_polygon_margin is the same against the convex
-hull of the stance feet actually on the ground.
+triangle, positive inside, negative outside. Two triangles are measured:
+
+  stability_margin       the planner's triangle (the caller passes it; its
+                         vertices are on the planner's commanded-path footholds)
+  stability_margin_feet  the paper's (Sec. 3.3.1, 4.4): `feet_support_triangle`,
+                         com_plan.support_triangle on the REAL feet and the swing
+                         legs' planned Eq. 2 footholds. Walk (one leg swings): the
+                         legs other than the next swing leg, i.e. the swinging
+                         leg's planned foothold and the two stance feet that do not
+                         lift off next ("the stance positions in the next phase",
+                         Fig. 5b). Trot (two legs swing): the two stance feet and
+                         the forward (front) swing leg's planned foothold (Fig. 5c).
+                         Four feet down: the three other than the next swing leg.
+                         So the triangle jumps at each lift-off and touch-down, and
+                         the margin dips below zero there, as the paper notes.
+
+Each margin summary gives the mean, the positive fraction of the ticks, the same
+in percentage points (positive_points = 100 x fraction) and the positive:negative
+time ratio (positive ticks / negative ticks; None without a negative tick).
+support_polygon_margin is the same against the convex hull of the stance feet
+actually on the ground.
+
+Forces. mean_fz_commanded_N (= mean_fz_N): the QP's f_d,z (Eq. 17) averaged over
+the stance feet and ticks; mean_fz_realized_N: the same for the simulator's
+contact normal force; mean_fz_rf_N: the QP's f_d,z of the RF leg over its stance
+ticks (Fig. 8 plots RF). internal_force_mean_N: per tick sum_i |f_i,xy| -
+|sum_i f_i,xy| of the QP's forces (>= 0; zero when all horizontal forces point
+the same way, positive when feet push against each other), mean over ticks.
 
 Energy model. The paper cites Zhou et al. 2021 for the electrical power P of
 Eq. 18 without giving it; this module uses, per joint j, a geared DC motor:
@@ -22,14 +46,21 @@ ratio. Without regeneration, negative work (braking) is dissipated, not
 returned to the battery, yet the braking current still heats the winding.
 Not modelled: gearbox friction, driver and electronics losses, idle power.
 
+The paper's own reading (Sec. 3.5.2: "P is proportional to the joint torque"):
+average_power_tau_W, with each joint's current i_j = |tau_j| / (N_j K_t) drawn
+from the bus at its voltage V:  P_tau = sum_j V |tau_j| / (N_j K_t), linear in
+|tau| and blind to speed and to i^2 R (a drive whose supply current is the motor
+current: a linear amplifier, not a PWM drive). Its relative changes are those
+of the summed torque magnitudes weighted by 1 / N_j.
+
 Cost of transport, Eq. 18: CoT = P / (m g v).
 """
 from dataclasses import dataclass
 
 import numpy as np
 
-from quad_stability.com_plan import signed_distance_to_polygon
-from quad_stability.legs import N_LEGS
+from quad_stability.com_plan import signed_distance_to_polygon, support_triangle
+from quad_stability.legs import LEG_NAMES, N_LEGS
 from quad_stability.rotations import wrap_angle
 
 
@@ -48,6 +79,22 @@ def stability_margin(p_com_xy, triangle_vertices):
     p = np.asarray(p_com_xy, dtype=float)[:2]
     triangle = np.asarray(triangle_vertices, dtype=float)[:, :2]
     return float(signed_distance_to_polygon(p, _ccw_by_angle(triangle)))
+
+
+def feet_support_triangle(gait_state, p_feet_in_world, p_footholds_in_world):
+    """The paper's support triangle (3, 2) (Sec. 3.3.1, Fig. 5b-c; see the module docstring):
+    stance vertices on the real feet p_feet_in_world (4, 3), a swing leg's vertex its planned
+    Eq. 2 foothold p_footholds_in_world (4, 3) (rows of stance legs are not read). None if a
+    vertex it needs is not finite (a foothold not known)."""
+    vertices, _ = support_triangle(gait_state, p_feet_in_world, p_footholds_in_world)
+    return vertices if np.all(np.isfinite(vertices)) else None
+
+
+def internal_force_N(f_world):
+    """sum_i |f_i,xy| - |sum_i f_i,xy| (N) of forces f_world (4, 3): the horizontal force the
+    feet spend pushing against each other (>= 0 by the triangle inequality)."""
+    fxy = np.asarray(f_world, dtype=float).reshape(-1, 3)[:, :2]
+    return float(np.sum(np.linalg.norm(fxy, axis=1)) - np.linalg.norm(fxy.sum(axis=0)))
 
 
 def support_polygon_margin(p_com_xy, p_feet_in_world, contact):
@@ -79,6 +126,8 @@ class MotorModel:
     winding_resistance_ohm: float = 0.173
     # Planetary 6:1 at the hip joints; the knee adds a 1.55:1 belt stage: 6 x 1.55 = 9.33.
     gear_ratio_per_leg: tuple = (6.0, 6.0, 9.33)  # HAA, HFE, KFE
+    # The Mini Cheetah's 24 V bus: the voltage of the torque-proportional reading (torque_power_W).
+    bus_voltage_V: float = 24.0
 
     def gear_ratios(self):
         """(12,) gear ratio of each joint, legs.JOINT_NAMES order."""
@@ -86,6 +135,7 @@ class MotorModel:
 
 
 MINI_CHEETAH_MOTOR = MotorModel()
+RF = LEG_NAMES.index("RF")
 
 
 def joint_power_W(tau12, qd12, motor=MINI_CHEETAH_MOTOR, regenerative=False):
@@ -106,6 +156,13 @@ def joint_power_W(tau12, qd12, motor=MINI_CHEETAH_MOTOR, regenerative=False):
 def total_power_W(tau12, qd12, motor=MINI_CHEETAH_MOTOR, regenerative=False):
     """Electrical power of the robot (W): the sum of joint_power_W."""
     return float(np.sum(joint_power_W(tau12, qd12, motor, regenerative)))
+
+
+def torque_power_W(tau12, motor=MINI_CHEETAH_MOTOR):
+    """The paper's reading "P is proportional to the joint torque" (W): sum_j V |tau_j| / (N_j K_t),
+    each joint's current drawn at the bus voltage (module docstring)."""
+    current_A = np.abs(np.asarray(tau12, dtype=float)) / (motor.gear_ratios() * motor.torque_constant_Nm_per_A)
+    return float(motor.bus_voltage_V * np.sum(current_A))
 
 
 def cost_of_transport(average_power_W, mass_kg, speed_m_s, g=9.81, min_speed_m_s=1e-3):
@@ -136,13 +193,24 @@ def _json_float(x):
     return x if np.isfinite(x) else None
 
 
-def _margin_summary(margins):
+def margin_summary(margins):
+    """mean_m, positive_fraction, positive_points (percent of the ticks), positive_negative_ratio
+    (positive ticks / negative ticks, None without a negative one) and samples of margins (m)."""
     margins = np.asarray(margins, dtype=float)
     if margins.size == 0:
-        return {"mean_m": None, "positive_fraction": None, "samples": 0}
+        return {"mean_m": None, "positive_fraction": None, "positive_points": None,
+                "positive_negative_ratio": None, "samples": 0}
+    positive, negative = int(np.count_nonzero(margins > 0.0)), int(np.count_nonzero(margins < 0.0))
+    fraction = positive / margins.size
     return {"mean_m": _json_float(np.mean(margins)),
-            "positive_fraction": float(np.mean(margins > 0.0)),
+            "positive_fraction": float(fraction),
+            "positive_points": 100.0 * fraction,
+            "positive_negative_ratio": positive / negative if negative else None,
             "samples": int(margins.size)}
+
+
+def _mean_or_none(total, count):
+    return _json_float(total / count) if count else None
 
 
 class MetricsAccumulator:
@@ -165,6 +233,13 @@ class MetricsAccumulator:
         self.fz_stance_sum_N = 0.0
         self.fz_stance_count = 0
         self.power_W = []
+        self.power_tau_W = []
+        self.stability_margins_feet = []
+        self.fz_realized_sum_N = 0.0
+        self.fz_realized_count = 0
+        self.fz_rf_sum_N = 0.0
+        self.fz_rf_count = 0
+        self.internal_forces_N = []
         self.rpy = []
         self.rpy_d = []
         self.speed_xy_m_s = []
@@ -173,7 +248,7 @@ class MetricsAccumulator:
         self.qp_solve_us = []
 
     def add(self, t, p_com_xy, triangle, p_feet, contact, tau, qd, fz, rpy, rpy_d,
-            v_com, v_cmd, qp_ok, qp_solve_us):
+            v_com, v_cmd, qp_ok, qp_solve_us, feet_triangle=None, fz_realized=None, f_world=None):
         """One control tick.
 
         t (s); p_com_xy (2,) m, world; triangle (3, 2) m, the planner's support
@@ -182,6 +257,9 @@ class MetricsAccumulator:
         fz (4,) N, vertical force of the ground on each foot; rpy, rpy_d (3,) rad;
         v_com (2,) or (3,) m/s, world; v_cmd (2,) or (3,) m/s, the commanded CoM
         velocity in the world (only x, y compared); qp_ok bool; qp_solve_us (us) or None.
+        fz is the QP's (commanded) f_z. Optional: feet_triangle (3, 2) m, feet_support_triangle's
+        (None: the tick has no stability_margin_feet); fz_realized (4,) N, the simulator's contact
+        normal force on each foot; f_world (4, 3) N, the QP's forces (for the internal force).
         """
         contact = np.asarray(contact, dtype=bool)
         self.t.append(float(t))
@@ -189,10 +267,21 @@ class MetricsAccumulator:
             self.stability_margins.append(stability_margin(p_com_xy, triangle))
         if contact.any():  # no stance foot (flight): no polygon, the tick is skipped
             self.support_margins.append(support_polygon_margin(p_com_xy, p_feet, contact))
+        if feet_triangle is not None:
+            self.stability_margins_feet.append(stability_margin(p_com_xy, feet_triangle))
         fz = np.asarray(fz, dtype=float)
         self.fz_stance_sum_N += float(np.sum(fz[contact]))
         self.fz_stance_count += int(np.count_nonzero(contact))
+        if contact[RF]:
+            self.fz_rf_sum_N += float(fz[RF])
+            self.fz_rf_count += 1
+        if fz_realized is not None:
+            self.fz_realized_sum_N += float(np.sum(np.asarray(fz_realized, dtype=float)[contact]))
+            self.fz_realized_count += int(np.count_nonzero(contact))
+        if f_world is not None:
+            self.internal_forces_N.append(internal_force_N(f_world))
         self.power_W.append(total_power_W(tau, qd, self.motor, self.regenerative))
+        self.power_tau_W.append(torque_power_W(tau, self.motor))
         self.rpy.append(np.asarray(rpy, dtype=float))
         self.rpy_d.append(np.asarray(rpy_d, dtype=float))
         v_com_xy = np.asarray(v_com, dtype=float)[:2]
@@ -209,6 +298,8 @@ class MetricsAccumulator:
         duration_s = float(t[-1] - t[0]) if n else 0.0
         energy_J = float(np.sum(np.asarray(self.power_W[:-1]) * np.diff(t))) if n > 1 else 0.0
         average_power_W = energy_J / duration_s if duration_s > 0.0 else float("nan")
+        energy_tau_J = float(np.sum(np.asarray(self.power_tau_W[:-1]) * np.diff(t))) if n > 1 else 0.0
+        average_power_tau_W = energy_tau_J / duration_s if duration_s > 0.0 else float("nan")
         # CoT speed: mean horizontal path speed |v_xy| over the ticks.
         mean_speed = float(np.mean(self.speed_xy_m_s)) if n else 0.0
         cot = cost_of_transport(average_power_W, self.mass_kg, mean_speed, self.g)
@@ -222,11 +313,16 @@ class MetricsAccumulator:
         return {
             "ticks": n,
             "duration_s": duration_s,
-            "stability_margin": _margin_summary(self.stability_margins),
-            "support_polygon_margin": _margin_summary(self.support_margins),
-            "mean_fz_N": _json_float(self.fz_stance_sum_N / self.fz_stance_count)
-            if self.fz_stance_count else None,
+            "stability_margin": margin_summary(self.stability_margins),
+            "support_polygon_margin": margin_summary(self.support_margins),
+            "stability_margin_feet": margin_summary(self.stability_margins_feet),
+            "mean_fz_N": _mean_or_none(self.fz_stance_sum_N, self.fz_stance_count),
+            "mean_fz_commanded_N": _mean_or_none(self.fz_stance_sum_N, self.fz_stance_count),
+            "mean_fz_realized_N": _mean_or_none(self.fz_realized_sum_N, self.fz_realized_count),
+            "mean_fz_rf_N": _mean_or_none(self.fz_rf_sum_N, self.fz_rf_count),
+            "internal_force_mean_N": _json_float(np.mean(self.internal_forces_N)) if self.internal_forces_N else None,
             "average_power_W": _json_float(average_power_W),
+            "average_power_tau_W": _json_float(average_power_tau_W),
             "energy_J": energy_J,
             "mean_speed_m_s": mean_speed,
             "cost_of_transport": _json_float(cot),

@@ -5,9 +5,12 @@ import math
 import numpy as np
 import pytest
 
+from quad_stability.gait import GaitState
 from quad_stability.metrics import (MINI_CHEETAH_MOTOR, MetricsAccumulator, MotorModel,
-                                    cost_of_transport, joint_power_W, orientation_rmse,
-                                    stability_margin, support_polygon_margin, total_power_W)
+                                    cost_of_transport, feet_support_triangle, internal_force_N,
+                                    joint_power_W, margin_summary, orientation_rmse,
+                                    stability_margin, support_polygon_margin, torque_power_W,
+                                    total_power_W)
 
 RIGHT_TRIANGLE = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])  # legs 1 m
 # feet (m) on a rectangle, x +-0.2, y +-0.1, leg order LF, RF, RH, LH
@@ -174,3 +177,96 @@ def test_accumulator_standing_and_empty():
     assert s["cost_of_transport"] is None  # standing: CoT is inf, None in JSON
     assert s["average_power_W"] > 0.0  # Joule losses of holding torque
     assert s["qp"]["solve_us_p50"] is None
+
+
+# ---------------------------------------------------------------- the paper's triangle, forces, power by torque
+
+def gait(contact, next_swing_leg):
+    contact = np.array(contact, dtype=bool)
+    return GaitState(t=0.0, phase=np.zeros(4), contact=contact, swing_progress=np.zeros(4),
+                     time_left_s=np.full(4, 0.1), next_swing_leg=next_swing_leg, swing_duration_s=0.25,
+                     stance_duration_s=0.75)
+
+
+def test_walk_triangle_is_the_swing_foothold_and_the_stance_feet_that_stay():
+    # RH swings towards (-0.1, -0.1); RF lifts off next: the triangle LF, RH's foothold, LH
+    footholds = np.full((4, 3), np.nan)
+    footholds[2] = (-0.1, -0.1, 0.0)
+    tri = feet_support_triangle(gait([True, True, False, True], 1), FEET, footholds)
+    assert sorted(map(tuple, np.round(tri, 12))) == [(-0.2, 0.1), (-0.1, -0.1), (0.2, 0.1)]
+    # CoM (-0.05, 0): nearest edge LF - foothold, |(-0.3, -0.2) x (-0.25, -0.1)| / |(-0.3, -0.2)|, inside
+    assert stability_margin((-0.05, 0.0), tri) == pytest.approx(0.02 / math.sqrt(0.13), abs=1e-12)
+    # (the three stance feet would give -0.05 / sqrt(5); RH's real foot instead of its foothold +0.05 / sqrt(5))
+
+
+def test_trot_triangle_is_the_stance_pair_and_the_front_swing_foothold():
+    # LF, RH stand; RF (front) and LH swing: LF, RH and RF's foothold (0.25, -0.1)
+    footholds = np.full((4, 3), np.nan)
+    footholds[1] = (0.25, -0.1, 0.0)
+    footholds[3] = (-0.15, 0.1, 0.0)  # LH's: not a vertex
+    tri = feet_support_triangle(gait([True, False, True, False], 0), FEET, footholds)
+    assert sorted(map(tuple, np.round(tri, 12))) == [(-0.2, -0.1), (0.2, 0.1), (0.25, -0.1)]
+    # CoM (0.2, -0.05): nearest edge foothold - LF, |(-0.05, 0.2) x (-0.15, 0.1)| / |(-0.05, 0.2)|
+    assert stability_margin((0.2, -0.05), tri) == pytest.approx(0.0075 / math.sqrt(0.0425), abs=1e-12)
+    # a foothold not known yet: no triangle
+    assert feet_support_triangle(gait([True, False, True, False], 0), FEET, np.full((4, 3), np.nan)) is None
+
+
+def test_margin_summary_gives_points_and_the_positive_to_negative_ratio():
+    s = margin_summary([0.01, 0.02, -0.01, 0.03, 0.0])  # 3 positive, 1 negative, 1 on the edge
+    assert s["mean_m"] == pytest.approx(0.01)
+    assert s["positive_fraction"] == pytest.approx(0.6) and s["positive_points"] == pytest.approx(60.0)
+    assert s["positive_negative_ratio"] == pytest.approx(3.0)
+    assert margin_summary([0.01])["positive_negative_ratio"] is None
+
+
+def test_internal_force_is_zero_for_parallel_forces_and_counts_opposing_ones():
+    f = np.zeros((4, 3))
+    f[:, 2] = 25.0
+    f[0, :2] = (1.0, 0.0)
+    f[1, :2] = (2.0, 0.0)
+    assert internal_force_N(f) == pytest.approx(0.0)
+    f[2, :2] = (-1.0, 0.0)  # pushes against LF and RF: 4 N summed, 2 N net
+    assert internal_force_N(f) == pytest.approx(2.0)
+    f[3, :2] = (0.0, 3.0)  # |(2, 3)| net of 1 + 2 + 1 + 3
+    assert internal_force_N(f) == pytest.approx(7.0 - math.sqrt(13.0))
+
+
+def test_torque_power_is_proportional_to_the_torque_magnitudes():
+    motor = MotorModel(0.5, 1.0, (2.0, 2.0, 4.0), bus_voltage_V=20.0)
+    tau = np.zeros(12)
+    tau[0], tau[2], tau[5] = 1.0, -2.0, 3.0  # LF_HAA, LF_KFE, RF_KFE
+    # 20 V x (1 / (2 x 0.5) + 2 / (4 x 0.5) + 3 / (4 x 0.5)) A
+    assert torque_power_W(tau, motor) == pytest.approx(20.0 * (1.0 + 1.0 + 1.5))
+    assert torque_power_W(-tau, motor) == pytest.approx(torque_power_W(tau, motor))
+
+
+def test_accumulator_gives_the_papers_metrics_beside_todays():
+    motor = MotorModel(1.0, 1.0, (1.0, 1.0, 1.0), bus_voltage_V=2.0)  # P_tau = 2 sum |tau|
+    acc = MetricsAccumulator(mass_kg=2.0, motor=motor)
+    forces = np.zeros((4, 3))
+    forces[0, :2], forces[2, :2] = (1.0, 0.0), (-1.0, 0.0)  # 2 N internal
+    ticks = [  # t, contact, commanded fz, realized fz, feet triangle, tau0
+        (0.0, [True, True, True, False], [30, 40, 50, 0], [29, 41, 45, 0], RIGHT_TRIANGLE, 1.0),
+        (0.1, [True, False, True, False], [55, 0, 45, 0], [50, 3, 40, 1], None, -3.0),
+        (0.2, [True, True, True, True], [20, 30, 20, 30], [25, 25, 25, 25], RIGHT_TRIANGLE + 1.0, 5.0),
+    ]
+    for t, contact, fz, fz_real, tri, tau0 in ticks:
+        tau = np.zeros(12)
+        tau[0] = tau0
+        acc.add(t, (0.2, 0.2), None, FEET, contact, tau, np.zeros(12), fz, np.zeros(3), np.zeros(3),
+                np.zeros(2), np.zeros(2), True, None, feet_triangle=tri, fz_realized=fz_real, f_world=forces)
+    s = acc.summary()
+    json.dumps(s, allow_nan=False)
+    # margins 0.2 and -sqrt(0.8^2 + 0.8^2) (the CoM below-left of the shifted triangle's corner)
+    feet = s["stability_margin_feet"]
+    assert feet["samples"] == 2 and feet["mean_m"] == pytest.approx((0.2 - 0.8 * math.sqrt(2)) / 2)
+    assert feet["positive_points"] == pytest.approx(50.0) and feet["positive_negative_ratio"] == pytest.approx(1.0)
+    assert s["stability_margin"]["samples"] == 0  # no planner's triangle given
+    # commanded: (120 + 100 + 100) / 9 stance feet; realized: (115 + 90 + 100) / 9 (swing feet not counted)
+    assert s["mean_fz_commanded_N"] == pytest.approx(320 / 9) and s["mean_fz_N"] == s["mean_fz_commanded_N"]
+    assert s["mean_fz_realized_N"] == pytest.approx(305 / 9)
+    assert s["mean_fz_rf_N"] == pytest.approx((40 + 30) / 2)  # RF stands in ticks 0 and 2
+    assert s["internal_force_mean_N"] == pytest.approx(2.0)
+    # 2 W, then 6 W, each held 0.1 s: 0.8 J over 0.2 s
+    assert s["average_power_tau_W"] == pytest.approx(4.0)
