@@ -584,12 +584,17 @@ class PybulletBackend:
         return (self._p_base_in_world.copy(), self._quat_base_xyzw.copy(), self._v_base_in_world.copy(),
                 self._R_world_from_base.T @ self._omega_base_in_world)
 
-    def ground_truth(self) -> GroundTruth:
+    def foot_normal_forces(self) -> np.ndarray:
+        """(4,) N: each foot's ground contact normal forces of the last physics step, summed."""
         foot_normal_force = np.zeros(N_LEGS)
         for contact in self._ground_contacts():
             leg = self._leg_of_foot_link.get(contact[3])  # linkIndexA
             if leg is not None:
                 foot_normal_force[leg] += contact[9]  # normalForce
+        return foot_normal_force
+
+    def ground_truth(self) -> GroundTruth:
+        foot_normal_force = self.foot_normal_forces()
         link_states = self.client.getLinkStates(self.robot_id, self.foot_link_ids, computeForwardKinematics=1)
         p_feet_in_world = np.array([s[4] for s in link_states])  # worldLinkFramePosition
         return GroundTruth(

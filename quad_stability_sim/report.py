@@ -15,7 +15,8 @@ directory itself):
                  the ground
 
 What is read (docs/topics.md): /ground_truth/odom (CoM pose and twist),
-/joint_states (q, qd), /gait/state (contacts), /plan/support_triangle,
+/ground_truth/foot_forces (contact normal forces), /joint_states (q, qd),
+/gait/state (contacts), /plan/support_triangle,
 /plan/reference, /joint_commands, /grf_controller/{forces,qp},
 /odom (the estimate), /diagnostics, /cmd_vel. Every per-tick stream is joined on its header stamp
 (the control tick). run.json (written by quad-stability-experiment beside the
@@ -33,13 +34,34 @@ ticks from `settle_s` after the first tick to the end, or to a fall):
                           estimation error (/odom against ground truth) first, so that
                           its stance vertices sit on the real feet. The uncorrected value
                           is stability_margin_odom.
+  stability_margin_feet   the paper's (Sec. 3.3.1, 4.4; metrics.feet_support_triangle):
+                          the CoM against the triangle of the real stance feet and the
+                          swing leg's planned Eq. 2 foothold. Walk: the swinging leg's
+                          foothold and the two stance feet that do not lift off next;
+                          trot: the two stance feet and the front swing leg's foothold.
+                          The foothold is read off /plan/reference: a swing leg's desired
+                          foot at the tick it touches down is where its spline ends, the
+                          last planned foothold (Eq. 2 at lift-off, or at every tick with
+                          foothold_update every_tick); carried into the world by the
+                          tick's estimation error as the triangle is. Ticks of a swing
+                          that does not touch down within the recording have none.
+                          Each margin also as positive_points (percent of the ticks) and
+                          positive_negative_ratio (positive ticks : negative ticks).
   support_polygon_margin  the same against the convex hull of the stance feet
                           (stance from /gait/state, feet by forward kinematics of
                           /joint_states on the ground-truth base pose)
-  mean_fz_N               the QP's f_z averaged over stance feet and ticks
+  mean_fz_N, mean_fz_commanded_N
+                          the QP's f_d,z (/grf_controller/forces) averaged over stance
+                          feet (scheduled stance) and ticks
+  mean_fz_realized_N      the same for the simulator's contact normal force
+                          (/ground_truth/foot_forces, the tick's last physics step)
+  mean_fz_rf_N            the QP's f_d,z of the RF leg over its stance ticks (Fig. 8)
+  internal_force_mean_N   per tick sum_i |f_i,xy| - |sum_i f_i,xy| of the QP's forces, mean
   power, energy, CoT      metrics.MotorModel on the torque the drives applied over each tick
                           (the effort of the next /joint_states: its mean over the tick)
                           and /joint_states velocity
+  average_power_tau_W     the paper's reading, P proportional to |tau|: sum_j V |tau_j| /
+                          (N_j K_t) at the motor model's bus voltage (metrics.torque_power_W)
   velocity_rmse           base-frame vx, vy and wz against the command
   orientation_rmse_rad    roll, pitch against 0, yaw against the plan's yaw
 A fall is the monitor's: base below 0.20 m or tilted more than 0.6 rad.
@@ -60,8 +82,8 @@ from quad_stability.legs import JOINT_NAMES, JOINT_SUFFIXES, LEG_NAMES, N_LEGS
 from quad_stability.nodes.common import stamp_ns
 from quad_stability.nodes.conversions import (FORCE_NAMES, JOINT_COMMAND_FIELDS, MalformedMessage, plan_arrays,
                                               quat_xyzw, vec)
-from quad_stability.metrics import MINI_CHEETAH_MOTOR, MetricsAccumulator, stability_margin, \
-    support_polygon_margin, total_power_W
+from quad_stability.metrics import MINI_CHEETAH_MOTOR, MetricsAccumulator, feet_support_triangle, \
+    stability_margin, support_polygon_margin, total_power_W
 from quad_stability.rotations import quat_to_rotation, rotation_to_rpy, wrap_angle
 
 FALL_HEIGHT_M = 0.20  # the monitor's (quad_stability_sim.monitor) fall criterion
@@ -73,6 +95,7 @@ RF = LEG_NAMES.index("RF")
 T_TRUTH, T_JOINTS, T_GAIT = "/ground_truth/odom", "/joint_states", "/gait/state"
 T_TRIANGLE, T_PLAN, T_COMMANDS = "/plan/support_triangle", "/plan/reference", "/joint_commands"
 T_FORCES, T_QP = "/grf_controller/forces", "/grf_controller/qp"
+T_FOOT_FORCES = "/ground_truth/foot_forces"
 TRIANGLE_HOLD_S = 0.1  # s: a support triangle stands for the ticks until the next one, at most this long
 T_DIAG, T_CMD, T_ODOM = "/diagnostics", "/cmd_vel", "/odom"
 REQUIRED = (T_TRUTH, T_JOINTS, T_GAIT, T_COMMANDS)
@@ -81,7 +104,7 @@ REQUIRED = (T_TRUTH, T_JOINTS, T_GAIT, T_COMMANDS)
 # ---------------------------------------------------------------- reading
 
 READ_TOPICS = (T_TRUTH, T_JOINTS, T_GAIT, T_TRIANGLE, T_PLAN, T_COMMANDS, T_FORCES, T_QP, T_DIAG, T_CMD,
-               T_ODOM)
+               T_ODOM, T_FOOT_FORCES)
 
 
 def read_bag(bag_dir, topics=READ_TOPICS):
@@ -171,6 +194,8 @@ def collect(messages) -> RunData:
                 _named(msg.name, getattr(msg, f), LEG_NAMES) for f in ("position", "velocity", "effort"))
         elif topic == T_FORCES:
             per[topic][stamp_ns(msg.header.stamp)] = _named(msg.name, msg.effort, FORCE_NAMES).reshape(N_LEGS, 3)
+        elif topic == T_FOOT_FORCES:
+            per[topic][stamp_ns(msg.header.stamp)] = _named(msg.name, msg.effort, LEG_NAMES)
         elif topic == T_TRIANGLE:
             tri = next((m for m in msg.markers if m.id == 0), None)
             target = next((m for m in msg.markers if m.id == 1), None)
@@ -181,10 +206,10 @@ def collect(messages) -> RunData:
                 vec(target.pose.position) if target else np.full(3, np.nan))
         elif topic == T_PLAN:
             try:
-                p_com_d, v_com_d, yaw_d, yaw_rate_d, _, _ = plan_arrays(msg)
+                p_com_d, v_com_d, yaw_d, yaw_rate_d, p_feet_d, _ = plan_arrays(msg)
             except MalformedMessage:
                 continue
-            per[topic][stamp_ns(msg.header.stamp)] = (p_com_d, v_com_d, yaw_d, yaw_rate_d)
+            per[topic][stamp_ns(msg.header.stamp)] = (p_com_d, v_com_d, yaw_d, yaw_rate_d, p_feet_d)
         elif topic == T_QP:
             for status in msg.status:
                 values = {kv.key: _parse_float(kv.value) for kv in status.values}
@@ -221,9 +246,9 @@ def collect(messages) -> RunData:
     data.v_world = np.einsum("nij,nj->ni", data.R, data.v_base)
     data.q, data.qd, data.effort = (column(T_JOINTS, k, (12,)) for k in range(3))
     data.phase, data.period, data.duty = (column(T_GAIT, k, (4,)) for k in range(3))
-    data.contact = np.array([gait_state_from_phases(t, ph, pe, du).contact
-                             for t, ph, pe, du in zip(data.t, data.phase, data.period, data.duty)],
-                            dtype=bool).reshape(n, N_LEGS)
+    data.gait = [gait_state_from_phases(t, ph, pe, du)
+                 for t, ph, pe, du in zip(data.t, data.phase, data.period, data.duty)]
+    data.contact = np.array([g.contact for g in data.gait], dtype=bool).reshape(n, N_LEGS)
     data.p_est = column(T_ODOM, 0, (3,))
     data.quat_est = column(T_ODOM, 1, (4,))
     # The planner's triangle and target are in the estimator's odom frame, which drifts from the
@@ -237,6 +262,9 @@ def collect(messages) -> RunData:
     data.frame_corrected = bool(per[T_ODOM])
     data.triangle = data.triangle_odom[:, :, :2].copy()
     data.target = data.target_odom[:, :2].copy()
+    data.p_feet_d_odom = column(T_PLAN, 4, (N_LEGS, 3))
+    data.footholds_odom = footholds_at_touch_down(data.contact, data.p_feet_d_odom)
+    data.footholds = data.footholds_odom.copy()
     if data.frame_corrected:
         for i in range(n):
             if not np.all(np.isfinite(data.quat_est[i])):
@@ -244,6 +272,8 @@ def collect(messages) -> RunData:
             M = data.R[i] @ quat_to_rotation(data.quat_est[i]).T
             data.triangle[i] = ((data.triangle_odom[i] - data.p_est[i]) @ M.T + data.p[i])[:, :2]
             data.target[i] = (M @ (data.target_odom[i] - data.p_est[i]) + data.p[i])[:2]
+            data.footholds[i] = (data.footholds_odom[i] - data.p_est[i]) @ M.T + data.p[i]
+    data.fz_realized = column(T_FOOT_FORCES, None, (N_LEGS,))
     data.p_com_d = column(T_PLAN, 0, (3,))
     data.v_com_d = column(T_PLAN, 1, (3,))
     data.yaw_d = column(T_PLAN, 2, ())
@@ -262,7 +292,27 @@ def collect(messages) -> RunData:
     data.qp_eco = [qp[s]["eco"] for s in stamps if s in qp and "eco" in qp[s]]
     data.p_feet = np.array([feet_positions_in_world(p, R, np.nan_to_num(q))
                             for p, R, q in zip(data.p, data.R, data.q)]).reshape(n, N_LEGS, 3)
+    data.feet_triangle = np.full((n, 3, 2), np.nan)
+    for i in range(n):
+        tri = feet_support_triangle(data.gait[i], data.p_feet[i], data.footholds[i])
+        if tri is not None:
+            data.feet_triangle[i] = tri
     return data
+
+
+def footholds_at_touch_down(contact, p_feet_d):
+    """(n, 4, 3): at each tick where a leg swings, its planned foothold: the desired foot position
+    p_feet_d (n, 4, 3) at the first later tick where the leg is in stance (its spline's end, the
+    last planned foothold); NaN for stance ticks and for a swing the recording does not see end."""
+    out = np.full(p_feet_d.shape, np.nan)
+    for leg in range(contact.shape[1]):
+        landing = np.full(3, np.nan)
+        for i in range(len(contact) - 1, -1, -1):  # backwards: the next touch-down is known
+            if contact[i, leg]:
+                landing = p_feet_d[i, leg]
+            else:
+                out[i, leg] = landing
+    return out
 
 
 def _held(t, values, hold_s):
@@ -334,9 +384,10 @@ def commanded_per_tick(data, run_info):
 
 def margins_per_tick(data):
     """(stability margin, support-polygon margin, margin against the triangle as published
-    in odom) per tick (n,) in m, NaN where undefined."""
+    in odom, margin against the paper's feet triangle) per tick (n,) in m, NaN where undefined."""
     sm = np.full(data.n, np.nan)
     pm = np.full(data.n, np.nan)
+    fm = np.full(data.n, np.nan)
     raw = np.full(data.n, np.nan)
     for i in range(data.n):
         if np.all(np.isfinite(data.triangle[i])):
@@ -344,7 +395,9 @@ def margins_per_tick(data):
             raw[i] = stability_margin(data.p[i, :2], data.triangle_odom[i, :, :2])
         if data.contact[i].any():
             pm[i] = support_polygon_margin(data.p[i, :2], data.p_feet[i], data.contact[i])
-    return sm, pm, raw
+        if np.all(np.isfinite(data.feet_triangle[i])):
+            fm[i] = stability_margin(data.p[i, :2], data.feet_triangle[i])
+    return sm, pm, raw, fm
 
 
 def power_per_tick(data, motor=MINI_CHEETAH_MOTOR):
@@ -374,10 +427,13 @@ def compute_metrics(data, run_info=None, settle_s=DEFAULT_SETTLE_S, mass_kg=None
         tri = data.triangle[i] if np.all(np.isfinite(data.triangle[i])) else None
         fz = data.f[i, :, 2]
         rpy_d = np.array([0.0, 0.0, data.yaw_d[i] if np.isfinite(data.yaw_d[i]) else data.rpy[i, 2]])
+        feet_tri = data.feet_triangle[i] if np.all(np.isfinite(data.feet_triangle[i])) else None
+        fz_real = data.fz_realized[i] if np.all(np.isfinite(data.fz_realized[i])) else None
         acc.add(data.t[i], data.p[i, :2], tri, data.p_feet[i], data.contact[i], np.nan_to_num(data.tau[i]),
                 np.nan_to_num(data.qd[i]), np.where(np.isfinite(fz), fz, 0.0), data.rpy[i], rpy_d,
                 data.v_world[i], data.v_world[i],  # velocity tracking is computed below, in the base frame
-                bool(data.qp_ok[i] == 1.0), None)
+                bool(data.qp_ok[i] == 1.0), None, feet_triangle=feet_tri, fz_realized=fz_real,
+                f_world=np.nan_to_num(data.f[i]))
     s = acc.summary()
     raw = [stability_margin(data.p[i, :2], data.triangle_odom[i, :, :2]) for i in idx
            if np.all(np.isfinite(data.triangle_odom[i, :, :2]))]
@@ -418,6 +474,7 @@ def compute_metrics(data, run_info=None, settle_s=DEFAULT_SETTLE_S, mass_kg=None
         "velocity_rmse": dict(zip(keys3, map(float, rmse_v))),
         "orientation_rmse_rad": s["orientation_rmse_rad"],
         "stability_margin": s["stability_margin"],
+        "stability_margin_feet": s["stability_margin_feet"],
         "support_polygon_margin": s["support_polygon_margin"],
         # the ground-truth CoM against the triangle as published (estimator's odom frame, uncorrected)
         "stability_margin_odom": {"mean_m": _json_float(np.mean(raw)) if raw else None,
@@ -428,8 +485,13 @@ def compute_metrics(data, run_info=None, settle_s=DEFAULT_SETTLE_S, mass_kg=None
         "estimation_drift_m": {"start": _json_float(np.hypot(*drift[0])), "end": _json_float(np.hypot(*drift[-1]))}
         if data.frame_corrected else None,
         "mean_fz_N": s["mean_fz_N"],
+        "mean_fz_commanded_N": s["mean_fz_commanded_N"],
+        "mean_fz_realized_N": s["mean_fz_realized_N"],
+        "mean_fz_rf_N": s["mean_fz_rf_N"],
+        "internal_force_mean_N": s["internal_force_mean_N"],
         "mean_total_fz_N": float(total_fz.mean()),
         "average_power_W": s["average_power_W"],
+        "average_power_tau_W": s["average_power_tau_W"],
         "energy_J": s["energy_J"],
         # the two terms of the motor model, mean over the window's ticks (W)
         "power_split_W": {"mechanical": float(p_mech), "joule": float(p_joule)},
@@ -451,7 +513,7 @@ def compute_metrics(data, run_info=None, settle_s=DEFAULT_SETTLE_S, mass_kg=None
 
 def series(data, run_info=None):
     """Per-tick arrays for series.npz (the experiment's comparison plots read them)."""
-    sm, pm, raw = margins_per_tick(data)
+    sm, pm, raw, fm = margins_per_tick(data)
     stance_fz = np.where(data.contact, data.f[:, :, 2], np.nan)
     with np.errstate(invalid="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a tick without a stance force: NaN, said here
@@ -460,6 +522,7 @@ def series(data, run_info=None):
     return {"t": data.t, "p": data.p, "rpy": data.rpy, "v_world": data.v_world, "v_base": data.v_base,
             "w_base": data.w_base, "p_com_d": data.p_com_d, "v_com_d": data.v_com_d, "yaw_d": data.yaw_d,
             "stability_margin": sm, "support_polygon_margin": pm, "stability_margin_odom": raw,
+            "stability_margin_feet": fm,
             "p_est": data.p_est, "power_W": power_per_tick(data),
             "mean_stance_fz_N": mean_fz, "contact": data.contact,
             "command": commanded_per_tick(data, run_info)}

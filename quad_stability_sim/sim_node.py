@@ -43,7 +43,7 @@ from sensor_msgs.msg import Imu, JointState
 from std_srvs.srv import Trigger
 
 from quad_stability.nodes import common
-from quad_stability.legs import JOINT_NAMES
+from quad_stability.legs import JOINT_NAMES, LEG_NAMES
 from quad_stability.nodes.conversions import (SIM_WORLD_FRAME, TRUTH_BASE_FRAME, MalformedMessage, joint_command_arrays,
                                               joint_state_msg, odometry_msg, set_quaternion, set_vector3, vec)
 from quad_stability_msgs.msg import JointCommand
@@ -90,8 +90,11 @@ class PybulletSimNode(common.ParameterNode):
         self.joint_pub = self.create_publisher(JointState, "joint_states", common.QOS_JOINT_STATES)
         self.imu_pub = self.create_publisher(Imu, "imu/data", common.QOS_STREAM)
         self.truth_pub = self.create_publisher(Odometry, "ground_truth/odom", common.QOS_GROUND_TRUTH)
+        # the realized ground reaction (metrics: mean_fz_realized_N), one message per tick
+        self.foot_force_pub = self.create_publisher(JointState, "ground_truth/foot_forces", common.QOS_GROUND_TRUTH)
         self.diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", common.QOS_DIAGNOSTICS)
         self.joint_msg = JointState(name=list(JOINT_NAMES))
+        self.foot_force_msg = JointState(name=list(LEG_NAMES))
         self.imu_msg = Imu()
         self.imu_msg.header.frame_id = "imu_link"  # the URDF's, fixed at base_link's origin
         cfg = self.backend.config
@@ -170,6 +173,9 @@ class PybulletSimNode(common.ParameterNode):
         self.truth_pub.publish(odometry_msg(stamp, *self.backend.base_truth(), out=self.truth_msg,
                                             frame=SIM_WORLD_FRAME))
         self.truth_tf.offer(self.tick * self.tick_ns, stamp, self.truth_msg.pose.pose)
+        self.foot_force_msg.header.stamp = stamp
+        self.foot_force_msg.effort = self.backend.foot_normal_forces().tolist()
+        self.foot_force_pub.publish(self.foot_force_msg)
         self.last_publish_wall = time.monotonic()
         self.published = True
         if first_time:

@@ -243,3 +243,56 @@ def test_the_torque_of_a_tick_is_what_the_next_joint_states_report():
     data = report.collect(msgs)
     np.testing.assert_array_equal(data.tau[:, 0], [min(k + 1, data.n - 1) for k in range(data.n)])
     np.testing.assert_array_equal(data.tau_fb, data.tau - data.tau_ff)
+
+
+def test_a_swing_legs_foothold_is_its_desired_foot_at_touch_down():
+    contact = np.array([[True, True], [False, True], [False, True], [True, True], [False, False]])
+    p_feet_d = np.arange(5 * 2 * 3, dtype=float).reshape(5, 2, 3)
+    holds = report.footholds_at_touch_down(contact, p_feet_d)
+    assert np.array_equal(holds[1, 0], p_feet_d[3, 0]) and np.array_equal(holds[2, 0], p_feet_d[3, 0])
+    assert np.isnan(holds[0, 0]).all() and np.isnan(holds[3]).all()  # stance ticks: none
+    assert np.isnan(holds[4]).all()  # a swing the recording does not see end
+
+
+def walk_messages():
+    """messages() with a walk instead of the trot at ticks 3-4 and a touch-down at tick 4: RH swings
+    at tick 3 (its desired foot at tick 4, (-0.1, -0.1) in the world, is its foothold), RF lifts off
+    next; the simulator's contact forces 24 N per foot."""
+    out = []
+    for item in messages():
+        topic, k = item[0], round(item[2] / (DT * 1e9))
+        if topic == "/gait/state" and k >= 3:
+            # period 1, duty 0.75: RH at phase 0.1 swings (until 0.25), RF at 0.8 lifts off next;
+            # at tick 4 every leg stands (RH at phase 0.25)
+            ph = [0.55, 0.8, 0.1, 0.3] if k == 3 else [0.56, 0.81, 0.25, 0.31]
+            item = item[:4] + (joint_state_msg(stamp(k), ph, [1.0] * 4, [0.75] * 4, names=LEG_NAMES),)
+        if topic == "/plan/reference":
+            feet = np.zeros((4, 3))
+            feet[2, :2] = np.array([-0.1, -0.1]) + ODOM_OFFSET  # in odom
+            item = item[:4] + (plan_msg(stamp(k), (0, 0, 0.315), (0.2, 0, 0), (0, 0, 0), YAW_D, 0.0, feet,
+                                        np.zeros((4, 3)), np.zeros((4, 3))),)
+        out.append(item)
+    for k in range(N):
+        out.append(("/ground_truth/foot_forces", "JointState", round(k * DT * 1e9), None,
+                    joint_state_msg(stamp(k), effort=[24.0] * 4, names=LEG_NAMES)))
+    return out
+
+
+def test_the_papers_margin_is_against_the_real_feet_and_the_planned_foothold():
+    data = report.collect(walk_messages())
+    assert data.contact[3].tolist() == [True, True, False, True]
+    assert data.feet_triangle[3] == pytest.approx(np.array(
+        [data.p_feet[3, 0, :2], [-0.1, -0.1], data.p_feet[3, 3, :2]]), abs=1e-12)  # LF, RH's foothold, LH
+    m = report.compute_metrics(data, settle_s=0.0)
+    # by hand: the CoM (0, 0) is inside LF, (-0.1, -0.1), LH; the margin is its distance to the
+    # nearest of the three edges (lines through each pair of vertices)
+    tri = [data.p_feet[3, 0, :2], np.array([-0.1, -0.1]), data.p_feet[3, 3, :2]]
+    margin3 = min(abs((b - a)[0] * a[1] - (b - a)[1] * a[0]) / np.linalg.norm(b - a)
+                  for a, b in zip(tri, tri[1:] + tri[:1]))
+    feet = m["stability_margin_feet"]
+    assert feet["samples"] == N
+    per_tick = report.margins_per_tick(data)[3]
+    assert per_tick[3] == pytest.approx(margin3, abs=1e-9)
+    assert feet["mean_m"] == pytest.approx(np.mean(per_tick), abs=1e-12)
+    assert m["mean_fz_realized_N"] == pytest.approx(24.0)
+    assert m["mean_fz_commanded_N"] == pytest.approx(m["mean_fz_N"])
