@@ -68,6 +68,11 @@ def test_the_comparison_files_hold_one_row_per_gait_and_metric(eco_walk):
         assert r["baseline_std"] == 0.0  # one seed
     by_metric = {r["metric"]: r for r in rows}
     assert by_metric["mean_fz_N"]["paper_change_percent"] == -13.42
+    # the paper's readings: the realized f_z comes from the simulator's /ground_truth/foot_forces
+    assert by_metric["mean_fz_realized_N"]["paper_change_percent"] == -13.42
+    for metric in ("mean_fz_realized_N", "mean_fz_commanded_N", "average_power_tau_W", "stability_margin_feet.mean_m"):
+        assert by_metric[metric]["baseline_mean"] is not None and by_metric[metric]["treatment_mean"] is not None
+    assert 0.5 < by_metric["mean_fz_realized_N"]["baseline_mean"] / by_metric["mean_fz_N"]["baseline_mean"] < 1.5
     assert by_metric["average_power_W"]["paper_change_percent"] == -11.25
     fz = by_metric["mean_fz_N"]
     assert fz["change_percent"] == pytest.approx(

@@ -18,11 +18,22 @@ PAPER = {
     ("trot", "stability_margin.mean_m"): {"paper_change": 0.0378, "paper_change_percent": None},
     ("walk", "stability_margin.positive_fraction"): {"paper_change_percent": 27.25},
     ("trot", "stability_margin.positive_fraction"): {"paper_change_percent": 37.25},
+    # against the paper's own triangle (the real feet and the swing leg's planned foothold), and
+    # the share of positive margins read three ways: relative, percentage points, the ratio
+    ("walk", "stability_margin_feet.mean_m"): {"paper_change": 0.0153, "paper_change_percent": None},
+    ("trot", "stability_margin_feet.mean_m"): {"paper_change": 0.0378, "paper_change_percent": None},
+    ("walk", "stability_margin_feet.positive_fraction"): {"paper_change_percent": 27.25},
+    ("trot", "stability_margin_feet.positive_fraction"): {"paper_change_percent": 37.25},
+    ("walk", "stability_margin_feet.positive_points"): {"paper_change": 27.25},
+    ("trot", "stability_margin_feet.positive_points"): {"paper_change": 37.25},
+    ("walk", "stability_margin_feet.positive_negative_ratio"): {"paper_change_percent": 27.25},
+    ("trot", "stability_margin_feet.positive_negative_ratio"): {"paper_change_percent": 37.25},
 }
-MARGINS = ("stability_margin", "stability_margin_odom", "support_polygon_margin")
+MARGINS = ("stability_margin", "stability_margin_feet", "stability_margin_odom", "support_polygon_margin")
 MARGINS_TEXT = (
     "stability_margin is the ground-truth CoM against the planner's triangle carried from the "
     "estimator's frame into the world (see quad_stability_sim/report.py); "
+    "stability_margin_feet against the paper's: the real stance feet and the swing leg's planned foothold; "
     "stability_margin_odom takes the triangle as published, in the drifting odom frame; "
     "support_polygon_margin is against the stance feet actually down (in a trot only two: "
     "never positive).")
@@ -42,6 +53,8 @@ def why(row, metrics, params):
     """Why our change in the stability margin differs from the paper's, from the measured runs
     (None for another metric)."""
     gait, metric = row["gait"], row["metric"]
+    if metric.startswith("stability_margin_feet"):
+        return None  # the sentences below are on the planner's triangle
     base, treat = row["baseline"], row["treatment"]
     d = params.get("com_planner", {}).get("stability_margin_m")
     drift = mean_of(metrics, base, "estimation_drift_m.end")

@@ -8,9 +8,17 @@ from quad_stability_sim.experiment.catalog import EXPERIMENTS, compares
 from quad_stability_sim.experiment.results import (compared_pairs, falls, fmt, load_metrics, params_used,
                                                    stats_of)
 
-COMPARED = ("stability_margin.mean_m", "stability_margin.positive_fraction", "mean_fz_N", "average_power_W")
+# today's metrics, then the paper's readings of them (quad_stability/metrics.py, report.py)
+COMPARED = ("stability_margin.mean_m", "stability_margin.positive_fraction", "mean_fz_N", "average_power_W",
+            "stability_margin_feet.mean_m", "stability_margin_feet.positive_fraction",
+            "stability_margin_feet.positive_points", "stability_margin_feet.positive_negative_ratio",
+            "mean_fz_commanded_N", "mean_fz_realized_N", "mean_fz_rf_N", "average_power_tau_W",
+            "internal_force_mean_N")
 UNITS = {"stability_margin.mean_m": "m", "stability_margin.positive_fraction": "", "mean_fz_N": "N",
-         "average_power_W": "W"}
+         "average_power_W": "W", "stability_margin_feet.mean_m": "m", "stability_margin_feet.positive_fraction": "",
+         "stability_margin_feet.positive_points": "points", "stability_margin_feet.positive_negative_ratio": "",
+         "mean_fz_commanded_N": "N", "mean_fz_realized_N": "N", "mean_fz_rf_N": "N", "average_power_tau_W": "W",
+         "internal_force_mean_N": "N"}
 SUMMARY_KEYS = [("fell", None), ("mean_velocity.vx", ".3f"), ("mean_velocity.vy", ".3f"), ("mean_velocity.wz", ".3f"),
                 ("stability_margin.mean_m", ".4f"), ("stability_margin.positive_fraction", ".3f"),
                 ("support_polygon_margin.mean_m", ".4f"), ("mean_fz_N", ".2f"), ("average_power_W", ".2f"),

@@ -14,6 +14,16 @@ PAPER = {
     ("trot", "mean_fz_N"): {"paper_change_percent": -24.45},
     ("walk", "average_power_W"): {"paper_change_percent": -11.25},
     ("trot", "average_power_W"): {"paper_change_percent": -13.83},
+    # the paper's f_z drop read as the QP's f_d, the contact force, the RF leg's (Fig. 8); its
+    # power read as proportional to the joint torque
+    ("walk", "mean_fz_commanded_N"): {"paper_change_percent": -13.42},
+    ("trot", "mean_fz_commanded_N"): {"paper_change_percent": -24.45},
+    ("walk", "mean_fz_realized_N"): {"paper_change_percent": -13.42},
+    ("trot", "mean_fz_realized_N"): {"paper_change_percent": -24.45},
+    ("walk", "mean_fz_rf_N"): {"paper_change_percent": -13.42},
+    ("trot", "mean_fz_rf_N"): {"paper_change_percent": -24.45},
+    ("walk", "average_power_tau_W"): {"paper_change_percent": -11.25},
+    ("trot", "average_power_tau_W"): {"paper_change_percent": -13.83},
 }
 
 
