@@ -164,3 +164,28 @@ def test_the_ros_free_closed_loop_trots_like_the_nodes():
     finally:
         loop.close()
     assert np.mean(v_base, axis=0)[0] == pytest.approx(0.4, rel=0.2)
+
+
+def test_the_eco_off_baseline_at_the_smallest_regularisation_solves_every_tick_of_a_walk():
+    """The QP without ECO (delta = 0) is singular but for its regulariser; warm-started tick after
+    tick in a walk, ProxQP hits the controller's iteration bound unless the regulariser is large
+    enough (measured, 10 s at 0.2 m/s: 334 of 2500 ticks in 5 s at 0, 11 of 5000 at 2e-5, none at
+    3e-5). params.py's lower bound is that smallest value: every tick solves."""
+    from quad_stability.params import GRF_CONTROLLER
+    from quad_stability.paths import share_path
+    from quad_stability_sim.closed_loop import ClosedLoop
+
+    reg = next(p for p in GRF_CONTROLLER if p.name == "qp_regularization").low
+    loop = ClosedLoop(share_path("config", "tuned.yaml"),
+                      overrides={"gait_scheduler": {"gait": "walk"},
+                                 "grf_controller": {"eco": False, "qp_regularization": reg}})
+    statuses = []
+    try:
+        while loop.t < 5.0:
+            loop.command.set(loop.t, 0.2, 0.0, 0.0)
+            _, _, out = loop.tick()
+            statuses.append(out.qp.status)
+            assert not loop.sim.fell()
+    finally:
+        loop.close()
+    assert statuses.count("PROXQP_SOLVED") == len(statuses), {s: statuses.count(s) for s in set(statuses)}

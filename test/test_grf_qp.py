@@ -384,3 +384,52 @@ def test_qp_matrices_in_place_equal_the_per_leg_construction(eco):
     for leg in range(4):
         np.testing.assert_array_equal(A[0:3, 3 * leg:3 * leg + 3], np.eye(3))
         np.testing.assert_allclose(A[3:6, 3 * leg:3 * leg + 3] @ [1.0, 2.0, 3.0], np.cross(r[leg], [1.0, 2.0, 3.0]))
+
+
+# ---------------------------------------------------------------- the baseline without ECO (delta = 0)
+
+# Table 2's S and m, a wrench with a roll and a pitch moment, the feet of a 0.28 m stance
+SINGULAR_B = np.array([0.0, 0.0, MASS_KG * 9.81, 0.3, -0.2, 0.0])
+SINGULAR_R = np.array([[0.19, 0.15, -0.28], [0.19, -0.15, -0.28], [-0.19, -0.15, -0.28], [-0.19, 0.15, -0.28]])
+INTERNAL_FORCE_BOUND_N = 0.5  # the wrench needs no horizontal force: what is left is the regulariser's
+
+
+def solve_with_osqp(H, g, C, l, u, l_box, u_box):
+    """The same QP with OSQP (ADMM; takes a singular H), to 1e-10."""
+    import osqp
+    from scipy import sparse
+    n = H.shape[0]
+    m = osqp.OSQP()
+    m.setup(P=sparse.csc_matrix(np.triu(H)), q=g, A=sparse.csc_matrix(np.vstack([C, np.eye(n)])),
+            l=np.concatenate([l, l_box]), u=np.concatenate([u, u_box]), eps_abs=1e-10, eps_rel=1e-10,
+            polishing=True, max_iter=200000, verbose=False)
+    result = m.solve(raise_error=False)
+    assert result.info.status == "solved", result.info.status
+    return result.x
+
+
+@pytest.mark.parametrize("contact", [(True,) * 4, (True, True, False, True), (True, False, True, False)],
+                         ids=["four", "walk", "trot"])
+def test_eco_off_at_the_smallest_regularisation_solves_the_singular_case_as_osqp_does(contact):
+    """delta = 0: H = 2 A^T S A has rank 6 (at most) of 12, singular; the baseline adds the smallest
+    regularisation params.py allows. ProxQP solves it within the controller's iteration bound, as
+    OSQP does on the same problem, and the feet push against each other with less than
+    INTERNAL_FORCE_BOUND_N. Also against OSQP without any regularisation (a minimiser among many):
+    ours loses nothing of its objective."""
+    from quad_stability.metrics import internal_force_N
+    from quad_stability.params import GRF_CONTROLLER
+    reg = next(p for p in GRF_CONTROLLER if p.name == "qp_regularization").low
+    qp = make_qp(eco=False, regularization=reg)
+    res = qp.solve(SINGULAR_R, contact, SINGULAR_B)
+    assert res.status == "PROXQP_SOLVED" and res.ok and res.iterations <= qp.iteration_bound
+    H, g, C, l, u, l_box, u_box = (np.array(a) for a in qp.qp_matrices(SINGULAR_R, contact, SINGULAR_B))
+    stance = np.repeat(contact, 3)
+    assert np.linalg.matrix_rank(H[np.ix_(stance, stance)] - reg * np.eye(stance.sum()), tol=1e-6) <= 6
+    f_osqp = solve_with_osqp(H, g, C, l, u, l_box, u_box).reshape(4, 3)
+    assert np.max(np.abs(res.f_world - f_osqp)) < 1e-3
+    assert internal_force_N(res.f_world) < INTERNAL_FORCE_BOUND_N
+    assert internal_force_N(f_osqp) < INTERNAL_FORCE_BOUND_N
+    # without the regulariser: the wrench error of ours is within reg |f|^2 of OSQP's optimum
+    f_free = solve_with_osqp(H - reg * np.eye(12), g, C, l, u, l_box, u_box).reshape(4, 3)
+    assert weighted_wrench_error(res.f_world, SINGULAR_R, SINGULAR_B) <= \
+        weighted_wrench_error(f_free, SINGULAR_R, SINGULAR_B) + reg * np.sum(res.f_world ** 2) + 1e-6
