@@ -7,12 +7,15 @@ computing tick k for the next one, and the drives closing the joint PD at every
 physics step. So it is the quick way to tune and to check the physics. The ROS path
 is quad_stability_sim.launcher / stack.
 """
+import numpy as np
+
 from quad_stability.command import CommandFilter
 from quad_stability.controller import GrfController, Reference, base_state_carried_forward
 from quad_stability.estimator import LegOdometry
 from quad_stability.gait_scheduler import GaitScheduler, patterns_from_params
+from quad_stability.metrics import feet_support_triangle
 from quad_stability.params import load_yaml, resolve
-from quad_stability.rotations import quat_to_rotation
+from quad_stability.rotations import quat_to_rotation, rotation_to_rpy
 from quad_stability.state_machine import LocomotionPlanner
 from quad_stability_sim.pybullet_backend import PybulletBackend, SimConfig
 
@@ -66,6 +69,28 @@ class ClosedLoop:
         self.sim.step(self.steps_per_tick)
         self.t = round((t + self.control_dt) * 1e9) / 1e9
         return est, plan, out
+
+    def add_metrics(self, acc, est, plan, out):
+        """The tick just run into a metrics.MetricsAccumulator, from the simulator's truth as
+        quad-stability-report takes it from a bag: the planner's triangle and the swing legs'
+        planned footholds (the estimator's frame) carried into the world by this tick's estimation
+        error; the contact normal forces of the tick's last physics step; the QP's forces. The
+        foothold is the one planned at this tick (report.py, from a bag: the last one planned, at
+        touch-down; the same with foothold_update lift_off). Torque: Eq. 24 at the tick's start."""
+        truth = self.sim.ground_truth()
+        R = quat_to_rotation(truth.quat_base_xyzw)
+        M = R @ quat_to_rotation(est.quat_xyzw).T
+
+        def to_world(x):
+            return (np.asarray(x, float) - est.p_com_in_world) @ M.T + truth.p_base_in_world
+
+        tri_xyz = np.column_stack([plan.triangle, np.full(3, est.p_com_in_world[2])])  # z drops out
+        feet_tri = feet_support_triangle(plan.gait, truth.p_feet_in_world, to_world(plan.footholds))
+        acc.add(truth.t, truth.p_base_in_world[:2], to_world(tri_xyz)[:, :2], truth.p_feet_in_world,
+                plan.contact, out.tau, truth.qd, out.f_world[:, 2], rotation_to_rpy(R),
+                np.array([0.0, 0.0, plan.yaw_d]), truth.v_base_in_world, plan.v_com_d, out.qp.ok,
+                out.qp.solve_time_us, feet_triangle=feet_tri, fz_realized=truth.foot_normal_force,
+                f_world=out.f_world)
 
     def close(self):
         self.sim.close()

@@ -171,6 +171,7 @@ def test_the_eco_off_baseline_at_the_smallest_regularisation_solves_every_tick_o
     tick in a walk, ProxQP hits the controller's iteration bound unless the regulariser is large
     enough (measured, 10 s at 0.2 m/s: 334 of 2500 ticks in 5 s at 0, 11 of 5000 at 2e-5, none at
     3e-5). params.py's lower bound is that smallest value: every tick solves."""
+    from quad_stability.metrics import MetricsAccumulator
     from quad_stability.params import GRF_CONTROLLER
     from quad_stability.paths import share_path
     from quad_stability_sim.closed_loop import ClosedLoop
@@ -179,13 +180,24 @@ def test_the_eco_off_baseline_at_the_smallest_regularisation_solves_every_tick_o
     loop = ClosedLoop(share_path("config", "tuned.yaml"),
                       overrides={"gait_scheduler": {"gait": "walk"},
                                  "grf_controller": {"eco": False, "qp_regularization": reg}})
+    acc = MetricsAccumulator(loop.p["grf_controller"]["mass_kg"])
     statuses = []
     try:
         while loop.t < 5.0:
             loop.command.set(loop.t, 0.2, 0.0, 0.0)
-            _, _, out = loop.tick()
+            est, plan, out = loop.tick()
             statuses.append(out.qp.status)
             assert not loop.sim.fell()
+            if loop.t > 1.0:
+                loop.add_metrics(acc, est, plan, out)
     finally:
         loop.close()
     assert statuses.count("PROXQP_SOLVED") == len(statuses), {s: statuses.count(s) for s in set(statuses)}
+    # The paper's metrics from the ROS-free loop: three feet stand at every tick (duty 0.75, one
+    # swings), so the simulator's contact forces per stance foot average m g / 3, as the QP's do
+    m = acc.summary()
+    weight_per_foot = loop.p["grf_controller"]["mass_kg"] * 9.81 / 3
+    assert m["mean_fz_realized_N"] == pytest.approx(weight_per_foot, rel=0.05)
+    assert m["mean_fz_commanded_N"] == pytest.approx(weight_per_foot, rel=0.05)
+    assert m["stability_margin_feet"]["samples"] == m["ticks"]  # every tick has its triangle
+    assert 0.0 <= m["internal_force_mean_N"] < 2.0
