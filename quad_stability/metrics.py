@@ -26,7 +26,9 @@ actually on the ground.
 
 Forces. mean_fz_commanded_N (= mean_fz_N): the QP's f_d,z (Eq. 17) averaged over
 the stance feet and ticks; mean_fz_realized_N: the same for the simulator's
-contact normal force; mean_fz_rf_N: the QP's f_d,z of the RF leg over its stance
+contact normal force (swing_feet_fz_realized_N: the contact force on the feet the
+schedule has in swing, summed per tick, mean over ticks: weight the realized mean
+per stance foot does not see, on a foot that drags or lands early); mean_fz_rf_N: the QP's f_d,z of the RF leg over its stance
 ticks (Fig. 8 plots RF). internal_force_mean_N: per tick sum_i |f_i,xy| -
 |sum_i f_i,xy| of the QP's forces (>= 0; zero when all horizontal forces point
 the same way, positive when feet push against each other), mean over ticks.
@@ -237,6 +239,7 @@ class MetricsAccumulator:
         self.stability_margins_feet = []
         self.fz_realized_sum_N = 0.0
         self.fz_realized_count = 0
+        self.fz_realized_swing_N = []
         self.fz_rf_sum_N = 0.0
         self.fz_rf_count = 0
         self.internal_forces_N = []
@@ -278,6 +281,7 @@ class MetricsAccumulator:
         if fz_realized is not None:
             self.fz_realized_sum_N += float(np.sum(np.asarray(fz_realized, dtype=float)[contact]))
             self.fz_realized_count += int(np.count_nonzero(contact))
+            self.fz_realized_swing_N.append(float(np.sum(np.asarray(fz_realized, dtype=float)[~contact])))
         if f_world is not None:
             self.internal_forces_N.append(internal_force_N(f_world))
         self.power_W.append(total_power_W(tau, qd, self.motor, self.regenerative))
@@ -319,6 +323,8 @@ class MetricsAccumulator:
             "mean_fz_N": _mean_or_none(self.fz_stance_sum_N, self.fz_stance_count),
             "mean_fz_commanded_N": _mean_or_none(self.fz_stance_sum_N, self.fz_stance_count),
             "mean_fz_realized_N": _mean_or_none(self.fz_realized_sum_N, self.fz_realized_count),
+            "swing_feet_fz_realized_N": _json_float(np.mean(self.fz_realized_swing_N))
+            if self.fz_realized_swing_N else None,
             "mean_fz_rf_N": _mean_or_none(self.fz_rf_sum_N, self.fz_rf_count),
             "internal_force_mean_N": _json_float(np.mean(self.internal_forces_N)) if self.internal_forces_N else None,
             "average_power_W": _json_float(average_power_W),

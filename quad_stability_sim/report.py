@@ -54,7 +54,8 @@ ticks from `settle_s` after the first tick to the end, or to a fall):
                           the QP's f_d,z (/grf_controller/forces) averaged over stance
                           feet (scheduled stance) and ticks
   mean_fz_realized_N      the same for the simulator's contact normal force
-                          (/ground_truth/foot_forces, the tick's last physics step)
+                          (/ground_truth/foot_forces, the tick's last physics step);
+                          swing_feet_fz_realized_N the force on the feet scheduled in swing
   mean_fz_rf_N            the QP's f_d,z of the RF leg over its stance ticks (Fig. 8)
   internal_force_mean_N   per tick sum_i |f_i,xy| - |sum_i f_i,xy| of the QP's forces, mean
   power, energy, CoT      metrics.MotorModel on the torque the drives applied over each tick
@@ -487,6 +488,7 @@ def compute_metrics(data, run_info=None, settle_s=DEFAULT_SETTLE_S, mass_kg=None
         "mean_fz_N": s["mean_fz_N"],
         "mean_fz_commanded_N": s["mean_fz_commanded_N"],
         "mean_fz_realized_N": s["mean_fz_realized_N"],
+        "swing_feet_fz_realized_N": s["swing_feet_fz_realized_N"],
         "mean_fz_rf_N": s["mean_fz_rf_N"],
         "internal_force_mean_N": s["internal_force_mean_N"],
         "mean_total_fz_N": float(total_fz.mean()),

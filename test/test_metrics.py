@@ -266,6 +266,7 @@ def test_accumulator_gives_the_papers_metrics_beside_todays():
     # commanded: (120 + 100 + 100) / 9 stance feet; realized: (115 + 90 + 100) / 9 (swing feet not counted)
     assert s["mean_fz_commanded_N"] == pytest.approx(320 / 9) and s["mean_fz_N"] == s["mean_fz_commanded_N"]
     assert s["mean_fz_realized_N"] == pytest.approx(305 / 9)
+    assert s["swing_feet_fz_realized_N"] == pytest.approx((0 + 4 + 0) / 3)  # RF, LH swing at tick 1
     assert s["mean_fz_rf_N"] == pytest.approx((40 + 30) / 2)  # RF stands in ticks 0 and 2
     assert s["internal_force_mean_N"] == pytest.approx(2.0)
     # 2 W, then 6 W, each held 0.1 s: 0.8 J over 0.2 s
