@@ -101,7 +101,7 @@ class GrfQp:
     N_IN = 4 * N_LEGS
 
     def __init__(self, S_diag, W_leg_diag, delta, mu, fz_min, fz_max, eco=True,
-                 regularization=3e-5, eps_abs=1e-9, max_iter=MAX_ITER, max_iter_in=MAX_ITER_IN, warm_start=True):
+                 regularization=1e-4, eps_abs=1e-9, max_iter=MAX_ITER, max_iter_in=MAX_ITER_IN, warm_start=True):
         if fz_min < 0.0 or fz_max < fz_min:
             raise ValueError("need 0 <= fz_min <= fz_max")
         self.S_diag = np.asarray(S_diag, float).reshape(6)

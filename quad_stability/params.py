@@ -191,9 +191,10 @@ GRF_CONTROLLER = (
     P("qp_W_leg", [0.5, 0.5, 0.2], "Force weight W of Eq. 17 per leg (x, y, z), Table 2.", 0.0, 1e6, length=3, live=NEXT_TICK),
     P("qp_delta", 10.0, "Weight delta of the energy term delta f^T W f, Table 2.", 0.0, 1e6, live=NEXT_TICK),
     P("eco", True, "Energy-consumption optimisation: keep the delta f^T W f term of Eq. 17.", live=NEXT_TICK),
-    # 3e-5: the smallest with which every warm-started tick of a 10 s closed-loop walk solves within the
-    # iteration bound (2e-5: 11 of 5000 ticks hit it, 0: 334 of 2500; docs/paper-notes.md)
-    P("qp_regularization", 3e-5, "Diagonal added to H when eco is off (delta = 0 leaves H singular): the smallest "
+    # Warm-started tick after tick in a 10 s closed-loop walk (docs/paper-notes.md): the lower bound 3e-5 is
+    # the smallest with which every tick solves within the iteration bound without sensor noise (2e-5: 11 of
+    # 5000 ticks hit it); with the experiments' sensor noise 3e-5 missed 6 of 5000, 1e-4 none (3 seeds).
+    P("qp_regularization", 1e-4, "Diagonal added to H when eco is off (delta = 0 leaves H singular): the smallest "
       "that lets ProxQP solve every tick within its iteration bound.", 3e-5, 1e-2, live=NEXT_TICK),
     P("fz_min_N", 1.0, "Lower bound on a stance foot's normal force (N), Eq. 21.", 0.0, 100.0, live=NEXT_TICK),
     P("fz_max_N", 150.0, "Upper bound on a stance foot's normal force (N), Eq. 21.", 1.0, 2000.0, live=NEXT_TICK),
