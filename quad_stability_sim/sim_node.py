@@ -176,9 +176,10 @@ class PybulletSimNode(common.ParameterNode):
         self.truth_pub.publish(odometry_msg(stamp, *self.backend.base_truth(), out=self.truth_msg,
                                             frame=SIM_WORLD_FRAME))
         self.truth_tf.offer(self.tick * self.tick_ns, stamp, self.truth_msg.pose.pose)
-        self.foot_force_msg.header.stamp = stamp
-        self.foot_force_msg.effort = self.backend.foot_normal_forces().tolist()
-        self.foot_force_pub.publish(self.foot_force_msg)
+        if self.foot_force_pub.get_subscription_count():  # for metrics and bags: a contact query a tick
+            self.foot_force_msg.header.stamp = stamp
+            self.foot_force_msg.effort = self.backend.foot_normal_forces().tolist()
+            self.foot_force_pub.publish(self.foot_force_msg)
         self.last_publish_wall = time.monotonic()
         self.published = True
         if first_time:

@@ -183,6 +183,7 @@ STACK_TOPICS = {
     "joint_states": "sensor_msgs/msg/JointState",
     "imu/data": "sensor_msgs/msg/Imu",
     "ground_truth/odom": "nav_msgs/msg/Odometry",
+    "ground_truth/foot_forces": "sensor_msgs/msg/JointState",
     "joint_commands": "quad_stability_msgs/msg/JointCommand",
     "gait/state": "sensor_msgs/msg/JointState",
     "odom": "nav_msgs/msg/Odometry",
@@ -201,7 +202,8 @@ STACK_TOPICS = {
 # Subscribed transient local: the latched ones, and the simulator's /joint_states and ground truth
 # (offered transient local: lockstep sends tick 0 once, and a reader matched after it gets it from
 # the writer's history, so a bag holds every tick however late the match came)
-TRANSIENT_LOCAL_TOPICS = frozenset({"tf_static", "robot_description", "joint_states", "ground_truth/odom"})
+TRANSIENT_LOCAL_TOPICS = frozenset({"tf_static", "robot_description", "joint_states", "ground_truth/odom",
+                                    "ground_truth/foot_forces"})
 
 
 def installed_topics(known_topics=STACK_TOPICS) -> dict:
