@@ -11,6 +11,15 @@ which feet are in stance. No clock is read: the caller passes the time t (s).
   is the mean over the stance legs, then a first-order low-pass filter
   (the paper's "first-order low-pass filter", cut-off lowpass_cutoff_hz),
   discretised as v_f += alpha (v - v_f), alpha = dt / (dt + 1 / (2 pi fc)).
+- Rolling feet (beyond the paper): Eq. 13 sets the velocity of the point p_i to
+  zero, but p_i is the centre of a foot sphere of radius r (foot_radius_m) that
+  rolls on the ground: what stands still is its contact point, p_i - r n (n the
+  ground normal, world z). The centre then moves at omega_foot x r n, with
+  omega_foot = R (omega_in_base + the shank's rate relative to the base), so
+  v_com_in_world = -R (omega_in_base x p_i + J_i qd_i) + omega_foot x r n.
+  Without this term the estimate read 6 % low in a walk (r / leg length: the
+  shank pitches at about v / 0.3 m during stance), and the controller, which
+  tracks the estimate, drove the robot 6 % too fast (doc-notes/tracking.md).
 - Position, Eq. 14: p(t) = p(t - dT) + v(t) dT, with v the filtered velocity
   and dT the difference of successive t. The first call only initialises.
 
@@ -28,7 +37,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from quad_stability.kinematics import feet_positions_and_jacobians_in_base
+from quad_stability.kinematics import feet_positions_and_jacobians_in_base, shank_angular_velocities_in_base
 from quad_stability.legs import FOOT_RADIUS, N_JOINTS, N_LEGS
 from quad_stability.rotations import quat_to_rotation, rotation_to_rpy
 
@@ -74,11 +83,14 @@ class LegOdometry:
         False integrates z with Eq. 14 like x and y.
     contact_fz_threshold_N: if set, and update() gets fz_N, a leg counts as stance
         only when its contact flag is true and its vertical force is at least this.
+    foot_radius_m: radius of the foot spheres whose centres the kinematics gives (0: point
+        feet, Eq. 13 as printed); a stance sphere rolls on its contact point.
     """
 
     def __init__(self, lowpass_cutoff_hz=50.0, p_init_in_world=(0.0, 0.0, 0.315),
                  ground_height_m=0.0, height_from_stance_feet=True,
-                 contact_fz_threshold_N=None):
+                 contact_fz_threshold_N=None, foot_radius_m=0.0):
+        self.foot_radius_m = float(foot_radius_m)
         self.lowpass_cutoff_hz = lowpass_cutoff_hz
         self.p_init_in_world = np.array(p_init_in_world, dtype=float)
         self.ground_height_m = float(ground_height_m)
@@ -88,10 +100,10 @@ class LegOdometry:
 
     @classmethod
     def from_params(cls, p: dict) -> "LegOdometry":
-        """The estimator of state_estimator's parameters: stance feet (sphere centres) on flat
-        ground at z = 0, so FOOT_RADIUS above it."""
+        """The estimator of state_estimator's parameters: stance feet (spheres of FOOT_RADIUS,
+        positions their centres) rolling on flat ground at z = 0, so FOOT_RADIUS above it."""
         return cls(lowpass_cutoff_hz=p["lowpass_cutoff_hz"], p_init_in_world=(0.0, 0.0, p["initial_height_m"]),
-                   ground_height_m=FOOT_RADIUS)
+                   ground_height_m=FOOT_RADIUS, foot_radius_m=FOOT_RADIUS)
 
     def reset(self, p_init_in_world=None):
         """Forget the history; the next update() initialises again."""
@@ -141,9 +153,14 @@ class LegOdometry:
         R_world_from_base = quat_to_rotation(quat)
         p_feet_in_base, J_feet = feet_positions_and_jacobians_in_base(q12)
 
-        # Eq. 13 for the four legs at once: v_com = -R (omega x p_i + J_i qd_i), kept for the stance legs.
+        # Eq. 13 for the four legs at once: v_com = -R (omega x p_i + J_i qd_i - v_roll_i), kept for
+        # the stance legs; v_roll_i = omega_foot_i x r n, the rolling sphere centre's velocity (in base).
         v_feet_in_base = (J_feet @ qd12.reshape(N_LEGS, 3, 1))[:, :, 0]  # Eq. 11
         v_rel_in_base = _cross_rows(omega_in_base, p_feet_in_base) + v_feet_in_base
+        if self.foot_radius_m:
+            omega_feet_in_base = omega_in_base + shank_angular_velocities_in_base(q12, qd12)
+            r_up_in_base = self.foot_radius_m * R_world_from_base[2]  # r n in the base frame (R^T z)
+            v_rel_in_base += _cross_rows(r_up_in_base, omega_feet_in_base)  # - omega_foot x r n
         v_per_leg_in_world = ((-R_world_from_base) @ v_rel_in_base[stance][:, :, None])[:, :, 0]
         n_stance = len(v_per_leg_in_world)
 

@@ -171,6 +171,16 @@ def feet_positions_and_jacobians_in_base(q12, geom=DEFAULT_GEOMETRY):
     return _feet_positions(terms, geom), _feet_jacobians(terms, geom)
 
 
+def shank_angular_velocities_in_base(q12, qd12):
+    """Angular velocity of each shank (and its foot sphere) relative to the base, in the base
+    frame (4, 3) rad/s: qd_HAA about x, plus (qd_HFE + qd_KFE) about the HFE/KFE axis, which is
+    -y turned by the HAA angle, (0, -cos q1, -sin q1) (the URDF's axes, Eq. 9's angles)."""
+    q = np.asarray(q12, dtype=float).reshape(N_LEGS, 3)
+    qd = np.asarray(qd12, dtype=float).reshape(N_LEGS, 3)
+    pitch_rate = qd[:, 1] + qd[:, 2]
+    return np.column_stack((qd[:, 0], -pitch_rate * np.cos(q[:, 0]), -pitch_rate * np.sin(q[:, 0])))
+
+
 def inverse_kinematics(p_feet_in_base, geom=DEFAULT_GEOMETRY):
     """IK of all four feet (4, 3) m in the base frame: returns (q12 (12,) rad, reachable (4,) bool).
 

@@ -336,3 +336,79 @@ def test_batched_eq13_equals_the_per_leg_form():
         np.testing.assert_allclose(second.v_com_in_world, v_expected, rtol=0, atol=1e-15)
         np.testing.assert_allclose(second.p_com_in_world[:2], first.p_com_in_world[:2] + v_expected[:2] * DT,
                                    rtol=0, atol=1e-15)
+
+
+# -- rolling feet: the oracle is the no-slip condition itself, by finite differences of pinocchio's
+# placements of the URDF's foot frames (no angular-velocity formula, not the project's kinematics).
+
+def rolling_trajectory(seed):
+    """A smooth base attitude and joint motion: (R(t), q12(t), qd12(t)) as functions of t (s)."""
+    rng = np.random.default_rng(seed)
+    rpy_amp, rpy_freq, rpy_phase = rng.uniform(0, 0.2, 3), rng.uniform(0.3, 2.0, 3), rng.uniform(0, 6, 3)
+    q_amp, q_freq, q_phase = rng.uniform(0, 0.4, 12), rng.uniform(0.5, 3.0, 12), rng.uniform(0, 6, 12)
+    q0 = kin.nominal_joint_positions()
+    w_rpy, w_q = 2 * np.pi * rpy_freq, 2 * np.pi * q_freq
+
+    def R(t):
+        return pin.rpy.rpyToMatrix(*(rpy_amp * np.sin(w_rpy * t + rpy_phase)))
+
+    def q(t):
+        return q0 + q_amp * np.sin(w_q * t + q_phase)
+
+    def qd(t):
+        return q_amp * w_q * np.cos(w_q * t + q_phase)
+
+    return R, q, qd
+
+
+def rolling_base_velocity(robot, leg, radius_m, R, q, t, h=1e-5):
+    """The base velocity (world) at t for which the material point of `leg`'s foot sphere that
+    touches the ground (radius_m below the centre, world z) is at rest: minus the central
+    difference of that point's position relative to the base origin, R (p_foot + R_foot m)."""
+    model, data = robot.model, robot.data
+    frame = robot.foot_frame_ids[leg]
+
+    def foot_placement(tt):  # in the base frame
+        pin.framesForwardKinematics(model, data, robot.to_pinocchio_q(np.zeros(3), (0, 0, 0, 1.0), q(tt)))
+        return data.oMf[frame].translation.copy(), data.oMf[frame].rotation.copy()
+
+    p_foot, R_foot = foot_placement(t)
+    material_point_in_foot = R_foot.T @ R(t).T @ np.array([0.0, 0.0, -radius_m])
+
+    def point_rel_in_world(tt):
+        p, Rf = foot_placement(tt)
+        return R(tt) @ (p + Rf @ material_point_in_foot)
+
+    return -(point_rel_in_world(t + h) - point_rel_in_world(t - h)) / (2 * h)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_rolling_foot_velocity_matches_the_no_slip_oracle(seed):
+    """Each leg standing alone on a rolling foot sphere, random attitude and joint rates: Eq. 13
+    with the rolling term gives the base velocity that keeps the contact point still."""
+    from quad_stability.legs import FOOT_RADIUS
+
+    robot = RobotModel.load()
+    R, q, qd = rolling_trajectory(seed)
+    for t in (0.1, 0.37, 0.8):
+        h = 1e-5
+        omega_in_base = pin.log3(R(t - h).T @ R(t + h)) / (2 * h)
+        quat = pin.Quaternion(R(t)).coeffs().copy()
+        for leg in range(N_LEGS):
+            contact = np.arange(N_LEGS) == leg
+            expected = rolling_base_velocity(robot, leg, FOOT_RADIUS, R, q, t)
+            rolling = LegOdometry(lowpass_cutoff_hz=None, foot_radius_m=FOOT_RADIUS)
+            v = rolling.update(t, q(t), qd(t), quat, omega_in_base, contact).v_com_in_world
+            np.testing.assert_allclose(v, expected, rtol=0, atol=1e-7)
+            # the term matters: point feet miss it by the sphere centre's speed (mm/s here)
+            point = LegOdometry(lowpass_cutoff_hz=None).update(t, q(t), qd(t), quat, omega_in_base, contact)
+            assert np.linalg.norm(point.v_com_in_world - expected) > 1e-4
+
+
+def test_from_params_estimator_rolls_its_feet():
+    """The robot's estimator takes its feet as FOOT_RADIUS spheres (the URDF's), not points."""
+    from quad_stability.legs import FOOT_RADIUS
+    from quad_stability.params import resolve
+
+    est = LegOdometry.from_params(resolve("state_estimator", {}))
+    assert est.foot_radius_m == FOOT_RADIUS
