@@ -20,6 +20,16 @@ which feet are in stance. No clock is read: the caller passes the time t (s).
   Without this term the estimate read 6 % low in a walk (r / leg length: the
   shank pitches at about v / 0.3 m during stance), and the controller, which
   tracks the estimate, drove the robot 6 % too fast (doc-notes/tracking.md).
+- Stance edges and the IMU (beyond the paper): the schedule's contacts are not the
+  feet's; near a scheduled touch-down or lift-off a foot may still be in the air or
+  slide, and Eq. 13 then reads its motion as the body's. The caller passes which
+  stance legs to trust (trusted_stance_legs: not within STANCE_EDGE_S of either end)
+  and the IMU's specific force f: each tick the velocity is first carried by the
+  measured acceleration, v += (R f + g) dT, then the low-pass step pulls it towards
+  the trusted legs' mean; with no trusted leg it is the IMU's alone for those ticks.
+  A trusted leg whose velocity differs from that prediction by more than
+  slip_gate_m_s is left out for the tick (a foot still in the air or sliding in
+  mid-stance), unless every one does (then the prediction may be the one off).
 - Position, Eq. 14: p(t) = p(t - dT) + v(t) dT, with v the filtered velocity
   and dT the difference of successive t. The first call only initialises.
 
@@ -64,6 +74,29 @@ def lowpass_alpha(dt_s, cutoff_hz):
     return dt_s / (dt_s + 1.0 / (2.0 * np.pi * cutoff_hz))
 
 
+_GRAVITY_IN_WORLD = np.array([0.0, 0.0, -9.81])  # m/s^2
+
+# s: a stance leg's Eq. 13 velocity is not used this close to its scheduled touch-down or
+# lift-off. In the trot the feet land up to 10 ms late and lift up to 8 ms early, sliding or
+# in the air at 0.2-0.5 m/s meanwhile; with all stance ticks used the estimate read the trot's
+# backward speed 27 % low (doc-notes/tracking.md); with 8 ms the trot at -0.2 m/s still ran 5 %
+# fast, with 12 ms 0.5 %.
+STANCE_EDGE_S = 0.012
+
+# m/s: a foot in the air or sliding in mid-stance (the walk's hind feet land up to 150 ms late
+# walking backwards at 0.2 m/s, moving at 0.04-0.07 m/s) differs from the legs that stand by
+# more than this; 0.03 left the walk at 0.1 m/s 1.1 % slow, 0.01 0.1 % (doc-notes/tracking.md).
+SLIP_GATE_M_S = 0.02
+
+
+def trusted_stance_legs(gait, edge_s=STANCE_EDGE_S):
+    """(4,) bool: the legs in stance for at least edge_s and with at least edge_s of stance left
+    (gait: a GaitState; while standing every leg is trusted)."""
+    with np.errstate(invalid="ignore"):  # standing: inf - inf
+        since_touch_down_s = gait.stance_duration_s - gait.time_left_s
+        mid = (since_touch_down_s >= edge_s - 1e-9) & (gait.time_left_s >= edge_s - 1e-9)
+    return np.asarray(gait.contact, bool) & (mid | ~np.isfinite(gait.time_left_s))
+
 _NEXT, _AFTER_NEXT = np.array([1, 2, 0]), np.array([2, 0, 1])  # component c -> c + 1, c + 2 (mod 3)
 
 
@@ -85,12 +118,16 @@ class LegOdometry:
         only when its contact flag is true and its vertical force is at least this.
     foot_radius_m: radius of the foot spheres whose centres the kinematics gives (0: point
         feet, Eq. 13 as printed); a stance sphere rolls on its contact point.
+    slip_gate_m_s: with the IMU's acceleration given, a trusted leg whose Eq. 13 velocity
+        differs from the IMU's prediction by more than this (any axis) is left out for the
+        tick, unless all of them are (None: no gate).
     """
 
     def __init__(self, lowpass_cutoff_hz=50.0, p_init_in_world=(0.0, 0.0, 0.315),
                  ground_height_m=0.0, height_from_stance_feet=True,
-                 contact_fz_threshold_N=None, foot_radius_m=0.0):
+                 contact_fz_threshold_N=None, foot_radius_m=0.0, slip_gate_m_s=None):
         self.foot_radius_m = float(foot_radius_m)
+        self.slip_gate_m_s = None if slip_gate_m_s is None else float(slip_gate_m_s)
         self.lowpass_cutoff_hz = lowpass_cutoff_hz
         self.p_init_in_world = np.array(p_init_in_world, dtype=float)
         self.ground_height_m = float(ground_height_m)
@@ -103,7 +140,7 @@ class LegOdometry:
         """The estimator of state_estimator's parameters: stance feet (spheres of FOOT_RADIUS,
         positions their centres) rolling on flat ground at z = 0, so FOOT_RADIUS above it."""
         return cls(lowpass_cutoff_hz=p["lowpass_cutoff_hz"], p_init_in_world=(0.0, 0.0, p["initial_height_m"]),
-                   ground_height_m=FOOT_RADIUS, foot_radius_m=FOOT_RADIUS)
+                   ground_height_m=FOOT_RADIUS, foot_radius_m=FOOT_RADIUS, slip_gate_m_s=SLIP_GATE_M_S)
 
     def reset(self, p_init_in_world=None):
         """Forget the history; the next update() initialises again."""
@@ -126,8 +163,15 @@ class LegOdometry:
         self.state = replace(last, healthy=False, message=message)
         return self.state
 
-    def update(self, t, q12, qd12, quat_xyzw, omega_in_base, contact, fz_N=None):
-        """One tick at time t (s). Returns the new EstimatorState (also kept in self.state)."""
+    def update(self, t, q12, qd12, quat_xyzw, omega_in_base, contact, fz_N=None, accel_in_base=None,
+               trusted=None):
+        """One tick at time t (s). Returns the new EstimatorState (also kept in self.state).
+
+        accel_in_base: the IMU's specific force (m/s^2, base frame); with it the velocity is
+        carried from the last tick by the measured acceleration before the legs correct it.
+        trusted: (4,) bool, the stance legs whose Eq. 13 velocity is used (default all); a
+        stance leg not trusted still gives the height.
+        """
         q12 = np.asarray(q12, dtype=float)
         qd12 = np.asarray(qd12, dtype=float)
         quat = np.asarray(quat_xyzw, dtype=float)
@@ -161,8 +205,10 @@ class LegOdometry:
             omega_feet_in_base = omega_in_base + shank_angular_velocities_in_base(q12, qd12)
             r_up_in_base = self.foot_radius_m * R_world_from_base[2]  # r n in the base frame (R^T z)
             v_rel_in_base += _cross_rows(r_up_in_base, omega_feet_in_base)  # - omega_foot x r n
-        v_per_leg_in_world = ((-R_world_from_base) @ v_rel_in_base[stance][:, :, None])[:, :, 0]
+        used = stance if trusted is None else stance & np.asarray(trusted, dtype=bool)
+        v_per_leg_in_world = ((-R_world_from_base) @ v_rel_in_base[used][:, :, None])[:, :, 0]
         n_stance = len(v_per_leg_in_world)
+        n_contact = int(np.count_nonzero(stance))
 
         if previous is None:  # first accepted input: initialise
             dt = 0.0
@@ -172,22 +218,28 @@ class LegOdometry:
             dt = float(t - previous.t)
             p_com = previous.p_com_in_world.copy()
             v_filtered = previous.v_com_in_world.copy()
+            if accel_in_base is not None:  # a = R f + g, f the specific force
+                v_filtered += (R_world_from_base @ np.asarray(accel_in_base, dtype=float) + _GRAVITY_IN_WORLD) * dt
             if n_stance:
                 alpha = lowpass_alpha(dt, self.lowpass_cutoff_hz) if dt > 0.0 else 0.0
+                if accel_in_base is not None and self.slip_gate_m_s is not None:
+                    agree = np.abs(v_per_leg_in_world - v_filtered).max(axis=1) <= self.slip_gate_m_s
+                    if agree.any():  # else all of them: the prediction itself may be off
+                        v_per_leg_in_world = v_per_leg_in_world[agree]
                 v_filtered += alpha * (v_per_leg_in_world.mean(axis=0) - v_filtered)
             # else: no stance leg, the last velocity is held
             p_com += v_filtered * dt  # Eq. 14
 
         p_feet_rel_in_world = p_feet_in_base @ R_world_from_base.T  # R p_i
-        if n_stance and self.height_from_stance_feet:
+        if n_contact and self.height_from_stance_feet:
             p_com[2] = self.ground_height_m - np.mean(p_feet_rel_in_world[stance, 2])
 
         p_feet_in_world = p_com + p_feet_rel_in_world  # Eq. 8
-        message = "ok" if n_stance else "no stance leg: velocity held"
+        message = "ok" if n_stance else "no stance leg: velocity held" if not n_contact else "no trusted stance leg"
         self.state = EstimatorState(
             t=float(t), p_com_in_world=p_com, v_com_in_world=v_filtered, quat_xyzw=quat,
             rpy=rotation_to_rpy(R_world_from_base), omega_in_base=omega_in_base.copy(),
             omega_in_world=R_world_from_base @ omega_in_base, p_feet_in_world=p_feet_in_world,
-            n_stance=n_stance, healthy=bool(n_stance), message=message)
+            n_stance=n_stance, healthy=bool(n_contact), message=message)
         self._last_accepted = self.state
         return self.state

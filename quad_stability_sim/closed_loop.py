@@ -9,7 +9,7 @@ is quad_stability_sim.launcher / stack.
 """
 from quad_stability.command import CommandFilter
 from quad_stability.controller import GrfController, Reference, base_state_carried_forward
-from quad_stability.estimator import LegOdometry
+from quad_stability.estimator import LegOdometry, trusted_stance_legs
 from quad_stability.gait_scheduler import GaitScheduler, patterns_from_params
 from quad_stability.params import load_yaml, resolve
 from quad_stability.rotations import quat_to_rotation
@@ -50,7 +50,8 @@ class ClosedLoop:
         s = self.sim.read_sensors()
         self.scheduler.request("stand" if self.command.timed_out(t) else self.gait)
         gait = self.scheduler.update(t)
-        est = self.estimator.update(t, s.q, s.qd, s.imu_quat_xyzw, s.imu_gyro_in_base, gait.contact)
+        est = self.estimator.update(t, s.q, s.qd, s.imu_quat_xyzw, s.imu_gyro_in_base, gait.contact,
+                                    accel_in_base=s.imu_accel_in_base, trusted=trusted_stance_legs(gait))
         v_cmd = self.command.update(t, standing=gait.next_swing_leg < 0)
         plan = self.planner.update(t, est.p_com_in_world, est.v_com_in_world, est.rpy[2], est.p_feet_in_world,
                                    v_cmd, gait=gait)

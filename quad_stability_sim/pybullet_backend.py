@@ -31,8 +31,12 @@ TORQUE_CONTROL torques after each stepSimulation, so they are re-sent each step)
     tau_applied   tau_motor - motor_viscous_friction * qd  (what pybullet receives)
 
 qd is the joint velocity at the start of the step. The IMU's linear acceleration is
-the finite difference of the base CoM velocity over the last physics step,
-a_world = (v_k - v_{k-1}) / physics_dt, and it reports the specific force
+the base (base_link origin) velocity's change since the previous read_sensors over
+the time between, a_world = (v_now - v_at_last_read) / (n_steps physics_dt): an IMU's
+output is the mean over its sample period, and one physics step's difference (the
+model before) aliased the feet's contact impulses into the 500 Hz samples (the
+estimate that integrates it read the trot 2 % off, doc-notes/tracking.md). It reports
+the specific force
 R_world_from_base^T (a_world - g_world), which is +9.81 m/s^2 on base z at rest.
 
 The ground (SimConfig.ground): "plane", flat at z = 0; "heightfield", random bumps,
@@ -434,7 +438,8 @@ class PybulletBackend:
         self._pushes = []  # [force_world (3,), point_in_base (3,), steps left]
         self._rng = np.random.default_rng(self.config.seed)
         self._read_state()
-        self._a_base_in_world = np.zeros(3)
+        self._a_base_in_world = np.zeros(3)  # the IMU's, over the steps up to the last read
+        self._v_base_at_read = self._v_base_in_world.copy()
 
     def _read_joints(self):
         joint_states = pybullet.getJointStates(self.robot_id, self.joint_ids, physicsClientId=self._cid)
@@ -522,7 +527,7 @@ class PybulletBackend:
         """Advance n_steps physics steps with the held drive command.
 
         The drives need the joint state at every step; the base state is read only where
-        something uses it: the last two steps (the IMU's finite difference) and while a push acts.
+        something uses it: the last step and while a push acts.
         """
         for i in range(n_steps):
             self._tau_applied = self._motor_torque()
@@ -533,10 +538,8 @@ class PybulletBackend:
             self._apply_pushes()
             pybullet.stepSimulation(physicsClientId=self._cid)
             self.step_count += 1
-            if i >= n_steps - 2 or self._pushes:
-                v_before = self._v_base_in_world
+            if i == n_steps - 1 or self._pushes:
                 self._read_state()
-                self._a_base_in_world = (self._v_base_in_world - v_before) / self.dt
             else:
                 self._read_joints()
         self.t = self.step_count * self.dt
@@ -552,6 +555,9 @@ class PybulletBackend:
         if cfg.encoder_velocity_noise_std > 0.0:
             qd += cfg.encoder_velocity_noise_std * rng.standard_normal(N_JOINTS)
 
+        if self._steps_since_read:  # the mean acceleration since the last read (module docstring)
+            self._a_base_in_world = (self._v_base_in_world - self._v_base_at_read) / (self._steps_since_read * self.dt)
+            self._v_base_at_read = self._v_base_in_world.copy()
         R_base_from_world = self._R_world_from_base.T
         gyro_in_base = R_base_from_world @ self._omega_base_in_world + np.asarray(cfg.gyro_bias_in_base)
         if cfg.gyro_noise_std > 0.0:

@@ -412,3 +412,69 @@ def test_from_params_estimator_rolls_its_feet():
 
     est = LegOdometry.from_params(resolve("state_estimator", {}))
     assert est.foot_radius_m == FOOT_RADIUS
+
+
+def test_untrusted_legs_leave_the_velocity_to_the_imu():
+    """No trusted stance leg: the velocity follows the specific force alone, v += (R f + g) dt,
+    checked against a constant acceleration (oracle: v0 + a t); the stance legs still give z."""
+    R = pin.rpy.rpyToMatrix(0.1, -0.05, 0.7)
+    quat = pin.Quaternion(R).coeffs().copy()
+    a_world = np.array([0.8, -0.3, 0.2])
+    f_in_base = R.T @ (a_world - np.array([0.0, 0.0, -9.81]))  # what an IMU reads
+    q12 = kin.nominal_joint_positions()
+    rng = np.random.default_rng(5)
+    est = LegOdometry(lowpass_cutoff_hz=30.0, foot_radius_m=0.02, ground_height_m=0.02)
+    stance = np.ones(N_LEGS, bool)
+    first = est.update(0.0, q12, np.zeros(12), quat, np.zeros(3), stance)
+    v0 = first.v_com_in_world.copy()
+    for k in range(1, 11):  # joint rates that, if used, would read as a wild velocity
+        state = est.update(k * DT, q12, rng.normal(size=12), quat, np.zeros(3), stance,
+                           accel_in_base=f_in_base, trusted=np.zeros(N_LEGS, bool))
+    np.testing.assert_allclose(state.v_com_in_world, v0 + a_world * 10 * DT, rtol=0, atol=1e-12)
+    assert state.healthy and state.n_stance == 0
+    assert state.p_com_in_world[2] == pytest.approx(first.p_com_in_world[2], abs=1e-12)
+
+
+def test_trusted_legs_are_the_mid_stance_ones():
+    """Oracle: the schedule's own contacts STANCE_EDGE_S (less a hair) before and after: a leg is
+    trusted when it is in stance at all three instants, and every leg while standing."""
+    from quad_stability.estimator import STANCE_EDGE_S, trusted_stance_legs
+    from quad_stability.gait import GaitPattern, GaitSchedule
+
+    for pattern in (GaitPattern.trot(0.25, 0.5), GaitPattern.walk(1.0, 0.75)):
+        schedule = GaitSchedule(pattern)
+        edge = STANCE_EDGE_S - 1e-6
+        n_trusted = 0
+        for t in np.arange(0.1, 2.1, DT):
+            expected = schedule.state(t).contact & schedule.state(t - edge).contact & schedule.state(t + edge).contact
+            trusted = trusted_stance_legs(schedule.state(t))
+            np.testing.assert_array_equal(trusted, expected, err_msg=f"{pattern.name} t = {t}")
+            n_trusted += trusted.sum()
+        assert 0 < n_trusted < np.sum([schedule.state(t).contact.sum() for t in np.arange(0.1, 2.1, DT)])
+    assert trusted_stance_legs(GaitSchedule(GaitPattern.stand()).state(0.3)).all()
+
+
+def test_slip_gate_leaves_out_the_leg_that_slides():
+    """A robot at rest (IMU: gravity only), three feet standing and one foot moving 5 cm/s in
+    the base frame (a slide, or a foot still in the air): with the gate the estimate stays at
+    rest; without it, it moves a quarter of the slide the other way. If every leg disagrees with
+    the prediction, they are all taken."""
+    q12 = kin.nominal_joint_positions()
+    J = kin.feet_jacobians_in_base(q12)
+    qd_slide = np.zeros(12)
+    qd_slide[leg_slice(2)] = np.linalg.solve(J[2], [0.05, 0.0, 0.0])
+    quat, gravity_read = np.array([0.0, 0.0, 0.0, 1.0]), np.array([0.0, 0.0, 9.81])
+    stance = np.ones(N_LEGS, bool)
+
+    def run_with(gate, qd12, ticks=200):
+        est = LegOdometry(lowpass_cutoff_hz=30.0, slip_gate_m_s=gate)  # point feet: no rolling term
+        est.update(0.0, q12, np.zeros(12), quat, np.zeros(3), stance, accel_in_base=gravity_read, trusted=stance)
+        for k in range(1, ticks + 1):
+            state = est.update(k * DT, q12, qd12, quat, np.zeros(3), stance, accel_in_base=gravity_read,
+                               trusted=stance)
+        return state.v_com_in_world
+
+    np.testing.assert_allclose(run_with(0.02, qd_slide), 0.0, atol=1e-12)
+    np.testing.assert_allclose(run_with(None, qd_slide), [-0.05 / 4, 0.0, 0.0], atol=1e-6)
+    qd_all = np.concatenate([np.linalg.solve(J[i], [0.05, 0.0, 0.0]) for i in range(N_LEGS)])
+    np.testing.assert_allclose(run_with(0.02, qd_all), [-0.05, 0.0, 0.0], atol=1e-6)

@@ -98,6 +98,27 @@ def test_joint_pd_holds_the_stand():
         np.testing.assert_allclose(truth.p_feet_in_world[:, 2], FOOT_RADIUS, atol=1e-3)  # sphere centres
 
 
+def test_imu_acceleration_integrates_to_the_velocity_change():
+    """The IMU's acceleration is the mean over the steps since the last read: summed over the
+    reads it gives the ground truth's velocity change exactly, through the landing after the
+    drop and the joint PD's impacts (one physics step's difference did not: it aliased them)."""
+    from quad_stability.rotations import quat_to_rotation
+
+    with PybulletBackend(SimConfig(physics_dt=0.00025, drop_clearance=0.01)) as sim:
+        sim.read_sensors()
+        v_start = sim.ground_truth().v_base_in_world
+        dv = np.zeros(3)
+        for _ in range(250):  # 0.5 s of 500 Hz reads, 8 steps each
+            sim.set_torque_command(pd_torque(sim.read_sensors(), KP, KD))
+            sim.step(8)
+            reading = sim.read_sensors()
+            a_world = quat_to_rotation(reading.imu_quat_xyzw) @ reading.imu_accel_in_base + [0.0, 0.0, -G]
+            dv += a_world * 8 * 0.00025
+        v_end = sim.ground_truth().v_base_in_world
+    assert np.abs(v_end - v_start).max() < 1.0  # it dropped and landed
+    np.testing.assert_allclose(dv, v_end - v_start, rtol=0, atol=1e-9)
+
+
 def test_imu_at_rest():
     with PybulletBackend(SimConfig(physics_dt=DT_1KHZ)) as sim:
         before_any_step = sim.read_sensors()

@@ -4,7 +4,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Imu, JointState
 
-from quad_stability.estimator import LegOdometry
+from quad_stability.estimator import LegOdometry, trusted_stance_legs
 from quad_stability.gait_scheduler import gait_state_from_phases
 from quad_stability.nodes import common
 from quad_stability.nodes.conversions import (BASE_FRAME, WORLD_FRAME, MalformedMessage, gait_arrays, imu_arrays,
@@ -61,7 +61,7 @@ class StateEstimatorNode(common.ParameterNode):
         gait_then = self.sync.synced_at("gait", joints_ns) or m["gait"]
         try:
             q, qd = joint_state_arrays(m["joints"])
-            quat, gyro, _ = imu_arrays(imu_then)
+            quat, gyro, accel = imu_arrays(imu_then)
             quat_now, gyro_now, _ = imu_arrays(m["imu"])
             gait = gait_state_from_phases(joints_ns * 1e-9, *gait_arrays(gait_then))
         except MalformedMessage as e:
@@ -69,7 +69,8 @@ class StateEstimatorNode(common.ParameterNode):
             self.get_logger().warn(f"input rejected: {e}", throttle_duration_sec=1.0)
             return
         if joints_ns != self.last_joints_ns:  # a new sample (the same one again after a loss)
-            self.state = self.odometry.update(joints_ns * 1e-9, q, qd, quat, gyro, gait.contact)
+            self.state = self.odometry.update(joints_ns * 1e-9, q, qd, quat, gyro, gait.contact,
+                                              accel_in_base=accel, trusted=trusted_stance_legs(gait))
             self.last_joints_ns = joints_ns
         state = self.state
         p_now = state.p_com_in_world + state.v_com_in_world * (ns - joints_ns) * 1e-9
