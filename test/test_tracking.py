@@ -5,7 +5,7 @@ velocity over a steady window is within 2 % of each commanded component of at le
 The mean is taken from pybullet's base state alone: the linear velocity in the heading frame
 (world velocity turned by minus the base's yaw), the yaw rate from the unwrapped yaw's change
 over the window. The window is whole gait cycles (walk 1 s, trot 0.25 s) after the command's
-ramp and the first steps (SETTLE_S). Measured values: doc-notes/tracking.md.
+ramp and the first steps have settled (SETTLE_S). Measured values: doc-notes/tracking.md.
 """
 import numpy as np
 import pytest
@@ -14,14 +14,10 @@ from quad_stability.paths import share_path
 from quad_stability.rotations import quat_to_rotation
 from quad_stability_sim.closed_loop import ClosedLoop
 
-SETTLE_S = 2.0
+SETTLE_S = 4.0  # the walk sideways builds up its 2 cm lateral offset from the commanded path over 4 s
 WINDOW_S = 2.0
 REL_TOL = 0.02  # of a commanded component >= 0.1
-MAX_UNCOMMANDED = 0.03  # m/s or rad/s on a component commanded 0 (measured up to 0.021, the trot in place)
-
-# The trot's contact timing: its feet land late and lift early (doc-notes/tracking.md), and the
-# leg odometry, which trusts the schedule's contacts, reads those feet's slide as body motion.
-TROT_EDGES = "the trot's feet land late and lift early; the estimate reads their slide (doc-notes/tracking.md)"
+MAX_UNCOMMANDED = 0.015  # m/s or rad/s on a component commanded 0 (measured up to 0.006, the trot turning)
 
 
 def mean_velocity(gait, cmd):
@@ -49,16 +45,15 @@ def mean_velocity(gait, cmd):
 
 
 @pytest.mark.parametrize("gait,cmd", [
-    ("walk", (0.1, 0.0, 0.0)),
-    ("walk", (-0.1, 0.0, 0.0)),
+    ("walk", (0.1, 0.0, 0.0)),    # the rolling feet: 6 % fast without them
+    ("walk", (-0.2, 0.0, 0.0)),   # the hind feet land late: 4 % fast without the slip gate
     ("walk", (0.0, 0.1, 0.0)),
     ("walk", (0.0, -0.1, 0.0)),
     ("walk", (0.0, 0.0, 0.3)),
-    ("trot", (0.2, 0.0, 0.0)),
     ("trot", (0.4, 0.0, 0.0)),
+    ("trot", (-0.2, 0.0, 0.0)),   # feet in the air at the stance edges: 19 % fast when trusted
+    ("trot", (0.0, 0.1, 0.0)),
     ("trot", (0.0, 0.0, -0.5)),
-    pytest.param("trot", (-0.2, 0.0, 0.0), marks=pytest.mark.xfail(strict=True, reason=TROT_EDGES)),
-    pytest.param("trot", (0.0, 0.1, 0.0), marks=pytest.mark.xfail(strict=True, reason=TROT_EDGES)),
 ])
 def test_ground_truth_velocity_tracks_the_command(gait, cmd):
     measured = mean_velocity(gait, cmd)
