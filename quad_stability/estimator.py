@@ -14,7 +14,7 @@ which feet are in stance. No clock is read: the caller passes the time t (s).
 - Rolling feet (beyond the paper): Eq. 13 sets the velocity of the point p_i to
   zero, but p_i is the centre of a foot sphere of radius r (foot_radius_m) that
   rolls on the ground: what stands still is its contact point, p_i - r n (n the
-  ground normal, world z). The centre then moves at omega_foot x r n, with
+  ground normal, taken as world z: on a slope the term turns off by the slope angle). The centre then moves at omega_foot x r n, with
   omega_foot = R (omega_in_base + the shank's rate relative to the base), so
   v_com_in_world = -R (omega_in_base x p_i + J_i qd_i) + omega_foot x r n.
   Without this term the estimate read 6 % low in a walk (r / leg length: the
@@ -26,7 +26,9 @@ which feet are in stance. No clock is read: the caller passes the time t (s).
   stance legs to trust (trusted_stance_legs: not within STANCE_EDGE_S of either end)
   and the IMU's specific force f: each tick the velocity is first carried by the
   measured acceleration, v += (R f + g) dT, then the low-pass step pulls it towards
-  the trusted legs' mean; with no trusted leg it is the IMU's alone for those ticks.
+  the trusted legs' mean; with no trusted leg it is the IMU's alone for those ticks
+  (the paper lists the IMU's a_com among the measurements, Fig. 2, but Eq. 13-14
+  leave it out).
   A trusted leg whose velocity differs from that prediction by more than
   slip_gate_m_s is left out for the tick (a foot still in the air or sliding in
   mid-stance), unless every one does (then the prediction may be the one off).
@@ -78,9 +80,9 @@ _GRAVITY_IN_WORLD = np.array([0.0, 0.0, -9.81])  # m/s^2
 
 # s: a stance leg's Eq. 13 velocity is not used this close to its scheduled touch-down or
 # lift-off. In the trot the feet land up to 10 ms late and lift up to 8 ms early, sliding or
-# in the air at 0.2-0.5 m/s meanwhile; with all stance ticks used the estimate read the trot's
-# backward speed 27 % low (doc-notes/tracking.md); with 8 ms the trot at -0.2 m/s still ran 5 %
-# fast, with 12 ms 0.5 %.
+# in the air at 0.2-0.5 m/s meanwhile; with all stance ticks used the trot ran 27 % fast
+# backwards (doc-notes/tracking.md); with 8 ms the trot at -0.2 m/s still ran 5 % fast, with
+# 12 ms 0.5 %.
 STANCE_EDGE_S = 0.012
 
 # m/s: a foot in the air or sliding in mid-stance (the walk's hind feet land up to 150 ms late
@@ -96,6 +98,7 @@ def trusted_stance_legs(gait, edge_s=STANCE_EDGE_S):
         since_touch_down_s = gait.stance_duration_s - gait.time_left_s
         mid = (since_touch_down_s >= edge_s - 1e-9) & (gait.time_left_s >= edge_s - 1e-9)
     return np.asarray(gait.contact, bool) & (mid | ~np.isfinite(gait.time_left_s))
+
 
 _NEXT, _AFTER_NEXT = np.array([1, 2, 0]), np.array([2, 0, 1])  # component c -> c + 1, c + 2 (mod 3)
 
