@@ -15,7 +15,8 @@ which feet are in stance. No clock is read: the caller passes the time t (s).
   zero, but p_i is the centre of a foot sphere of radius r (foot_radius_m) that
   rolls on the ground: what stands still is its contact point, p_i - r n (n the
   ground normal, taken as world z: on a slope the term turns off by the slope
-  angle). The centre then moves at omega_foot x r n, with omega_foot = R (omega_in_base + the shank's rate relative to the base), so
+  angle). The centre then moves at omega_foot x r n, with omega_foot =
+  R (omega_in_base + the shank's rate relative to the base), so
   v_com_in_world = -R (omega_in_base x p_i + J_i qd_i) + omega_foot x r n.
   Without this term the estimate read 6 % low in a walk (r / leg length: the
   shank pitches at about v / 0.3 m during stance), and the controller, which
