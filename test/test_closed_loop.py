@@ -47,7 +47,7 @@ def test_walks_and_trots_forward(gait, vx):
     summary, samples, _ = run([CommandStep(0.0, vx, 0.0, 0.0, gait)], 10.0)
     assert_upright(summary, samples)
     measured = summary["mean_velocity"]
-    assert measured["vx"] == pytest.approx(vx, rel=0.2)
+    assert measured["vx"] == pytest.approx(vx, rel=0.03)  # measured within 1 % (doc-notes/tracking.md)
     assert abs(measured["vy"]) < 0.03  # small lateral drift
     assert abs(samples[-1, 2]) < 0.15  # m sideways after 10 s
 
@@ -68,7 +68,9 @@ def test_omnidirectional_commands_are_tracked(gait, cmd):
         if commanded == 0.0:
             assert abs(measured[name]) < 0.05, (name, measured)
         else:
-            assert measured[name] == pytest.approx(commanded, rel=0.25), (name, measured)
+            # measured within 1 %, but the walk's vy (0.102 of 0.1; 0.105 in Eq. 27): the mean
+            # starts after 1 s, and the walk needs 4 s to settle sideways (test_tracking)
+            assert measured[name] == pytest.approx(commanded, rel=0.08), (name, measured)
 
 
 def test_command_timeout_brings_it_to_a_stand():
@@ -117,9 +119,9 @@ def test_gait_switch_from_trot_to_walk_while_trotting():
     assert_upright(summary, samples)
     assert gait == "walk"
     assert samples[:, 8].max() < 0.1  # rad (measured 0.038)
-    # measured 0.210 and 0.1085: the known 5-9 % overshoot of the velocity estimate (README)
-    assert summary["segments"][0]["mean_velocity"]["vx"] == pytest.approx(0.2, rel=0.1)
-    assert summary["segments"][1]["mean_velocity"]["vx"] == pytest.approx(0.1, rel=0.12)
+    # measured 0.201 and 0.0989 (0.210 and 0.1085 before the estimator's fixes, doc-notes/tracking.md)
+    assert summary["segments"][0]["mean_velocity"]["vx"] == pytest.approx(0.2, rel=0.05)
+    assert summary["segments"][1]["mean_velocity"]["vx"] == pytest.approx(0.1, rel=0.05)
 
 
 def test_stale_state_puts_the_controller_in_safe_mode():
