@@ -26,10 +26,10 @@ def mean_world_velocity(path):
     return [float(np.polyfit(settled[:, 0], settled[:, c], 1)[0]) for c in (1, 2, 3)]
 
 
-# Measured means over 1.5-6 s, as a share of the command: walk vx 1.07, vy 1.08, wz 1.00;
-# trot vx 1.32, vy 1.12, wz 1.00. The trot runs backwards 32 % faster than told (0.1 m/s;
-# 23 % at 0.2 m/s; forwards 0.98): open, with the estimator's under-reading (issue 13).
-SHARE_OF_COMMAND = (0.9, 1.45)
+# Measured means over 1.5-6 s, as a share of the command: walk vx 1.007, vy 1.009, wz 1.001;
+# trot vx 1.000, vy 1.001, wz 1.000 (before the estimator's fixes, doc-notes/tracking.md: walk
+# vx 1.07, vy 1.08; trot vx 1.32, vy 1.12: the trot ran backwards 32 % faster than told).
+SHARE_OF_COMMAND = (0.97, 1.03)
 
 
 @pytest.mark.parametrize("gait", GAITS)
@@ -41,7 +41,7 @@ def test_negative_commands_from_a_stand_go_that_way(gait, axis, command):
     v = dict(zip(("vx", "vy", "wz"), mean_world_velocity(path)))
     assert SHARE_OF_COMMAND[0] < v[axis] / command < SHARE_OF_COMMAND[1], v
     for other in {"vx", "vy"} - {axis}:
-        assert abs(v[other]) < 0.03, v  # m/s: little drift across the path (measured at most 0.017)
+        assert abs(v[other]) < 0.01, v  # m/s: little drift across the path (measured at most 0.002)
     if axis != "wz":
         assert abs(v["wz"]) < 0.01, v  # rad/s: keeps its heading (measured < 0.001)
         displacement = path[-1, 1:3] - path[0, 1:3]
