@@ -336,3 +336,145 @@ def test_batched_eq13_equals_the_per_leg_form():
         np.testing.assert_allclose(second.v_com_in_world, v_expected, rtol=0, atol=1e-15)
         np.testing.assert_allclose(second.p_com_in_world[:2], first.p_com_in_world[:2] + v_expected[:2] * DT,
                                    rtol=0, atol=1e-15)
+
+
+# -- rolling feet: the oracle is the no-slip condition itself, by finite differences of pinocchio's
+# placements of the URDF's foot frames (no angular-velocity formula, not the project's kinematics).
+
+def rolling_trajectory(seed):
+    """A smooth base attitude and joint motion: (R(t), q12(t), qd12(t)) as functions of t (s)."""
+    rng = np.random.default_rng(seed)
+    rpy_amp, rpy_freq, rpy_phase = rng.uniform(0, 0.2, 3), rng.uniform(0.3, 2.0, 3), rng.uniform(0, 6, 3)
+    q_amp, q_freq, q_phase = rng.uniform(0, 0.4, 12), rng.uniform(0.5, 3.0, 12), rng.uniform(0, 6, 12)
+    q0 = kin.nominal_joint_positions()
+    w_rpy, w_q = 2 * np.pi * rpy_freq, 2 * np.pi * q_freq
+
+    def R(t):
+        return pin.rpy.rpyToMatrix(*(rpy_amp * np.sin(w_rpy * t + rpy_phase)))
+
+    def q(t):
+        return q0 + q_amp * np.sin(w_q * t + q_phase)
+
+    def qd(t):
+        return q_amp * w_q * np.cos(w_q * t + q_phase)
+
+    return R, q, qd
+
+
+def rolling_base_velocity(robot, leg, radius_m, R, q, t, h=1e-5):
+    """The base velocity (world) at t for which the material point of `leg`'s foot sphere that
+    touches the ground (radius_m below the centre, world z) is at rest: minus the central
+    difference of that point's position relative to the base origin, R (p_foot + R_foot m)."""
+    model, data = robot.model, robot.data
+    frame = robot.foot_frame_ids[leg]
+
+    def foot_placement(tt):  # in the base frame
+        pin.framesForwardKinematics(model, data, robot.to_pinocchio_q(np.zeros(3), (0, 0, 0, 1.0), q(tt)))
+        return data.oMf[frame].translation.copy(), data.oMf[frame].rotation.copy()
+
+    p_foot, R_foot = foot_placement(t)
+    material_point_in_foot = R_foot.T @ R(t).T @ np.array([0.0, 0.0, -radius_m])
+
+    def point_rel_in_world(tt):
+        p, Rf = foot_placement(tt)
+        return R(tt) @ (p + Rf @ material_point_in_foot)
+
+    return -(point_rel_in_world(t + h) - point_rel_in_world(t - h)) / (2 * h)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_rolling_foot_velocity_matches_the_no_slip_oracle(seed):
+    """Each leg standing alone on a rolling foot sphere, random attitude and joint rates: Eq. 13
+    with the rolling term gives the base velocity that keeps the contact point still."""
+    from quad_stability.legs import FOOT_RADIUS
+
+    robot = RobotModel.load()
+    R, q, qd = rolling_trajectory(seed)
+    for t in (0.1, 0.37, 0.8):
+        h = 1e-5
+        omega_in_base = pin.log3(R(t - h).T @ R(t + h)) / (2 * h)
+        quat = pin.Quaternion(R(t)).coeffs().copy()
+        for leg in range(N_LEGS):
+            contact = np.arange(N_LEGS) == leg
+            expected = rolling_base_velocity(robot, leg, FOOT_RADIUS, R, q, t)
+            rolling = LegOdometry(lowpass_cutoff_hz=None, foot_radius_m=FOOT_RADIUS)
+            v = rolling.update(t, q(t), qd(t), quat, omega_in_base, contact).v_com_in_world
+            np.testing.assert_allclose(v, expected, rtol=0, atol=1e-7)
+            # the term matters: point feet miss it by the sphere centre's speed (mm/s here)
+            point = LegOdometry(lowpass_cutoff_hz=None).update(t, q(t), qd(t), quat, omega_in_base, contact)
+            assert np.linalg.norm(point.v_com_in_world - expected) > 1e-4
+
+
+def test_from_params_estimator_rolls_its_feet():
+    """The robot's estimator takes its feet as FOOT_RADIUS spheres (the URDF's), not points."""
+    from quad_stability.legs import FOOT_RADIUS
+    from quad_stability.params import resolve
+
+    est = LegOdometry.from_params(resolve("state_estimator", {}))
+    assert est.foot_radius_m == FOOT_RADIUS
+
+
+def test_untrusted_legs_leave_the_velocity_to_the_imu():
+    """No trusted stance leg: the velocity follows the specific force alone, v += (R f + g) dt,
+    checked against a constant acceleration (oracle: v0 + a t); the stance legs still give z."""
+    R = pin.rpy.rpyToMatrix(0.1, -0.05, 0.7)
+    quat = pin.Quaternion(R).coeffs().copy()
+    a_world = np.array([0.8, -0.3, 0.2])
+    f_in_base = R.T @ (a_world - np.array([0.0, 0.0, -9.81]))  # what an IMU reads
+    q12 = kin.nominal_joint_positions()
+    rng = np.random.default_rng(5)
+    est = LegOdometry(lowpass_cutoff_hz=30.0, foot_radius_m=0.02, ground_height_m=0.02)
+    stance = np.ones(N_LEGS, bool)
+    first = est.update(0.0, q12, np.zeros(12), quat, np.zeros(3), stance)
+    v0 = first.v_com_in_world.copy()
+    for k in range(1, 11):  # joint rates that, if used, would read as a wild velocity
+        state = est.update(k * DT, q12, rng.normal(size=12), quat, np.zeros(3), stance,
+                           accel_in_base=f_in_base, trusted=np.zeros(N_LEGS, bool))
+    np.testing.assert_allclose(state.v_com_in_world, v0 + a_world * 10 * DT, rtol=0, atol=1e-12)
+    assert state.healthy and state.n_stance == 0
+    assert state.p_com_in_world[2] == pytest.approx(first.p_com_in_world[2], abs=1e-12)
+
+
+def test_trusted_legs_are_the_mid_stance_ones():
+    """Oracle: the schedule's own contacts STANCE_EDGE_S (less a hair) before and after: a leg is
+    trusted when it is in stance at all three instants, and every leg while standing."""
+    from quad_stability.estimator import STANCE_EDGE_S, trusted_stance_legs
+    from quad_stability.gait import GaitPattern, GaitSchedule
+
+    for pattern in (GaitPattern.trot(0.25, 0.5), GaitPattern.walk(1.0, 0.75)):
+        schedule = GaitSchedule(pattern)
+        edge = STANCE_EDGE_S - 1e-6
+        n_trusted = 0
+        for t in np.arange(0.1, 2.1, DT):
+            expected = schedule.state(t).contact & schedule.state(t - edge).contact & schedule.state(t + edge).contact
+            trusted = trusted_stance_legs(schedule.state(t))
+            np.testing.assert_array_equal(trusted, expected, err_msg=f"{pattern.name} t = {t}")
+            n_trusted += trusted.sum()
+        assert 0 < n_trusted < np.sum([schedule.state(t).contact.sum() for t in np.arange(0.1, 2.1, DT)])
+    assert trusted_stance_legs(GaitSchedule(GaitPattern.stand()).state(0.3)).all()
+
+
+def test_slip_gate_leaves_out_the_leg_that_slides():
+    """A robot at rest (IMU: gravity only), three feet standing and one foot moving 5 cm/s in
+    the base frame (a slide, or a foot still in the air): with the gate the estimate stays at
+    rest; without it, it moves a quarter of the slide the other way. If every leg disagrees with
+    the prediction, they are all taken."""
+    q12 = kin.nominal_joint_positions()
+    J = kin.feet_jacobians_in_base(q12)
+    qd_slide = np.zeros(12)
+    qd_slide[leg_slice(2)] = np.linalg.solve(J[2], [0.05, 0.0, 0.0])
+    quat, gravity_read = np.array([0.0, 0.0, 0.0, 1.0]), np.array([0.0, 0.0, 9.81])
+    stance = np.ones(N_LEGS, bool)
+
+    def run_with(gate, qd12, ticks=200):
+        est = LegOdometry(lowpass_cutoff_hz=30.0, slip_gate_m_s=gate)  # point feet: no rolling term
+        est.update(0.0, q12, np.zeros(12), quat, np.zeros(3), stance, accel_in_base=gravity_read, trusted=stance)
+        for k in range(1, ticks + 1):
+            state = est.update(k * DT, q12, qd12, quat, np.zeros(3), stance, accel_in_base=gravity_read,
+                               trusted=stance)
+        return state.v_com_in_world
+
+    np.testing.assert_allclose(run_with(0.02, qd_slide), 0.0, atol=1e-12)
+    np.testing.assert_allclose(run_with(None, qd_slide), [-0.05 / 4, 0.0, 0.0], atol=1e-6)
+    qd_all = np.concatenate([np.linalg.solve(J[i], [0.05, 0.0, 0.0]) for i in range(N_LEGS)])
+    np.testing.assert_allclose(run_with(0.02, qd_all), [-0.05, 0.0, 0.0], atol=1e-6)

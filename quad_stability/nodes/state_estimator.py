@@ -4,7 +4,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Imu, JointState
 
-from quad_stability.estimator import LegOdometry
+from quad_stability.estimator import LegOdometry, trusted_stance_legs
 from quad_stability.gait_scheduler import gait_state_from_phases
 from quad_stability.nodes import common, validate
 from quad_stability.nodes.conversions import (BASE_FRAME, WORLD_FRAME, gait_arrays, imu_arrays, joint_state_arrays,
@@ -51,7 +51,7 @@ class StateEstimatorNode(common.ParameterNode):
         if name == "joints":
             return joint_state_arrays(msg)
         if name == "imu":
-            return imu_arrays(msg)[:2]
+            return imu_arrays(msg)  # (quat, gyro, specific force)
         return gait_arrays(msg)
 
     def on_input(self, name, msg):
@@ -73,11 +73,12 @@ class StateEstimatorNode(common.ParameterNode):
         # with the IMU and gait of its own tick, so the leg odometry sees one instant;
         # the position is then carried forward to this tick with the estimated velocity.
         joints_ns, (q, qd) = m["joints"]
-        quat, gyro = self.sync.synced_at("imu", joints_ns) or m["imu"]
-        quat_now, gyro_now = m["imu"]
+        quat, gyro, accel = self.sync.synced_at("imu", joints_ns) or m["imu"]
+        quat_now, gyro_now, _ = m["imu"]
         gait = gait_state_from_phases(joints_ns * 1e-9, *(self.sync.synced_at("gait", joints_ns) or m["gait"]))
         if joints_ns != self.last_joints_ns:  # a new sample (the same one again after a loss)
-            self.state = self.odometry.update(joints_ns * 1e-9, q, qd, quat, gyro, gait.contact)
+            self.state = self.odometry.update(joints_ns * 1e-9, q, qd, quat, gyro, gait.contact,
+                                              accel_in_base=accel, trusted=trusted_stance_legs(gait))
             self.last_joints_ns = joints_ns
         state = self.state
         p_now = state.p_com_in_world + state.v_com_in_world * (ns - joints_ns) * 1e-9
