@@ -20,7 +20,7 @@ which feet are in stance. No clock is read: the caller passes the time t (s).
   v_com_in_world = -R (omega_in_base x p_i + J_i qd_i) + omega_foot x r n.
   Without this term the estimate read 6 % low in a walk (r / leg length: the
   shank pitches at about v / 0.3 m during stance), and the controller, which
-  tracks the estimate, drove the robot 6 % too fast (doc-notes/tracking.md).
+  tracks the estimate, drove the robot 6 % too fast (docs/measured.md).
 - Stance edges and the IMU (beyond the paper): the schedule's contacts are not the
   feet's; near a scheduled touch-down or lift-off a foot may still be in the air or
   slide, and Eq. 13 then reads its motion as the body's. The caller passes which
@@ -82,13 +82,13 @@ _GRAVITY_IN_WORLD = np.array([0.0, 0.0, -9.81])  # m/s^2
 # s: a stance leg's Eq. 13 velocity is not used this close to its scheduled touch-down or
 # lift-off. In the trot the feet land up to 10 ms late and lift up to 8 ms early, sliding or
 # in the air at 0.2-0.5 m/s meanwhile; with all stance ticks used the trot ran 27 % fast
-# backwards (doc-notes/tracking.md); with 8 ms the trot at -0.2 m/s still ran 5 % fast, with
+# backwards (docs/measured.md); with 8 ms the trot at -0.2 m/s still ran 5 % fast, with
 # 12 ms 0.5 %.
 STANCE_EDGE_S = 0.012
 
 # m/s: a foot in the air or sliding in mid-stance (the walk's hind feet land up to 150 ms late
 # walking backwards at 0.2 m/s, moving at 0.04-0.07 m/s) differs from the legs that stand by
-# more than this; 0.03 left the walk at 0.1 m/s 1.1 % slow, 0.01 0.1 % (doc-notes/tracking.md).
+# more than this; 0.03 left the walk at 0.1 m/s 1.1 % slow, 0.01 0.1 % (docs/measured.md).
 SLIP_GATE_M_S = 0.02
 
 

@@ -35,7 +35,7 @@ the base (base_link origin) velocity's change since the previous read_sensors ov
 the time between, a_world = (v_now - v_at_last_read) / (n_steps physics_dt): an IMU's
 output is the mean over its sample period, and one physics step's difference (the
 model before) aliased the feet's contact impulses into the 500 Hz samples (the
-estimate that integrates it read the trot 2 % off, doc-notes/tracking.md). It reports
+estimate that integrates it read the trot 2 % off, docs/measured.md). It reports
 the specific force
 R_world_from_base^T (a_world - g_world), which is +9.81 m/s^2 on base z at rest.
 

@@ -47,7 +47,7 @@ def test_walks_and_trots_forward(gait, vx):
     summary, samples, _ = run([CommandStep(0.0, vx, 0.0, 0.0, gait)], 10.0)
     assert_upright(summary, samples)
     measured = summary["mean_velocity"]
-    assert measured["vx"] == pytest.approx(vx, rel=0.03)  # measured within 1 % (doc-notes/tracking.md)
+    assert measured["vx"] == pytest.approx(vx, rel=0.03)  # measured within 1 % (docs/measured.md)
     assert abs(measured["vy"]) < 0.03  # small lateral drift
     assert abs(samples[-1, 2]) < 0.15  # m sideways after 10 s
 
@@ -119,7 +119,7 @@ def test_gait_switch_from_trot_to_walk_while_trotting():
     assert_upright(summary, samples)
     assert gait == "walk"
     assert samples[:, 8].max() < 0.1  # rad (measured 0.038)
-    # measured 0.201 and 0.0989 (0.210 and 0.1085 before the estimator's fixes, doc-notes/tracking.md)
+    # measured 0.201 and 0.0989 (0.210 and 0.1085 before the estimator's fixes, docs/measured.md)
     assert summary["segments"][0]["mean_velocity"]["vx"] == pytest.approx(0.2, rel=0.05)
     assert summary["segments"][1]["mean_velocity"]["vx"] == pytest.approx(0.1, rel=0.05)
 

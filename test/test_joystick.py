@@ -27,7 +27,7 @@ def mean_world_velocity(path):
 
 
 # Measured means over 1.5-6 s, as a share of the command: walk vx 1.007, vy 1.009, wz 1.001;
-# trot vx 1.000, vy 1.001, wz 1.000 (before the estimator's fixes, doc-notes/tracking.md: walk
+# trot vx 1.000, vy 1.001, wz 1.000 (before the estimator's fixes, docs/measured.md: walk
 # vx 1.07, vy 1.08; trot vx 1.32, vy 1.12: the trot ran backwards 32 % faster than told).
 SHARE_OF_COMMAND = (0.97, 1.03)
 

@@ -5,7 +5,7 @@ velocity over a steady window is within 2 % of each commanded component of at le
 The mean is taken from pybullet's base state alone: the linear velocity in the heading frame
 (world velocity turned by minus the base's yaw), the yaw rate from the unwrapped yaw's change
 over the window. The window is whole gait cycles (walk 1 s, trot 0.25 s) after the command's
-ramp and the first steps have settled (SETTLE_S). Measured values: doc-notes/tracking.md.
+ramp and the first steps have settled (SETTLE_S). Measured values: docs/measured.md.
 """
 import numpy as np
 import pytest
