@@ -191,11 +191,12 @@ GRF_CONTROLLER = (
     P("qp_W_leg", [0.5, 0.5, 0.2], "Force weight W of Eq. 17 per leg (x, y, z), Table 2.", 0.0, 1e6, length=3, live=NEXT_TICK),
     P("qp_delta", 10.0, "Weight delta of the energy term delta f^T W f, Table 2.", 0.0, 1e6, live=NEXT_TICK),
     P("eco", True, "Energy-consumption optimisation: keep the delta f^T W f term of Eq. 17.", live=NEXT_TICK),
-    # Warm-started tick after tick in a 10 s closed-loop walk (docs/paper-notes.md): the lower bound 3e-5 is
-    # the smallest with which every tick solves within the iteration bound without sensor noise (2e-5: 11 of
-    # 5000 ticks hit it); with the experiments' sensor noise 3e-5 missed 6 of 5000, 1e-4 none (3 seeds).
+    # Warm-started tick after tick in a 10 s closed-loop walk at 0.2 m/s (docs/paper-notes.md): with the
+    # experiments' sensor noise 3e-5 missed 6 of 5000 ticks, 5e-5 3, 1e-4 none (3 seeds); without noise,
+    # since the estimator's IMU and stance-edge terms, 3e-5 missed 1 of 5000, 5e-5 none. The lower bound
+    # is the smallest value that missed no tick in either.
     P("qp_regularization", 1e-4, "Diagonal added to H when eco is off (delta = 0 leaves H singular): the smallest "
-      "that lets ProxQP solve every tick within its iteration bound.", 3e-5, 1e-2, live=NEXT_TICK),
+      "that lets ProxQP solve every tick within its iteration bound.", 1e-4, 1e-2, live=NEXT_TICK),
     P("fz_min_N", 1.0, "Lower bound on a stance foot's normal force (N), Eq. 21.", 0.0, 100.0, live=NEXT_TICK),
     P("fz_max_N", 150.0, "Upper bound on a stance foot's normal force (N), Eq. 21.", 1.0, 2000.0, live=NEXT_TICK),
     P("sensor_timeout_s", 0.05, "Sensor data older than this (sim time) puts the controller in safe mode (s).", 0.001, 10.0, live=NEXT_TICK),
