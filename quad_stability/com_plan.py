@@ -210,9 +210,17 @@ class QuinticTrajectory:
         if not duration_s > 0.0:
             raise ValueError(f"duration_s must be > 0 s, got {duration_s}")
         self.p_start = np.asarray(p_start, dtype=float).copy()
-        self.p_end = np.asarray(p_end, dtype=float).copy()
         self.t_start = float(t_start)
         self.duration_s = float(duration_s)
+        self._v_start = v_start
+        self.retarget(p_end, v_end)
+
+    def retarget(self, p_end, v_end=0.0):
+        """A new end point and end velocity, same start and timing: the curve moves by the
+        change times a smooth blend that is 0 at the start, so the position and velocity at
+        the current time move by (change) x blend(s): small per tick when the change is."""
+        self.p_end = np.asarray(p_end, dtype=float).copy()
+        v_start = self._v_start
         T = self.duration_s
         # In s in [0, 1]: p = p0 + T v0 s + c3 s^3 + c4 s^4 + c5 s^5 (zero end accelerations).
         v0 = np.full(self.p_start.shape, v_start, dtype=float) * T

@@ -264,6 +264,8 @@ class LocomotionPlanner:
 
         if support_changed:
             self._replan_com(t, gait, p_feet, v_cmd_xy_world, events)
+        elif self.foothold_update == "every_tick":
+            self._retarget_com(t, gait, v_cmd_xy_world)
 
         return self._plan(t, gait, v_cmd_xy_world, wz, events)
 
@@ -279,10 +281,20 @@ class LocomotionPlanner:
         The foot goes under the measured hip (Raibert: placing it relative to the body
         is what keeps a trot upright); its twin on the commanded path, without the
         tracking-error term, is the vertex the support triangle uses.
+
+        In the walk (one leg swinging) the measured body is taken less the planned CoM's own
+        departure from the commanded path (the sway the CoM targets ask for, up to 5 cm
+        sideways), i.e. the commanded path plus the tracking error: a foot placed under the
+        swaying hip moved the real support away from the triangle the targets were planned
+        in (after a sideways reversal the hind feet landed side by side, 6 cm off their
+        triangle vertices; measured), while a tracking error (a push, a lag) still moves it.
         """
         v_cmd = np.append(v_cmd_xy_world, 0.0)
+        walk = int(np.sum(~gait.contact)) == 1
         for measured in (True, False):
             p_hip_xy, r_hip_xy = self._hip_xy_in_world(leg, measured)
+            if measured and walk and self.scheme != "none":  # ('none': the reference is the commanded path)
+                p_hip_xy = p_hip_xy + self._p_nominal_xy - self._com_traj.evaluate(self._t_prev)[0]
             foothold = raibert_foothold(  # Eq. 2
                 np.append(p_hip_xy, 0.0), v_com_in_world if measured else v_cmd, v_cmd, wz,
                 np.append(r_hip_xy, 0.0), gait.stance_duration_s, gait.time_left_s[leg],
@@ -302,6 +314,23 @@ class LocomotionPlanner:
             t_left = t_left if math.isfinite(t_left) else 0.0
             return nearest_target(triangle, self._p_nominal_xy + v_cmd_xy_world * t_left, self.margin_d)
         return com_target(triangle, v_cmd_xy_world, self.margin_d, edge=support_edge(legs), still_at_p0=trot)
+
+    def _retarget_com(self, t, gait, v_cmd_xy_world):
+        """foothold_update 'every_tick', between support changes: the triangle of the footholds
+        as re-planned this tick, its target for the command of this tick, and the CoM quintic
+        under way bent to end there (QuinticTrajectory.retarget), start and timing kept.
+
+        Without it the target stays where the command of the last support change put it:
+        a sideways command reversed during a swing left the target 4-5 cm on the old side
+        of the new path, and the next phase had to swing the CoM 8 cm in 0.25 s (0.57 m/s,
+        measured), faster than the walk can stop it.
+        """
+        if self.scheme != "synchronous" or gait.next_swing_leg < 0 or t >= self._com_traj.t_end:
+            return
+        self._triangle, self._triangle_legs = support_triangle(gait, self._p_stance_nominal, self._footholds_nominal)
+        self._target = self._com_target(self._triangle, self._triangle_legs, gait, v_cmd_xy_world)
+        v_end = 0.0 if self.com_boundary_velocity == "zero" else v_cmd_xy_world
+        self._com_traj.retarget(self._target.p_xy, v_end)
 
     def _replan_com(self, t, gait, p_feet, v_cmd_xy_world, events):
         """Support set changed: new triangle and target, and a new CoM quintic (per scheme)."""
@@ -336,8 +365,22 @@ class LocomotionPlanner:
         if math.isfinite(duration) and duration > _MIN_DURATION_S:
             self._com_traj = QuinticTrajectory(p_ref_xy, self._target.p_xy, t, duration, v_start, v_end)
             events.append("CoM trajectory planned")
+        elif gait.next_swing_leg < 0:
+            self._com_traj = self._stand_trajectory(t, p_ref_xy, v_ref_xy)
         else:
-            self._com_traj = QuinticTrajectory(p_ref_xy, p_ref_xy, t, 1.0)  # stand: hold
+            self._com_traj = QuinticTrajectory(p_ref_xy, p_ref_xy, t, 1.0)  # hold
+
+    def _stand_trajectory(self, t, p_ref_xy, v_ref_xy):
+        """A stand: the CoM comes to rest, within one walk swing time, at the point nearest
+        to where it is that lies margin_d inside the triangle of the three legs other than
+        the walk's first swing leg, so that the next gait's first lift-off finds the CoM over
+        its support. (Holding the reference where it was: a stand after a sideways trot left
+        the CoM 4 cm outside the walk's first triangle, and the walk fell; measured.)"""
+        first = min(range(N_LEGS), key=lambda i: self.pattern.swing_start[i])
+        legs = [i for i in range(N_LEGS) if i != first]
+        target = nearest_target(self._p_stance_nominal[legs, :2], p_ref_xy, self.margin_d).p_xy
+        return QuinticTrajectory(p_ref_xy, target, t, self.pattern.swing_fraction * self.pattern.period_s,
+                                 v_ref_xy, 0.0)
 
     def _plan(self, t, gait, v_cmd_xy_world, wz, events) -> Plan:
         if self.scheme == "none":

@@ -450,3 +450,26 @@ def test_walk_target_on_the_diagonal_when_a_side_edge_is_longest():
     np.testing.assert_allclose(target.p_xy, [D, 0.0])
     assert not target.pulled_in
     np.testing.assert_allclose(com_target(vertices, [0.2, 0.0], D).p0, p0_longest)
+
+
+def test_quintic_retarget_moves_the_curve_by_the_change_times_the_minimum_jerk_blend():
+    """A new end point (same end velocity): the curve moves by the change times
+    10 s^3 - 15 s^4 + 6 s^5 (written out here); start point and velocity stay, the new
+    end and end velocity are reached at rest in acceleration."""
+    p0, p1, p2 = np.array([0.0, 1.0]), np.array([0.3, 0.8]), np.array([0.1, 0.9])
+    v0, v1, v2 = np.array([0.2, -0.1]), np.array([0.4, 0.3]), np.array([-0.1, 0.2])
+    before = QuinticTrajectory(p0, p1, 1.0, 0.5, v_start=v0, v_end=v1)
+    after = QuinticTrajectory(p0, p1, 1.0, 0.5, v_start=v0, v_end=v1)
+    after.retarget(p2, v1)
+    for s in np.linspace(0.0, 1.0, 11):
+        t = 1.0 + 0.5 * s
+        np.testing.assert_allclose(after.evaluate(t)[0] - before.evaluate(t)[0],
+                                   (p2 - p1) * (10 * s**3 - 15 * s**4 + 6 * s**5), atol=1e-12)
+    after.retarget(p2, v2)
+    p, v, a = after.evaluate(1.0)
+    np.testing.assert_allclose(p, p0, atol=1e-12)
+    np.testing.assert_allclose(v, v0, atol=1e-12)
+    p, v, a = after.evaluate(after.t_end)
+    np.testing.assert_allclose(p, p2, atol=1e-12)
+    np.testing.assert_allclose(v, v2, atol=1e-12)
+    np.testing.assert_allclose(a, 0.0, atol=1e-9)

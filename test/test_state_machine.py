@@ -133,8 +133,11 @@ def test_lift_offs_follow_walk_order_and_rebuild_swing_and_triangle(walk_sync):
                 np.testing.assert_allclose(plan.p_feet_d[leg], before.p_feet_d[leg], atol=1e-12)
                 np.testing.assert_allclose(plan.v_feet_d[leg], 0.0, atol=1e-12)
                 assert plan.footholds[leg][0] > before.footholds[leg][0] + 0.1
-            # The foothold: Eq. 2 under the measured hip.
-            np.testing.assert_allclose(plan.footholds[leg][:2], raibert_xy(p_meas, leg, v_meas, v_cmd, plan.gait),
+            # The foothold: Eq. 2 under the hip of the commanded path (0.2 t) plus the tracking
+            # error, the measured CoM less the reference at this tick (the last quintic's end,
+            # the target of the tick before): the CoM's planned sway does not move the feet.
+            body = np.array([0.2 * plan.t, 0.0]) + p_meas - (walk_sync[k - 1].com_target.p_xy if k else 0.0)
+            np.testing.assert_allclose(plan.footholds[leg][:2], raibert_xy(body, leg, v_meas, v_cmd, plan.gait),
                                        atol=1e-9)
             assert plan.footholds[leg][2] == pytest.approx(FOOT_RADIUS)
             # Synchronous walk: the swing leg's planned foothold on the commanded path
@@ -320,8 +323,12 @@ def test_displaced_robot_steps_under_its_hips_triangle_stays_on_commanded_path(p
         np.testing.assert_allclose(m.triangle, b.triangle, atol=1e-12)
         np.testing.assert_allclose(np.abs(m.triangle[:, 1]), HIPS_XY[0, 1], atol=1e-9)  # y = +-0.111: on the path
         for leg in lift_offs(m) if k > 0 else []:
-            # Raibert: the foothold is under the measured hip (reference + offset) ...
+            # Raibert: the foothold is under the measured hip (reference + offset); in the walk, less
+            # the reference's planned departure from the commanded path (the sway; see
+            # test_lift_offs_follow_walk_order_and_rebuild_swing_and_triangle) ...
             p_meas = moved[k - 1].p_com_d[:2] + offset
+            if pattern.name == "walk":
+                p_meas = v_cmd_xy * m.t + p_meas - moved[k - 1].com_target.p_xy
             np.testing.assert_allclose(m.footholds[leg][:2],
                                        raibert_xy(p_meas, leg, moved[k - 1].v_com_d[:2], v_cmd_xy, m.gait), atol=1e-9)
             np.testing.assert_allclose(m.footholds[leg][:2], b.footholds[leg][:2] + offset, atol=1e-9)
@@ -377,14 +384,67 @@ def test_footholds_follow_a_reversal_within_the_swing(update):
     feet = np.array([geometry.nominal_foot_in_base(i, 0.0) for i in range(4)])
     feet[:, 2] = FOOT_RADIUS
     p_com, v_com, yaw = np.array([0.0, 0.0, BODY_HEIGHT]), np.zeros(3), 0.0
+    p_path = np.zeros(2)  # the commanded path, integrated here
     t_reverse, lf = 0.1, 0  # LF swings over [0, 0.25) s
     for k in range(int(round(0.25 / DT))):
         v_cmd = np.array([0.2, 0.0] if k * DT < t_reverse else [-0.2, 0.0])
+        p_path = p_path + (v_cmd * DT if k else 0.0)
         plan = planner.update(k * DT, p_com, v_com, yaw, feet, (*v_cmd, 0.0))
         assert not plan.contact[lf]
-        eq2 = raibert_xy(p_com[:2], lf, v_com[:2], v_cmd, plan.gait)  # this tick's state and command
+        # Eq. 2 of this tick's state and command; in the walk under the commanded path's hip plus
+        # the tracking error (here the reference's one-tick lag, < 0.5 mm).
+        eq2 = raibert_xy(p_path, lf, v_com[:2], v_cmd, plan.gait)
         if update == "every_tick" or k == 0:
-            np.testing.assert_allclose(plan.footholds[lf][:2], eq2, atol=1e-9)
+            np.testing.assert_allclose(plan.footholds[lf][:2], eq2, atol=1e-3)
         p_com, v_com, yaw, feet = plan.p_com_d, plan.v_com_d, plan.yaw_d, plan.p_feet_d
     miss = np.linalg.norm(plan.footholds[lf][:2] - eq2)  # the last tick before touch-down
-    assert miss < 1e-9 if update == "every_tick" else miss > 0.1
+    assert miss < 1e-3 if update == "every_tick" else miss > 0.1
+
+
+@pytest.mark.parametrize("t_reverse", [2.0, 2.25, 2.35, 2.5])
+def test_sideways_reversal_keeps_the_planned_com_slow(t_reverse):
+    """Walking sideways at 0.12 m/s, the command reversed (ramped at 1 m/s^2, as the command
+    filter does) at four phases of the cycle. With 'every_tick' the CoM quintic under way
+    ends at the target of each tick's footholds and command, so the planned CoM turns within
+    the swing: its lateral speed stays below 0.45 m/s (measured 0.35-0.37). With the target
+    of the last support change kept (the old planner) it swung at 0.53-0.71 m/s, and the
+    closed-loop walk fell."""
+    from quad_stability.command import CommandFilter
+    planner = LocomotionPlanner(GaitPattern.walk(), "synchronous", margin_d=0.01, raibert_k=0.18,
+                                com_target_rule="nearest", com_boundary_velocity="command",
+                                foothold_update="every_tick")
+    command = CommandFilter(0.6, 0.4, 0.8, 1.0, 2.0, math.inf)
+    geometry = LegGeometry()
+    feet = np.array([geometry.nominal_foot_in_base(i, 0.0) for i in range(4)])
+    feet[:, 2] = FOOT_RADIUS
+    p_com, v_com, yaw = np.array([0.0, 0.0, BODY_HEIGHT]), np.zeros(3), 0.0
+    speeds, refs = [], []
+    for k in range(int(round((t_reverse + 2.0) / DT))):
+        t = k * DT
+        command.set(t, 0.0, 0.12 if t < t_reverse else -0.12, 0.0)
+        plan = planner.update(t, p_com, v_com, yaw, feet, command.update(t))
+        p_com, v_com, yaw, feet = plan.p_com_d, plan.v_com_d, plan.yaw_d, plan.p_feet_d
+        refs.append(plan.p_com_d[:2])
+        if t >= t_reverse:
+            speeds.append(abs(plan.v_com_d[1]))
+    assert max(speeds) < 0.45
+    assert np.abs(np.diff(refs, axis=0)).max() < 0.002  # m per 2 ms tick: bent, not jumped
+
+
+def test_a_stand_brings_the_com_to_rest_inside_the_walks_first_support():
+    """In a stand the CoM reference comes to rest, within one walk swing (0.25 s), at the point
+    margin_d inside the triangle RF-RH-LH (the walk lifts LF first) nearest to where it was:
+    from the centre of the nominal stance, d along the normal of the RF-LH diagonal towards RH
+    (hand-computed)."""
+    planner = LocomotionPlanner(GaitPattern.walk(), "synchronous", margin_d=D)
+    stand = GaitSchedule(GaitPattern.stand())
+    plans = simulate(planner, (0.0, 0.0, 0.0), 0.4, gait_fn=stand.state)
+    rf, lh = HIPS_XY[1], HIPS_XY[3]
+    normal = np.array([rf[1] - lh[1], lh[0] - rf[0]])  # the diagonal's direction turned by -90 deg
+    normal /= np.linalg.norm(normal)
+    assert np.dot(normal, HIPS_XY[2]) > 0  # towards RH
+    np.testing.assert_allclose(at(plans, 0.25).p_com_d[:2], D * normal, atol=1e-9)
+    np.testing.assert_allclose(at(plans, 0.4).p_com_d[:2], D * normal, atol=1e-9)
+    assert np.abs(at(plans, 0.25).v_com_d).max() < 1e-9
+    triangle = HIPS_XY[[1, 2, 3]]
+    assert signed_distance_to_polygon(D * normal, triangle) == pytest.approx(D)
