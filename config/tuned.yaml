@@ -15,7 +15,7 @@
     stability_margin_m: 0.01        # paper 0.05; a 5 cm margin at T = 1 s asks the CoM for 5-9 m/s^2, more than three feet can push (ZMP)
     com_target_rule: nearest        # paper Eq. 4-7 jumps a stride each time the diagonal changes; the walk fell within 3 s with it
     com_boundary_velocity: command  # paper: zero; stopping the CoM four times a cycle needs the same large accelerations
-    foothold_update: every_tick     # paper: once at lift-off; a foot in the air when the command reverses landed where the old direction needed it, and the walk fell 2 s later
+    foothold_update: every_tick     # paper: once at lift-off; a foot in the air when the command reverses landed where the old direction needed it, and the walk fell 2 s later; the CoM target follows the re-planned feet, or a sideways reversal swung the CoM 8 cm in 0.25 s
 
 /**/grf_controller:
   ros__parameters:

@@ -149,7 +149,7 @@ COM_PLANNER = (
     P("com_target_rule", "paper", "CoM target: paper (Eq. 3-7) or nearest (the point d inside the triangle "
       "nearest to the commanded path).", choices=("paper", "nearest"), live=NEXT_TICK),
     P("foothold_update", "lift_off", "Swing footholds (Eq. 2): lift_off (once, Sec. 3.3.3) or every_tick (again "
-      "each tick of the swing, with the newest command and velocity).", choices=("lift_off", "every_tick"), live=NEXT_TICK),
+      "each tick of the swing, with the newest command and velocity, and the CoM target with them).", choices=("lift_off", "every_tick"), live=NEXT_TICK),
     P("raibert_k", 0.1, "Velocity-error gain k of Eq. 2 (s).", 0.0, 1.0, live=NEXT_TICK),
     P("step_height_m", 0.06, "Swing apex height H_sw above the higher end point (m).", 0.0, 0.2, live=NEXT_TICK),
     P("body_height_m", 0.315, "Desired base height H_d (m), Table 2.", 0.15, 0.40, live=NEXT_TICK),

@@ -9,7 +9,8 @@ Each control tick, `LocomotionPlanner.update(t, ...)` returns a `Plan`:
   at the foothold. With foothold_update 'every_tick' Eq. 2 is evaluated again
   at every tick of the swing (newest measured body, velocity, command and time
   left) and the spline's end moves with it, so a foot that is in the air when
-  the command changes lands where the new command needs it.
+  the command changes lands where the new command needs it; the CoM quintic
+  under way likewise ends at the target of each tick's triangle and command.
 - When the support set changes (any lift-off or touch-down, and on the first
   call) it recomputes the support triangle and the CoM target (Eq. 3-7) and
   plans a `QuinticTrajectory` from the current CoM reference to the target:
@@ -22,6 +23,8 @@ Each control tick, `LocomotionPlanner.update(t, ...)` returns a `Plan`:
   * 'none' (the baseline without CoM planning): the CoM reference integrates
     the commanded velocity; the triangle and target are still computed for
     the metrics.
+  In a stand (no stepping gait) the CoM comes to rest margin_d inside the
+  walk's first support triangle, so that the next gait starts over its support.
 - The desired yaw integrates the commanded yaw rate; commanded velocities are
   rotated into the world with the desired yaw.
 
