@@ -86,6 +86,18 @@ def test_seeded_joystick_sequences_do_not_make_it_fall(gait, seed):
     assert result["max_tilt_rad"] < 0.35, result
 
 
+# Two of the campaign's own 30 s sequences that fell before the walk's CoM target followed each
+# tick's command and footholds (README's table: walk-first seeds 4 and 12, sideways reversal and
+# backward -> arc); measured now: tilt 0.109 and 0.118 rad.
+@pytest.mark.parametrize("gait,seed", [("walk", 4), ("walk", 12)])
+def test_campaign_sequences_of_30_s_that_fell_before_do_not(gait, seed):
+    duration_s = 30.0
+    segments = random_sequence(seed, duration_s, gait)
+    result = run_sequence(segments, duration_s)
+    assert not result["fell"], (result, segments)
+    assert result["max_tilt_rad"] < 0.25, result
+
+
 def test_random_sequences_are_seeded_and_within_the_envelope():
     from quad_stability_sim.joystick import ENVELOPE, HOLD_S, KINDS
     a, b = random_sequence(7, 60.0, "walk"), random_sequence(7, 60.0, "walk")
