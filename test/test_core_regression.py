@@ -5,7 +5,9 @@ drives and the one-tick-late estimate and plan, once the batched kinematics and 
 matrices had been checked against the per-leg code they replaced (within 4e-10 N m
 of its torques on these runs; the per-leg code's own trace before the drives:
 commit 6eb34e5). Re-recorded when the estimator's Eq. 13 took the rolling foot
-spheres into account (a change of the numbers by design: docs/measured.md).
+spheres into account (a change of the numbers by design: docs/measured.md), and when
+the walk's CoM target came to follow each tick's footholds (state_machine._retarget_com,
+the stand's CoM shift: docs/measured.md, "Why the walk fell in the campaign").
 
 Re-record (only when a change of the numbers is intended):
     python test/test_core_regression.py --record
