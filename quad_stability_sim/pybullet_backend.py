@@ -109,6 +109,18 @@ def pybullet_urdf_text(urdf_text: str) -> str:
     return ET.tostring(robot, encoding="unicode")
 
 
+def load_robot(client, urdf_path: str, **kwargs) -> int:
+    """The robot's body id in a pybullet client, from the URDF less its frame-only links
+    (pybullet_urdf_text), with the URDF's inertias; kwargs go to loadURDF."""
+    with open(urdf_path) as f:
+        text = pybullet_urdf_text(f.read())
+    with tempfile.TemporaryDirectory() as tmp:  # loadURDF reads a file
+        path = os.path.join(tmp, "robot.urdf")
+        with open(path, "w") as f:
+            f.write(text)
+        return client.loadURDF(path, flags=pybullet.URDF_USE_INERTIA_FROM_FILE, **kwargs)
+
+
 @dataclass(frozen=True)
 class SimConfig:
     # s; 4 kHz: the drives' explicit PD needs lambda_max(M_leg^-1 Kd) dt < 1 to damp without
@@ -304,14 +316,8 @@ class PybulletBackend:
         return shape, 0.5 * (heights_m.min() + heights_m.max())
 
     def _load_robot(self):
-        with open(self.config.urdf_path or default_urdf_path()) as f:
-            text = pybullet_urdf_text(f.read())
-        with tempfile.TemporaryDirectory() as tmp:  # loadURDF reads a file
-            path = os.path.join(tmp, "robot.urdf")
-            with open(path, "w") as f:
-                f.write(text)
-            self.robot_id = self.client.loadURDF(
-                path, basePosition=[0.0, 0.0, 1.0], flags=pybullet.URDF_USE_INERTIA_FROM_FILE)
+        self.robot_id = load_robot(self.client, self.config.urdf_path or default_urdf_path(),
+                                   basePosition=[0.0, 0.0, 1.0])
         joint_index_by_name, link_index_by_name = {}, {}
         effort_by_joint, velocity_by_joint = {}, {}
         for j in range(self.client.getNumJoints(self.robot_id)):

@@ -714,13 +714,14 @@ class RobotRenderer:
         from pybullet_utils import bullet_client
 
         from quad_stability.paths import default_urdf_path
+        from quad_stability_sim.pybullet_backend import load_robot
         self.pb = pybullet
         self.width, self.height = width, height
         self.client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
         c = self.client
         c.setAdditionalSearchPath(pybullet_data.getDataPath())
         self.plane = c.loadURDF("plane.urdf")  # the checkered ground shows the motion
-        self.robot = c.loadURDF(default_urdf_path(), flags=pybullet.URDF_USE_INERTIA_FROM_FILE)
+        self.robot = load_robot(c, default_urdf_path())  # as the simulator has it: no frame-only links
         joints = {}
         for j in range(c.getNumJoints(self.robot)):
             info = c.getJointInfo(self.robot, j)
