@@ -8,23 +8,16 @@ from quad_stability_sim.experiment.plots import error_bars, mean_and_ci95, pyplo
 from quad_stability_sim.experiment.results import compared_pairs, fmt, mean_of, series, stats_of
 
 TITLE = "Energy-consumption optimisation: ECO on against off (Sec. 4.4, Fig. 14)"
-# The paper's changes (Sec. 4.4), treatment against baseline, per gait and metric.
-PAPER = {
-    ("walk", "mean_fz_N"): {"paper_change_percent": -13.42},
-    ("trot", "mean_fz_N"): {"paper_change_percent": -24.45},
-    ("walk", "average_power_W"): {"paper_change_percent": -11.25},
-    ("trot", "average_power_W"): {"paper_change_percent": -13.83},
-    # the paper's f_z drop read as the QP's f_d, the contact force, the RF leg's (Fig. 8); its
-    # power read as proportional to the joint torque
-    ("walk", "mean_fz_commanded_N"): {"paper_change_percent": -13.42},
-    ("trot", "mean_fz_commanded_N"): {"paper_change_percent": -24.45},
-    ("walk", "mean_fz_realized_N"): {"paper_change_percent": -13.42},
-    ("trot", "mean_fz_realized_N"): {"paper_change_percent": -24.45},
-    ("walk", "mean_fz_rf_N"): {"paper_change_percent": -13.42},
-    ("trot", "mean_fz_rf_N"): {"paper_change_percent": -24.45},
-    ("walk", "average_power_tau_W"): {"paper_change_percent": -11.25},
-    ("trot", "average_power_tau_W"): {"paper_change_percent": -13.83},
-}
+# The paper's changes (Sec. 4.4), treatment against baseline, per gait: its f_z drop (read also as
+# the QP's f_d, the contact force and the RF leg's, Fig. 8) and its power drop (read also as
+# proportional to the joint torque)
+PAPER_FZ_CHANGE_PERCENT = {"walk": -13.42, "trot": -24.45}
+PAPER_POWER_CHANGE_PERCENT = {"walk": -11.25, "trot": -13.83}
+PAPER = {(gait, metric): {"paper_change_percent": figures[gait]}
+         for metrics, figures in (
+             (("mean_fz_N", "mean_fz_commanded_N", "mean_fz_realized_N", "mean_fz_rf_N"), PAPER_FZ_CHANGE_PERCENT),
+             (("average_power_W", "average_power_tau_W"), PAPER_POWER_CHANGE_PERCENT))
+         for metric in metrics for gait in figures}
 
 
 def conditions() -> list:
