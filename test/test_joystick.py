@@ -73,29 +73,17 @@ def test_reversals_do_not_make_it_fall(gait, segments):
     assert result["max_tilt_rad"] < 0.2, result  # measured 0.06 and 0.11
 
 
-# Seeded joystick sequences: a few of the campaign's kind, shorter.
-SUBSET = [("walk", 1), ("walk", 3)]  # both fell with foothold_update: lift_off (at 1.74 s and 3.02 s)
-
-
-@pytest.mark.parametrize("gait,seed", SUBSET)
-def test_seeded_joystick_sequences_do_not_make_it_fall(gait, seed):
-    duration_s = 12.0
+# Seeded joystick sequences: two of the campaign's kind, 12 s (both fell with foothold_update:
+# lift_off, at 1.74 s and 3.02 s), and two of the campaign's own 30 s sequences that fell before
+# the walk's CoM target followed each tick's command and footholds (walk-first seeds 4 and 12,
+# sideways reversal and backward -> arc; measured now: tilt 0.109 and 0.118 rad).
+@pytest.mark.parametrize("gait,seed,duration_s,max_tilt_rad", [
+    ("walk", 1, 12.0, 0.35), ("walk", 3, 12.0, 0.35), ("walk", 4, 30.0, 0.25), ("walk", 12, 30.0, 0.25)])
+def test_seeded_joystick_sequences_do_not_make_it_fall(gait, seed, duration_s, max_tilt_rad):
     segments = random_sequence(seed, duration_s, gait)
     result = run_sequence(segments, duration_s)
     assert not result["fell"], (result, segments)
-    assert result["max_tilt_rad"] < 0.35, result
-
-
-# Two of the campaign's own 30 s sequences that fell before the walk's CoM target followed each
-# tick's command and footholds (README's table: walk-first seeds 4 and 12, sideways reversal and
-# backward -> arc); measured now: tilt 0.109 and 0.118 rad.
-@pytest.mark.parametrize("gait,seed", [("walk", 4), ("walk", 12)])
-def test_campaign_sequences_of_30_s_that_fell_before_do_not(gait, seed):
-    duration_s = 30.0
-    segments = random_sequence(seed, duration_s, gait)
-    result = run_sequence(segments, duration_s)
-    assert not result["fell"], (result, segments)
-    assert result["max_tilt_rad"] < 0.25, result
+    assert result["max_tilt_rad"] < max_tilt_rad, result
 
 
 def test_random_sequences_are_seeded_and_within_the_envelope():
