@@ -338,6 +338,8 @@ class LocomotionPlanner:
     def _replan_com(self, t, gait, p_feet, v_cmd_xy_world, events):
         """Support set changed: new triangle and target, and a new CoM quintic (per scheme)."""
         p_ref_xy, v_ref_xy, _ = self._com_traj.evaluate(t)
+        if gait.next_swing_leg < 0:
+            self._commanded_path_to_the_feet(p_feet)
         if self.com_boundary_velocity == "zero":
             v_start, v_end = 0.0, 0.0
         else:
@@ -372,6 +374,21 @@ class LocomotionPlanner:
             self._com_traj = self._stand_trajectory(t, p_ref_xy, v_ref_xy)
         else:
             self._com_traj = QuinticTrajectory(p_ref_xy, p_ref_xy, t, 1.0)  # hold
+
+    def _commanded_path_to_the_feet(self, p_feet):
+        """A stand begins: the commanded path starts again from the feet where they stand.
+
+        Stepping, the commanded-path twin runs ahead of or behind the real feet by the
+        tracking error; standing, no step can close that gap, so the next gait's triangles
+        and targets are planned over the real feet (the estimated ones), and its commanded
+        path from the body that stands over them (the mean of the feet less the hip
+        offsets, at the desired yaw). Without it, a stand after a trot at 0.33 m/s sideways
+        put the CoM target over nominal feet 3-5 cm from the real ones, and the walk's
+        first lift-off found the CoM 2.4 cm outside its three feet (measured)."""
+        self._p_stance_nominal = np.array(p_feet, dtype=float)
+        self._footholds_nominal = self._p_stance_nominal.copy()
+        hips_xy = np.array([_rot2(self._yaw_d) @ r for r in self.hip_xy_in_base])
+        self._p_nominal_xy = np.mean(self._p_stance_nominal[:, :2] - hips_xy, axis=0)
 
     def _stand_trajectory(self, t, p_ref_xy, v_ref_xy):
         """A stand: the CoM comes to rest, within one walk swing time, at the point nearest

@@ -448,3 +448,29 @@ def test_a_stand_brings_the_com_to_rest_inside_the_walks_first_support():
     assert np.abs(at(plans, 0.25).v_com_d).max() < 1e-9
     triangle = HIPS_XY[[1, 2, 3]]
     assert signed_distance_to_polygon(D * normal, triangle) == pytest.approx(D)
+
+
+def test_a_stand_after_a_lagging_trot_plans_over_the_real_feet():
+    """A trot whose body lags its reference by 4 cm (towards RH's side of the RF-LH
+    diagonal) places its feet under the measured hips, 4 cm from the commanded-path twin
+    the triangles live on. In the stand that follows, the CoM must come to rest d inside
+    the walk's first triangle of the feet where they stand (RF-RH-LH): planned over the
+    twin's feet it rests only d - 4 cm inside them (the trot -> walk switch that fell)."""
+    from quad_stability.gait_scheduler import GaitScheduler, patterns_from_params
+    rf, lh = HIPS_XY[1], HIPS_XY[3]
+    normal = np.array([rf[1] - lh[1], lh[0] - rf[0]])
+    normal /= np.linalg.norm(normal)
+    scheduler = GaitScheduler(patterns_from_params({"walk_period_s": 1.0, "walk_duty": 0.75,
+                                                    "trot_period_s": 0.25, "trot_duty": 0.5}), "trot")
+
+    def gait_at(t):
+        if t >= 1.0:
+            scheduler.request("stand")
+        return scheduler.update(t)
+
+    planner = LocomotionPlanner(GaitPattern.walk(), "synchronous", margin_d=D, raibert_k=K_RAIBERT)
+    plans = simulate(planner, (0.0, 0.0, 0.0), 2.0, offset_xy=0.04 * normal, gait_fn=gait_at)
+    rest = plans[-1]
+    assert rest.gait.next_swing_leg < 0 and np.abs(rest.v_com_d).max() < 1e-9
+    feet_triangle = rest.p_feet_d[[1, 2, 3], :2]
+    assert signed_distance_to_polygon(rest.p_com_d[:2], feet_triangle) >= D - 1e-6
