@@ -2,7 +2,8 @@
 
 A switch (walk <-> trot, or to a stand when commands stop) never cuts a swing
 short: a stepping gait is left at the first tick with a touch-down, when every
-foot is down, and the new gait starts after `settle_s` of four-leg stand.
+foot is down, and the new gait starts after `switch_stand_s` of four-leg stand
+(`settle_s` for the stand the robot starts in).
 New timing at run time (`set_patterns`): a new period of the running gait
 starts at its next cycle boundary, where every leg's phase is the same in the
 old and the new schedule (so no contact changes and no phase jumps); a new duty
@@ -30,9 +31,12 @@ def patterns_from_params(p: dict) -> dict:
 
 
 class GaitScheduler:
-    def __init__(self, patterns: dict, gait: str, t0: float = 0.0, settle_s: float = 0.3):
+    def __init__(self, patterns: dict, gait: str, t0: float = 0.0, settle_s: float = 0.3,
+                 switch_stand_s: float = 0.6):
         self.patterns = patterns
         self.settle_s = settle_s
+        self.switch_stand_s = switch_stand_s
+        self.stand_s = settle_s  # how long the stand under way lasts at least
         self.requested = gait
         self.schedule = GaitSchedule(patterns["stand"], t0)  # start from the initial stand
         self.t_prev = None
@@ -60,11 +64,12 @@ class GaitScheduler:
         self.restart = self.restart and self.patterns[running.name].duty != running.duty  # (changed back)
         if self.requested != self.current or self.restart:
             if self.current == "stand":
-                if t - self.schedule.t0 >= self.settle_s - 1e-9:
+                if t - self.schedule.t0 >= self.stand_s - 1e-9:
                     self.schedule = GaitSchedule(self.patterns[self.requested], t)
                     self.restart = False
             elif self.t_prev is not None and self.schedule.legs_touching_down(self.t_prev, t):
                 self.schedule = GaitSchedule(self.patterns["stand"], t)
+                self.stand_s = self.switch_stand_s
         elif self.patterns[running.name] != running and self.t_prev is not None:  # a new period
             boundary = self.schedule.cycle_start(t)
             if boundary > self.t_prev:  # a cycle began in (t_prev, t]: the new schedule starts there

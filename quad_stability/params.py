@@ -135,6 +135,9 @@ GAIT_SCHEDULER = (
     P("gait", "walk", "Gait pattern; changing it at run time passes through a stand.", choices=("walk", "trot", "stand"), live=AFTER_STAND),
     *GAIT_TIMING,
     CMD_TIMEOUT,
+    P("switch_stand_s", 0.6, "Four-leg stand between two stepping gaits, or after a stop, before the next "
+      "gait steps (s): the CoM loop's settling time (kp_com 50, kd_com 10: about 0.6 s), so the next gait "
+      "starts from rest. (The stand the robot starts in lasts 0.3 s.)", 0.1, 5.0, live=NEXT_TICK),
 )
 
 COM_PLANNER = (

@@ -37,7 +37,7 @@ class ClosedLoop:
         self.sim = PybulletBackend(sim_config or SimConfig.from_params(self.p["pybullet_sim"]))
         pg, pp, pe = self.p["gait_scheduler"], self.p["com_planner"], self.p["state_estimator"]
         self.patterns = patterns_from_params(pg)
-        self.scheduler = GaitScheduler(self.patterns, pg["gait"])
+        self.scheduler = GaitScheduler(self.patterns, pg["gait"], switch_stand_s=pg["switch_stand_s"])
         self.estimator = LegOdometry.from_params(pe)
         self.command = CommandFilter.from_params(pp)
         self.planner = LocomotionPlanner.from_params(pp)

@@ -33,10 +33,10 @@ DT = 0.002  # the control period of config/tuned.yaml (500 Hz)
 
 # -- the gait scheduler's new timing (ROS-free) --
 
-def walk_schedule(patterns, until_s, change_at_s, new_patterns):
+def walk_schedule(patterns, until_s, change_at_s, new_patterns, switch_stand_s=0.6):
     """(t, state, wire) of every tick of a walk started from the initial stand; the timing
     changes at change_at_s."""
-    scheduler = GaitScheduler(patterns, "walk")
+    scheduler = GaitScheduler(patterns, "walk", switch_stand_s=switch_stand_s)
     out = []
     for k in range(round(until_s / DT) + 1):
         t = round(k * DT, 9)
@@ -69,17 +69,18 @@ def test_a_new_walk_period_starts_at_the_next_cycle_boundary_without_a_phase_jum
 def test_a_new_duty_of_the_running_walk_waits_for_a_touch_down_then_stands():
     timing = resolve("gait_scheduler", {"walk_period_s": 1.0, "walk_duty": 0.75})
     ticks = walk_schedule(patterns_from_params(timing), 3.5, 0.9,
-                          patterns_from_params(dict(timing, walk_duty=0.85)))
+                          patterns_from_params(dict(timing, walk_duty=0.85)), switch_stand_s=0.45)
     duty = {t: wire[2][0] for t, _, wire in ticks}
     contact = {t: state.contact for t, state, _ in ticks}
     # oracle: the walk runs from 0.3 s, a touch-down every 0.25 s (LF at 0.55, RH 0.8, RF 1.05, ...);
-    # after the change at 0.9 s the old walk goes on to RF's touch-down, then stands 0.3 s
+    # after the change at 0.9 s the old walk goes on to RF's touch-down, then stands switch_stand_s
+    # (0.45 s; the stand it started in lasted 0.3 s)
     stand_from = min(t for t in duty if t > 0.9 and duty[t] == 1.0)
     assert stand_from == pytest.approx(1.05)
     assert not contact[round(stand_from - DT, 9)].all() and contact[stand_from].all()  # a touch-down, no swing cut
     assert all(duty[t] == 0.75 for t in duty if 0.3 <= t < stand_from - 1e-9)
-    assert all(duty[t] == 1.0 for t in duty if stand_from <= t < stand_from + 0.3 - 1e-9)
-    assert all(duty[t] == 0.85 for t in duty if t >= stand_from + 0.3 + 1e-9)
+    assert all(duty[t] == 1.0 for t in duty if stand_from <= t < stand_from + 0.45 - 1e-9)
+    assert all(duty[t] == 0.85 for t in duty if t >= stand_from + 0.45 + 1e-9)
 
 
 def test_every_parameter_says_how_it_changes_and_the_core_ones_are_read_only():

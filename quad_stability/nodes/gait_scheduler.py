@@ -13,7 +13,8 @@ class GaitSchedulerNode(common.ParameterNode):
     def __init__(self, **kwargs):
         super().__init__("gait_scheduler", **kwargs)
         self.p = common.declare_parameters(self, "gait_scheduler")
-        self.scheduler = GaitScheduler(patterns_from_params(self.p), self.p["gait"])
+        self.scheduler = GaitScheduler(patterns_from_params(self.p), self.p["gait"],
+                                       switch_stand_s=self.p["switch_stand_s"])
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])
         self.last_cmd_ns = None
         self.last_tick_ns = None  # the newest tick whose state was published
@@ -33,6 +34,7 @@ class GaitSchedulerNode(common.ParameterNode):
         # gait and cmd_timeout_s are read every tick; the timing goes to the scheduler, which
         # takes a new period at a cycle boundary and a new duty through a stand
         self.scheduler.set_patterns(patterns_from_params(self.p))
+        self.scheduler.switch_stand_s = self.p["switch_stand_s"]
 
     def on_cmd(self, msg: Twist):
         try:
