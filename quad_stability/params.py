@@ -5,8 +5,16 @@ are chosen here, each with its reason in `config/paper.yaml`. The ROS nodes
 declare these (nodes/common.py); the ROS-free tools read the same YAML files
 with `load_yaml` and check them with `resolve`, so a value means the same thing
 on both paths.
+
+Per gait: a CoM-planning or QP parameter marked `per_gait` (say `raibert_k`) also
+takes a walk value and a trot value, `walk.raibert_k` and `trot.raibert_k` (in a
+params file a nested `walk:` / `trot:` block under ros__parameters), each unset
+unless given; the plain `raibert_k` is the value of a gait whose own is unset and
+of the stand. `for_gait` gives the values a gait runs with; `GaitValues` is what
+the nodes and the ROS-free loop use to follow the running gait (its name comes from
+/gait/state: gait_scheduler.gait_name).
 """
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import yaml
@@ -35,6 +43,8 @@ class Param:
     choices: tuple = ()
     length: int | None = None  # required length of a list
     live: str = READ_ONLY  # how a change at run time takes effect (LIVE); what is not marked is refused
+    per_gait: bool = False  # also has walk. and trot. forms (GAITS)
+    gait: str = ""  # of a walk. or trot. form: its gait (unset by default: the plain parameter's value)
 
     def allowed(self) -> str:
         if self.choices:
@@ -79,10 +89,19 @@ class Param:
         return value
 
 
-def P(name, default, description, low=None, high=None, choices=(), length=None, live=READ_ONLY):
+def P(name, default, description, low=None, high=None, choices=(), length=None, live=READ_ONLY, per_gait=False):
     if live not in LIVE:
         raise ValueError(f"parameter {name}: live must be one of {LIVE}, got {live!r}")
-    return Param(name, default, description, low, high, tuple(choices), length, live)
+    if per_gait and live == READ_ONLY:
+        raise ValueError(f"parameter {name}: a per-gait parameter changes at a gait switch, so it cannot be read-only")
+    return Param(name, default, description, low, high, tuple(choices), length, live, per_gait)
+
+
+# The stepping gaits whose parameters can differ: a per_gait parameter x also takes walk.x and
+# trot.x. Not per gait: the scheme (the condition an experiment compares; a CoM plan does not
+# carry over from scheme 'none') and body_height_m (the base would rise or fall in the stand
+# between two gaits: the height reference is not smoothed).
+GAITS = ("walk", "trot")
 
 
 CONTROL_RATE = P("control_rate_hz", 500.0, "Control loop rate: one command per sensor tick (Hz).", 50.0, 2000.0)
@@ -143,15 +162,15 @@ COM_PLANNER = (
     P("scheme", "synchronous", "CoM-swing cooperation: the paper's synchronous, asynchronous (Fig. 4a) or none (baseline).",
       choices=("synchronous", "asynchronous", "none")),
     *GAIT_TIMING,
-    P("stability_margin_m", 0.05, "Stability margin d of Eq. 4 (m), Table 2.", 0.0, 0.2, live=NEXT_TICK),
+    P("stability_margin_m", 0.05, "Stability margin d of Eq. 4 (m), Table 2.", 0.0, 0.2, live=NEXT_TICK, per_gait=True),
     P("com_boundary_velocity", "zero", "CoM quintic end velocities: zero (Sec. 3.3.2) or the command.",
-      choices=("zero", "command"), live=NEXT_TICK),
+      choices=("zero", "command"), live=NEXT_TICK, per_gait=True),
     P("com_target_rule", "paper", "CoM target: paper (Eq. 3-7) or nearest (the point d inside the triangle "
-      "nearest to the commanded path).", choices=("paper", "nearest"), live=NEXT_TICK),
+      "nearest to the commanded path).", choices=("paper", "nearest"), live=NEXT_TICK, per_gait=True),
     P("foothold_update", "lift_off", "Swing footholds (Eq. 2): lift_off (once, Sec. 3.3.3) or every_tick (again "
-      "each tick of the swing, with the newest command and velocity, and the CoM target with them).", choices=("lift_off", "every_tick"), live=NEXT_TICK),
-    P("raibert_k", 0.1, "Velocity-error gain k of Eq. 2 (s).", 0.0, 1.0, live=NEXT_TICK),
-    P("step_height_m", 0.06, "Swing apex height H_sw above the higher end point (m).", 0.0, 0.2, live=NEXT_TICK),
+      "each tick of the swing, with the newest command and velocity, and the CoM target with them).", choices=("lift_off", "every_tick"), live=NEXT_TICK, per_gait=True),
+    P("raibert_k", 0.1, "Velocity-error gain k of Eq. 2 (s).", 0.0, 1.0, live=NEXT_TICK, per_gait=True),
+    P("step_height_m", 0.06, "Swing apex height H_sw above the higher end point (m).", 0.0, 0.2, live=NEXT_TICK, per_gait=True),
     P("body_height_m", 0.315, "Desired base height H_d (m), Table 2.", 0.15, 0.40, live=NEXT_TICK),
     P("max_vx", 0.6, "|linear.x| limit of /cmd_vel (m/s).", 0.0, 2.0, live=NEXT_TICK),
     P("max_vy", 0.4, "|linear.y| limit of /cmd_vel (m/s).", 0.0, 2.0, live=NEXT_TICK),
@@ -178,27 +197,27 @@ GRF_CONTROLLER = (
     NEWEST_INPUTS,
     P("mass_kg", 10.5, "Robot mass m (kg), Table 1.", 0.1, 200.0),
     P("inertia_diag", [0.31, 1.09, 1.12], "Base inertia I_G about the CoM, base frame (kg m^2), Table 2.", 1e-4, 100.0, length=3),
-    P("friction_mu", 0.6, "Friction coefficient mu of Eq. 22, Table 2.", 0.05, 2.0, live=NEXT_TICK),
-    P("kp_com", [50.0, 50.0, 50.0], "CoM position gain k_pa of Eq. 15 (1/s^2), Table 2.", 0.0, 5000.0, length=3, live=NEXT_TICK),
-    P("kd_com", [10.0, 10.0, 10.0], "CoM velocity gain k_da of Eq. 15 (1/s), Table 2.", 0.0, 500.0, length=3, live=NEXT_TICK),
-    P("kp_base", [50.0, 50.0, 50.0], "Orientation gain k_pb of Eq. 15 (1/s^2), Table 2.", 0.0, 5000.0, length=3, live=NEXT_TICK),
-    P("kd_base", [10.0, 10.0, 10.0], "Angular-velocity gain k_db of Eq. 15 (1/s), Table 2.", 0.0, 500.0, length=3, live=NEXT_TICK),
-    P("kp_swing", [100.0, 100.0, 100.0], "Swing joint stiffness k_p(high), HAA HFE KFE (N m/rad), Table 2.", 0.0, 1000.0, length=3, live=NEXT_TICK),
-    P("kd_swing", [12.0, 10.0, 7.0], "Swing joint damping k_d(high) (N m s/rad), Table 2.", 0.0, 100.0, length=3, live=NEXT_TICK),
-    P("kp_stance", [10.0, 10.0, 10.0], "Stance joint stiffness k_p(low) (N m/rad), Table 2.", 0.0, 1000.0, length=3, live=NEXT_TICK),
-    P("kd_stance", [5.0, 4.5, 3.0], "Stance joint damping k_d(low) (N m s/rad), Table 2.", 0.0, 100.0, length=3, live=NEXT_TICK),
-    P("qp_S", [5.0, 5.0, 10.0, 10.0, 10.0, 10.0], "Wrench-error weight S of Eq. 17, Table 2.", 1e-6, 1e6, length=6, live=NEXT_TICK),
-    P("qp_W_leg", [0.5, 0.5, 0.2], "Force weight W of Eq. 17 per leg (x, y, z), Table 2.", 0.0, 1e6, length=3, live=NEXT_TICK),
-    P("qp_delta", 10.0, "Weight delta of the energy term delta f^T W f, Table 2.", 0.0, 1e6, live=NEXT_TICK),
-    P("eco", True, "Energy-consumption optimisation: keep the delta f^T W f term of Eq. 17.", live=NEXT_TICK),
+    P("friction_mu", 0.6, "Friction coefficient mu of Eq. 22, Table 2.", 0.05, 2.0, live=NEXT_TICK, per_gait=True),
+    P("kp_com", [50.0, 50.0, 50.0], "CoM position gain k_pa of Eq. 15 (1/s^2), Table 2.", 0.0, 5000.0, length=3, live=NEXT_TICK, per_gait=True),
+    P("kd_com", [10.0, 10.0, 10.0], "CoM velocity gain k_da of Eq. 15 (1/s), Table 2.", 0.0, 500.0, length=3, live=NEXT_TICK, per_gait=True),
+    P("kp_base", [50.0, 50.0, 50.0], "Orientation gain k_pb of Eq. 15 (1/s^2), Table 2.", 0.0, 5000.0, length=3, live=NEXT_TICK, per_gait=True),
+    P("kd_base", [10.0, 10.0, 10.0], "Angular-velocity gain k_db of Eq. 15 (1/s), Table 2.", 0.0, 500.0, length=3, live=NEXT_TICK, per_gait=True),
+    P("kp_swing", [100.0, 100.0, 100.0], "Swing joint stiffness k_p(high), HAA HFE KFE (N m/rad), Table 2.", 0.0, 1000.0, length=3, live=NEXT_TICK, per_gait=True),
+    P("kd_swing", [12.0, 10.0, 7.0], "Swing joint damping k_d(high) (N m s/rad), Table 2.", 0.0, 100.0, length=3, live=NEXT_TICK, per_gait=True),
+    P("kp_stance", [10.0, 10.0, 10.0], "Stance joint stiffness k_p(low) (N m/rad), Table 2.", 0.0, 1000.0, length=3, live=NEXT_TICK, per_gait=True),
+    P("kd_stance", [5.0, 4.5, 3.0], "Stance joint damping k_d(low) (N m s/rad), Table 2.", 0.0, 100.0, length=3, live=NEXT_TICK, per_gait=True),
+    P("qp_S", [5.0, 5.0, 10.0, 10.0, 10.0, 10.0], "Wrench-error weight S of Eq. 17, Table 2.", 1e-6, 1e6, length=6, live=NEXT_TICK, per_gait=True),
+    P("qp_W_leg", [0.5, 0.5, 0.2], "Force weight W of Eq. 17 per leg (x, y, z), Table 2.", 0.0, 1e6, length=3, live=NEXT_TICK, per_gait=True),
+    P("qp_delta", 10.0, "Weight delta of the energy term delta f^T W f, Table 2.", 0.0, 1e6, live=NEXT_TICK, per_gait=True),
+    P("eco", True, "Energy-consumption optimisation: keep the delta f^T W f term of Eq. 17.", live=NEXT_TICK, per_gait=True),
     # Warm-started tick after tick in a 10 s closed-loop walk at 0.2 m/s (docs/paper-notes.md): with the
     # experiments' sensor noise 3e-5 missed 6 of 5000 ticks, 5e-5 3, 1e-4 none (3 seeds); without noise,
     # since the estimator's IMU and stance-edge terms, 3e-5 missed 1 of 5000, 5e-5 none. The lower bound
     # is the smallest value that missed no tick in either.
     P("qp_regularization", 1e-4, "Diagonal added to H when eco is off (delta = 0 leaves H singular): the smallest "
-      "that lets ProxQP solve every tick within its iteration bound.", 1e-4, 1e-2, live=NEXT_TICK),
-    P("fz_min_N", 1.0, "Lower bound on a stance foot's normal force (N), Eq. 21.", 0.0, 100.0, live=NEXT_TICK),
-    P("fz_max_N", 150.0, "Upper bound on a stance foot's normal force (N), Eq. 21.", 1.0, 2000.0, live=NEXT_TICK),
+      "that lets ProxQP solve every tick within its iteration bound.", 1e-4, 1e-2, live=NEXT_TICK, per_gait=True),
+    P("fz_min_N", 1.0, "Lower bound on a stance foot's normal force (N), Eq. 21.", 0.0, 100.0, live=NEXT_TICK, per_gait=True),
+    P("fz_max_N", 150.0, "Upper bound on a stance foot's normal force (N), Eq. 21.", 1.0, 2000.0, live=NEXT_TICK, per_gait=True),
     P("sensor_timeout_s", 0.05, "Sensor data older than this (sim time) puts the controller in safe mode (s).", 0.001, 10.0, live=NEXT_TICK),
     P("safe_mode_kd", 1.0, "Joint damping in safe mode (N m s/rad).", 0.0, 50.0, live=NEXT_TICK),
     P("stall_timeout_s", 0.5, "No input at all for this long (wall time): the simulator or the drivers stalled; "
@@ -265,8 +284,33 @@ NODE_PARAMS = {
 }
 
 
+def per_gait_forms(node_name: str) -> tuple:
+    """The walk. and trot. forms of `node_name`'s per-gait parameters: the plain one's type,
+    range and live rule, unset unless given."""
+    return tuple(replace(s, name=f"{g}.{s.name}", per_gait=False, gait=g,
+                         description=f"The {g}'s {s.name}; unset: {s.name}'s value.")
+                 for g in GAITS for s in NODE_PARAMS[node_name] if s.per_gait)
+
+
+def declared(node_name: str) -> tuple:
+    """Every parameter `node_name` declares: params.py's, then their per-gait forms."""
+    return NODE_PARAMS[node_name] + per_gait_forms(node_name)
+
+
+def _flat(section: dict, prefix: str = "") -> dict:
+    """A ros__parameters mapping with nested mappings as dotted names, as rcl reads a params file."""
+    out = {}
+    for key, value in section.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
 def load_yaml(path: str, node_name: str) -> dict:
-    """The ros__parameters for `node_name` in a ROS params file, '/**' first, then the node's own."""
+    """The ros__parameters for `node_name` in a ROS params file, '/**' first, then the node's own;
+    a nested block (`walk:` under ros__parameters) as dotted names (`walk.raibert_k`)."""
     with open(path) as f:
         doc = yaml.safe_load(f) or {}
     if not isinstance(doc, dict):
@@ -274,14 +318,56 @@ def load_yaml(path: str, node_name: str) -> dict:
     values = {}
     for key in ("/**", node_name, "/" + node_name, "/**/" + node_name):  # "/**/node": in any namespace
         section = doc.get(key) or {}
-        values.update(section.get("ros__parameters") or {})
+        values.update(_flat(section.get("ros__parameters") or {}))
     return values
 
 
 def resolve(node_name: str, overrides: dict | None = None) -> dict:
-    """Defaults of `node_name`'s parameters, updated by `overrides` (unknown names ignored), checked."""
+    """Defaults of `node_name`'s parameters, updated by `overrides` (unknown names ignored), checked;
+    a per-gait form not given is None (unset)."""
     values = {}
     overrides = overrides or {}
-    for spec in NODE_PARAMS[node_name]:
-        values[spec.name] = spec.check(overrides.get(spec.name, spec.default), node_name)
+    for spec in declared(node_name):
+        value = overrides.get(spec.name, None if spec.gait else spec.default)
+        values[spec.name] = None if spec.gait and value is None else spec.check(value, node_name)
     return values
+
+
+def for_gait(values: dict, gait: str) -> dict:
+    """A node's values (resolve's, or a node's self.p) as `gait` runs with them: each per-gait
+    parameter at its gait's value where that is set, else the plain one. A stand (or a gait
+    not in GAITS) runs with the plain values: it is derived from one /gait/state message alone,
+    the same in every node whatever came before (the initial stand, the stand between two
+    gaits, the stand when commands stop)."""
+    out = dict(values)
+    if gait in GAITS:
+        prefix = gait + "."
+        for key, value in values.items():
+            if value is not None and key.startswith(prefix):
+                out[key[len(prefix):]] = value
+    return out
+
+
+class GaitValues:
+    """The values in effect for the gait that runs now (for_gait of `values`, a dict that
+    run-time changes update in place): `select(gait)` at every tick returns the new set when
+    the running gait's differs from the one in effect, else None (so a file without per-gait
+    values never rebuilds anything); `refresh()` after a run-time change returns the set again."""
+
+    def __init__(self, values: dict):
+        self.values, self.gait = values, None
+        self.current = for_gait(values, None)
+
+    def select(self, gait: str):
+        if gait == self.gait:
+            return None
+        self.gait = gait
+        new = for_gait(self.values, gait)
+        if new == self.current:
+            return None
+        self.current = new
+        return new
+
+    def refresh(self) -> dict:
+        self.current = for_gait(self.values, self.gait)
+        return self.current
