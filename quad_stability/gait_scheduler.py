@@ -11,7 +11,8 @@ a stand, then the gait again with the new duty.
 
 The schedule travels between nodes as three numbers per leg (phase, period,
 duty; see conversions.gait_msg); `gait_state_from_phases` rebuilds the full
-GaitState from them, so every node derives contacts the same way.
+GaitState from them, so every node derives contacts the same way, and `gait_name`
+the running gait's name (which per-gait parameter values apply: params.for_gait).
 """
 import math
 
@@ -99,3 +100,24 @@ def gait_state_from_phases(t: float, phase, period_s, duty) -> GaitState:
     next_leg = int(min(i for i in candidates if to_lift_off[i] <= best + 1e-9 * period))
     return GaitState(t=t, phase=phase, contact=contact, swing_progress=progress, time_left_s=time_left,
                      next_swing_leg=next_leg, swing_duration_s=sw * period, stance_duration_s=d * period)
+
+
+# Each stepping gait's lift-off offsets: leg i's phase plus swing_start[i] is the same for every leg
+_SWING_STARTS = {p.name: np.array(p.swing_start) for p in (GaitPattern.walk(), GaitPattern.trot())}
+
+
+def gait_name(phase, period_s, duty) -> str:
+    """The gait that (phase, period, duty) per leg describe, from the phases alone: 'stand' (period 0
+    or duty 1, as gait_state_from_phases), 'walk' or 'trot' when the legs are that pattern's
+    lift-off offsets apart (the walk's legs a quarter cycle apart, the trot's diagonal pairs in
+    phase), else '' (a pattern neither: the plain parameter values). Independent of the period,
+    the duty and the time since the gait started, so every node names it the same."""
+    if float(np.max(period_s)) <= 0.0 or float(np.min(duty)) >= 1.0:
+        return "stand"
+    phase = np.asarray(phase, float)
+    for name, starts in _SWING_STARTS.items():
+        cycles = phase + starts
+        apart = np.mod(cycles - cycles[0] + 0.5, 1.0) - 0.5  # each leg's offset from LF's, in (-0.5, 0.5]
+        if np.all(np.abs(apart) < 1e-6):
+            return name
+    return ""
