@@ -4,6 +4,10 @@ Inputs of tick k: /odom and /gait/state stamped k, the /joint_states message sen
 tick k (state_estimator.joint_states_sync); plus /cmd_vel whenever it comes. Outputs, stamped k: /plan/reference every tick and, for viewers and
 the metrics, /plan/support_triangle at marker_rate_hz (markers cost more to build
 than the whole plan).
+
+Per gait: the planner runs with the values of the gait /gait/state describes
+(params.GaitValues, gait_scheduler.gait_name), taken before the tick is planned, so
+a new gait's first lift-off and support change use its values.
 """
 import math
 
@@ -15,10 +19,11 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from quad_stability.command import CommandFilter
-from quad_stability.gait_scheduler import gait_state_from_phases
+from quad_stability.gait_scheduler import gait_name, gait_state_from_phases
 from quad_stability.kinematics import feet_positions_in_world
 from quad_stability.nodes import common, validate
 from quad_stability.nodes.state_estimator import joint_states_sync
+from quad_stability.params import GaitValues
 from quad_stability.nodes.conversions import (MalformedMessage, cmd_vel_arrays, gait_arrays, joint_state_arrays,
                                               odometry_arrays, plan_msg, triangle_markers)
 from quad_stability.rotations import rotation_to_rpy
@@ -36,6 +41,7 @@ class ComPlannerNode(common.ParameterNode):
     def __init__(self, **kwargs):
         super().__init__("com_planner", **kwargs)
         self.p = common.declare_parameters(self, "com_planner")
+        self.gait_values = GaitValues(self.p)  # the plain values until a walk or trot runs
         self.planner = make_planner(self.p)
         self.command = CommandFilter.from_params(self.p)
         self.sync = joint_states_sync(self.p, ["odom", "gait"])
@@ -67,7 +73,7 @@ class ComPlannerNode(common.ParameterNode):
         make_planner(values)  # the scheme against the walk's duty, as at start-up
 
     def on_parameters_changed(self, changed):
-        self.planner.configure(self.p)
+        self.planner.configure(self.gait_values.refresh())
         self.command.set_limits(*CommandFilter.limits_from_params(self.p))
         self.sync.max_age_ns = round(self.p["joint_states_max_age_s"] * 1e9)
         self.marker_every_ticks = self.marker_period_ticks()
@@ -113,6 +119,9 @@ class ComPlannerNode(common.ParameterNode):
         t = ns * 1e-9
         p_com, R, v_com = m["odom"]
         gait = gait_state_from_phases(t, *m["gait"])
+        values = self.gait_values.select(gait_name(*m["gait"]))
+        if values is not None:  # another gait runs, with other values: its own from this tick on
+            self.planner.configure(values)
         q = m["joints"]
         v_cmd = self.command.update(t, standing=gait.next_swing_leg < 0)
         p_feet = feet_positions_in_world(p_com, R, q)  # Eq. 8

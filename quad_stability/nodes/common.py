@@ -20,7 +20,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from quad_stability.nodes import stopping
 from quad_stability.nodes.conversions import transform_msg
-from quad_stability.params import NODE_PARAMS, READ_ONLY, ParameterError
+from quad_stability.params import READ_ONLY, ParameterError, declared
 
 # Sensor streams and per-tick plans: reliable, keep the last few. Reliable so that
 # lockstep never loses a tick; depth > 1 so that a burst is not overwritten.
@@ -87,9 +87,11 @@ def declare_parameters(node, node_kind: str) -> dict:
     and its allowed range, so the node stops at start-up. On a ParameterNode a change
     at run time is checked and applied (params.py's `live`); on any other node every
     parameter is read-only: a change the node would not apply is refused, not ignored.
+    A per-gait form (`walk.raibert_k`, params.per_gait_forms) is declared unset: its value
+    is None unless the params file or an override gives one.
     """
     live_node = isinstance(node, ParameterNode)
-    specs = {spec.name: spec for spec in NODE_PARAMS[node_kind]}
+    specs = {spec.name: spec for spec in declared(node_kind)}
     if live_node:
         node._param_specs, node._param_pending = specs, {}
     values = {}
@@ -101,8 +103,8 @@ def declare_parameters(node, node_kind: str) -> dict:
         descriptor = ParameterDescriptor(name=spec.name, type=_ROS_TYPE[kind], description=spec.description,
                                          additional_constraints=f"allowed: {spec.allowed()}; live: {spec.live}",
                                          read_only=spec.live == READ_ONLY or not live_node, dynamic_typing=True)
-        value = node.declare_parameter(spec.name, spec.default, descriptor).value
-        values[spec.name] = spec.check(_python_value(value), node.get_name())
+        value = node.declare_parameter(spec.name, None if spec.gait else spec.default, descriptor).value
+        values[spec.name] = None if spec.gait and value is None else spec.check(_python_value(value), node.get_name())
     return values
 
 

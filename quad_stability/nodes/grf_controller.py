@@ -23,6 +23,10 @@ node says so; the forces are then zero and no /grf_controller/qp is sent.
 Watchdog (wall time): when no input at all comes for stall_timeout_s, sim time
 itself has stopped (a stalled simulator or driver), so the sim-time check above
 cannot fire; the node then says so, reports ERROR and sends one damping command.
+
+Per gait: the gains and the QP run with the values of the gait /gait/state describes
+(params.GaitValues, gait_scheduler.gait_name), from the gait's first tick; a change of
+set builds the controller anew (the QP's warm start is lost once, as at a run-time change).
 """
 import time
 
@@ -34,9 +38,10 @@ from sensor_msgs.msg import Imu, JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from quad_stability.controller import GrfController, Reference, base_state_carried_forward
-from quad_stability.gait_scheduler import gait_state_from_phases
+from quad_stability.gait_scheduler import gait_name, gait_state_from_phases
 from quad_stability.legs import JOINT_NAMES, LEG_NAMES
 from quad_stability.nodes import common, validate
+from quad_stability.params import GAITS, GaitValues, for_gait
 from quad_stability.nodes.conversions import (FORCE_NAMES, gait_arrays, imu_arrays,
                                               joint_command_msg, joint_state_arrays, joint_state_msg, odometry_arrays,
                                               plan_arrays)
@@ -102,6 +107,8 @@ class GrfControllerNode(common.ParameterNode):
         super().__init__("grf_controller", **kwargs)
         self.p = common.declare_parameters(self, "grf_controller")
         self.effort_limit = RobotModel.load().effort_limit
+        self.gait_values = GaitValues(self.p)  # the plain values until a walk or trot runs
+        self.check_parameters(self.p)  # every gait's set, not only the one it starts with
         self.controller = self.make_controller(self.p)
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])
         self.timeout_ns = round(self.p["sensor_timeout_s"] * 1e9)
@@ -143,18 +150,23 @@ class GrfControllerNode(common.ParameterNode):
                                  common.QOS_STREAM)
         self.create_timer(0.1, self.on_watchdog, clock=RclpyClock(clock_type=ClockType.STEADY_TIME))
 
-    def make_controller(self, p) -> GrfController:
+    def make_controller(self, p, gait="") -> GrfController:
         try:
             return GrfController(p, self.effort_limit)
         except ValueError as e:  # e.g. fz_min_N above fz_max_N
-            raise common.ParameterError(f"{self.get_name()}: invalid parameters: {e}") from None
+            of = f" (the {gait}'s)" if gait else ""
+            raise common.ParameterError(f"{self.get_name()}: invalid parameters{of}: {e}") from None
 
     def check_parameters(self, values):
         self.make_controller(values)
+        for gait in GAITS:  # and each gait's own set, where it has one
+            gait_set = for_gait(values, gait)
+            if gait_set != values:
+                self.make_controller(gait_set, gait)
 
     def on_parameters_changed(self, changed):
         # built anew from the values (gains, QP weights and bounds): the QP's warm start is lost once
-        self.controller = self.make_controller(self.p)
+        self.controller = self.make_controller(self.gait_values.refresh())
         self.timeout_ns = round(self.p["sensor_timeout_s"] * 1e9)
         self.sync.max_age_ns = self.timeout_ns
 
@@ -201,6 +213,9 @@ class GrfControllerNode(common.ParameterNode):
         q, qd = m["joints"]
         R, gyro = m["imu"]
         gait = gait_at(t, *m["gait"]) if self.p["newest_inputs"] else gait_state_from_phases(t, *m["gait"])
+        values = self.gait_values.select(gait_name(*(m["gait"][0] if self.p["newest_inputs"] else m["gait"])))
+        if values is not None:  # another gait runs, with other values: its own from this tick on
+            self.controller = self.make_controller(values)
         (p_com, v_com), odom_ns = m["odom"]
         (p_com_d, v_com_d, yaw_d, yaw_rate_d, p_feet_d, v_feet_d), plan_ns = m["plan"]
         base = base_state_carried_forward(p_com, v_com, R, gyro, (ns - odom_ns) * 1e-9)
