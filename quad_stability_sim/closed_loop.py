@@ -5,16 +5,18 @@ controller's command of tick k from the sensors of tick k and the estimate and p
 of tick k-1 carried forward (of tick 0 at the first ticks), the estimator and planner
 computing tick k for the next one, and the drives closing the joint PD at every
 physics step. So it is the quick way to tune and to check the physics. The ROS path
-is quad_stability_sim.launcher / stack.
+is quad_stability_sim.launcher / stack. Per-gait values (params.for_gait) are taken as
+the nodes take them: the gait named from the scheduler's /gait/state arrays
+(gait_scheduler.gait_name), the planner's and the controller's set before the tick.
 """
 import numpy as np
 
 from quad_stability.command import CommandFilter
 from quad_stability.controller import GrfController, Reference, base_state_carried_forward
 from quad_stability.estimator import LegOdometry, trusted_stance_legs
-from quad_stability.gait_scheduler import GaitScheduler, patterns_from_params
+from quad_stability.gait_scheduler import GaitScheduler, gait_name, patterns_from_params
 from quad_stability.metrics import feet_support_triangle
-from quad_stability.params import load_yaml, resolve
+from quad_stability.params import GAITS, GaitValues, for_gait, load_yaml, resolve
 from quad_stability.rotations import quat_to_rotation, rotation_to_rpy
 from quad_stability.state_machine import LocomotionPlanner
 from quad_stability_sim.pybullet_backend import PybulletBackend, SimConfig
@@ -41,6 +43,11 @@ class ClosedLoop:
         self.estimator = LegOdometry.from_params(pe)
         self.command = CommandFilter.from_params(pp)
         self.planner = LocomotionPlanner.from_params(pp)
+        self.planner_values = GaitValues(pp)  # the plain values until a walk or trot runs
+        self.controller_values = GaitValues(self.p["grf_controller"])
+        for g in GAITS:  # a bad set of either gait fails here, as the node fails at start-up
+            if for_gait(self.p["grf_controller"], g) != self.p["grf_controller"]:
+                GrfController(for_gait(self.p["grf_controller"], g), self.sim.torque_limits)
         self.controller = GrfController(self.p["grf_controller"], self.sim.torque_limits)
         self.control_dt = 1.0 / pg["control_rate_hz"]
         self.steps_per_tick = int(round(self.control_dt / self.sim.dt))
@@ -53,6 +60,13 @@ class ClosedLoop:
         s = self.sim.read_sensors()
         self.scheduler.request("stand" if self.command.timed_out(t) else self.gait)
         gait = self.scheduler.update(t)
+        name = gait_name(*self.scheduler.wire(gait))
+        values = self.planner_values.select(name)
+        if values is not None:  # another gait runs, with other values (the nodes: the same)
+            self.planner.configure(values)
+        values = self.controller_values.select(name)
+        if values is not None:
+            self.controller = GrfController(values, self.sim.torque_limits)
         est = self.estimator.update(t, s.q, s.qd, s.imu_quat_xyzw, s.imu_gyro_in_base, gait.contact,
                                     accel_in_base=s.imu_accel_in_base, trusted=trusted_stance_legs(gait))
         v_cmd = self.command.update(t, standing=gait.next_swing_leg < 0)
