@@ -1,6 +1,7 @@
 #!/usr/bin/env python3
 """The parameter tables of docs/parameters.md (Markdown) from quad_stability/params.py: default,
-allowed range, how a change at run time takes effect (`live`) and meaning.
+allowed range, how a change at run time takes effect (`live`) and meaning; a per-gait
+parameter's walk. and trot. forms are named once under its node's table.
 
 `param_table.py` prints them; `param_table.py --write` puts them into docs/parameters.md
 between the `<!-- params -->` markers (test_readme checks they are current).
@@ -9,7 +10,7 @@ import os
 import sys
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-from quad_stability.params import NODE_PARAMS  # noqa: E402
+from quad_stability.params import GAITS, NODE_PARAMS  # noqa: E402
 
 
 def fmt(value):
@@ -25,7 +26,14 @@ def tables() -> str:
     for node, specs in NODE_PARAMS.items():
         out.append(f"**{node}**\n\n| parameter | default | allowed | live | meaning |\n|---|---|---|---|---|")
         for s in specs:
-            out.append(f"| `{s.name}` | {fmt(s.default)} | {s.allowed()} | {s.live} | {s.description} |")
+            name = f"`{s.name}` (per gait)" if s.per_gait else f"`{s.name}`"
+            out.append(f"| {name} | {fmt(s.default)} | {s.allowed()} | {s.live} | {s.description} |")
+        per_gait = [s.name for s in specs if s.per_gait]
+        if per_gait:
+            forms = " and ".join(f"`{g}.<name>`" for g in GAITS)
+            out.append(f"\nPer gait: each of {', '.join(f'`{n}`' for n in per_gait)} also as {forms} "
+                       f"(e.g. `{GAITS[0]}.{per_gait[0]}`), with the same type, range and live rule; "
+                       "unset, the gait uses the plain value.")
         out.append("")
     return "\n".join(out)
 
