@@ -24,7 +24,8 @@ from quad_stability.nodes.gait_scheduler import GaitSchedulerNode
 from quad_stability.nodes.grf_controller import GrfControllerNode
 from quad_stability.nodes.state_estimator import StateEstimatorNode
 from quad_stability.nodes.state_publisher import StatePublisherNode
-from quad_stability.params import NODE_PARAMS, ParameterError, load_yaml
+from quad_stability import params
+from quad_stability.params import ParameterError, load_yaml
 from quad_stability_msgs.msg import JointCommand
 from quad_stability_sim.sim_node import PybulletSimNode
 
@@ -68,7 +69,7 @@ def test_every_config_file_loads_with_params_file(ctx, path, node_name, namespac
     assert node.get_namespace() == namespace
     try:
         expected = load_yaml(path, node_name)
-        declared = {s.name for s in NODE_PARAMS[node_name]}
+        declared = {s.name for s in params.declared(node_name)}  # per-gait forms (walk.x) too
         assert expected, "the file says nothing for this node"
         for name, value in expected.items():
             if name in declared:
