@@ -271,6 +271,18 @@ def test_the_param_cli_lists_gets_sets_and_refuses_against_a_running_node():
         refused = param_cli(domain, "set", "grf_controller", "kp_swing", "[-1, 60, 60]")
         assert refused.returncode == 1
         assert "'kp_swing' = [-1, 60, 60] is invalid: allowed 3 numbers, each in [0, 1000]" in refused.stderr
+        # a per-gait form: unset until set, then set and refused as the plain name is
+        got = param_cli(domain, "get", "grf_controller", "walk.kp_swing")
+        assert got.returncode == 0 and got.stdout.strip() == "Parameter not set.", got.stderr
+        done = param_cli(domain, "set", "grf_controller", "walk.kp_swing", "[70, 70, 70]")
+        assert done.returncode == 0 and "successful" in done.stdout, done.stderr
+        got = param_cli(domain, "get", "grf_controller", "walk.kp_swing")
+        assert got.returncode == 0 and got.stdout.strip() == "Double values are: [70.0, 70.0, 70.0]"
+        refused = param_cli(domain, "set", "grf_controller", "walk.kp_swing", "[-1, 60, 60]")
+        assert refused.returncode == 1
+        assert "'walk.kp_swing' = [-1, 60, 60] is invalid: allowed 3 numbers, each in [0, 1000]" in refused.stderr
+        described = param_cli(domain, "describe", "grf_controller", "walk.kp_swing")
+        assert described.returncode == 0 and "The walk's kp_swing; unset: kp_swing's value." in described.stdout
         described = param_cli(domain, "describe", "grf_controller", "control_rate_hz")
         assert described.returncode == 0 and "Read only: true" in described.stdout
         assert param_cli(domain, "get", "grf_controller", "no_such_parameter").returncode == 1
@@ -282,3 +294,4 @@ def test_the_param_cli_lists_gets_sets_and_refuses_against_a_running_node():
         out, _ = node.communicate(timeout=30)
     assert node.returncode == 0, out
     assert "parameters changed: kp_swing = [60.0, 60.0, 60.0]" in out
+    assert "parameters changed: walk.kp_swing = [70.0, 70.0, 70.0]" in out
