@@ -103,7 +103,7 @@ def gait_state_from_phases(t: float, phase, period_s, duty) -> GaitState:
 
 
 # Each stepping gait's lift-off offsets: leg i's phase plus swing_start[i] is the same for every leg
-_SWING_STARTS = {p.name: np.array(p.swing_start) for p in (GaitPattern.walk(), GaitPattern.trot())}
+_SWING_STARTS = {p.name: p.swing_start for p in (GaitPattern.walk(), GaitPattern.trot())}
 
 
 def gait_name(phase, period_s, duty) -> str:
@@ -111,13 +111,14 @@ def gait_name(phase, period_s, duty) -> str:
     or duty 1, as gait_state_from_phases), 'walk' or 'trot' when the legs are that pattern's
     lift-off offsets apart (the walk's legs a quarter cycle apart, the trot's diagonal pairs in
     phase), else '' (a pattern neither: the plain parameter values). Independent of the period,
-    the duty and the time since the gait started, so every node names it the same."""
-    if float(np.max(period_s)) <= 0.0 or float(np.min(duty)) >= 1.0:
+    the duty and the time since the gait started, so every node names it the same. (Plain floats:
+    numpy's per-call overhead on four numbers is ten times the work, twice a tick.)"""
+    if max(np.asarray(period_s, float).tolist()) <= 0.0 or min(np.asarray(duty, float).tolist()) >= 1.0:
         return "stand"
-    phase = np.asarray(phase, float)
+    phase = np.asarray(phase, float).tolist()
     for name, starts in _SWING_STARTS.items():
-        cycles = phase + starts
-        apart = np.mod(cycles - cycles[0] + 0.5, 1.0) - 0.5  # each leg's offset from LF's, in (-0.5, 0.5]
-        if np.all(np.abs(apart) < 1e-6):
+        c0 = phase[0] + starts[0]
+        # each leg's offset from LF's, in [-0.5, 0.5)
+        if all(abs((p + s - c0 + 0.5) % 1.0 - 0.5) < 1e-6 for p, s in zip(phase, starts)):
             return name
     return ""

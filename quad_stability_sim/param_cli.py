@@ -9,9 +9,10 @@ Through the node's rcl_interfaces services (/NODE/list_parameters, get_parameter
 set_parameters, describe_parameters). VALUE is read as YAML, as `ros2 param set`
 reads it: `0.27` a double, `7` an integer, `true` a bool, `[60, 60, 60]` an array,
 anything else a string; one difference: a list that mixes integers and doubles is a
-double array here (ros2 param makes it a string). `get` of a parameter declared without a
-value (a per-gait form such as walk.kp_swing before it is set) prints "Parameter not set.". Exit codes: 0 done, 1 refused or
-not declared (the node's reason printed), 2 a usage error or no such node within
+double array here (ros2 param makes it a string). `get` of a parameter declared without
+a value (a per-gait form such as walk.kp_swing before it is set) prints "Parameter not
+set.". Exit codes: 0 done, 1 refused or not declared (the node's reason printed), 2 a
+usage error or no such node within
 --timeout seconds. ROS_DOMAIN_ID is --domain-id (default: $ROS_DOMAIN_ID, else 42) and
 discovery stays on this host unless --allow-remote, as with the launcher.
 """
