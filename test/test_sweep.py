@@ -30,6 +30,12 @@ def test_the_grid_is_the_product_of_its_axes_with_the_papers_symbols():
     delta = sweep.conditions(["grf_controller.delta=0,10,20"])
     assert [c.overrides(0)["grf_controller"]["qp_delta"] for c in delta] == [0.0, 10.0, 20.0]
     assert [c.vx for c in sweep.conditions(["vx=0.1,0.4"])] == [0.1, 0.4]
+    # a per-gait value: that gait's form only, with or without the node
+    per_gait = sweep.conditions(["com_planner.trot.d=0.01,0.05", "walk.delta=1"])
+    assert [c.name for c in per_gait] == ["trot.d_0.01__walk.delta_1.0", "trot.d_0.05__walk.delta_1.0"]
+    o = per_gait[1].overrides(0)
+    assert o["com_planner"]["trot.stability_margin_m"] == 0.05 and "stability_margin_m" not in o["com_planner"]
+    assert o["grf_controller"]["walk.qp_delta"] == 1.0
 
 
 @pytest.mark.parametrize("grid, message", [
@@ -37,6 +43,8 @@ def test_the_grid_is_the_product_of_its_axes_with_the_papers_symbols():
     (["gait=walk,gallop"], "gallop"),
     (["com_planner.nonsense=1"], "no parameter"),
     (["nobody.d=1"], "no node"),
+    (["trot.d=0.5"], "'trot.stability_margin_m' = 0.5 is invalid"),
+    (["com_planner.walk.body_height_m=0.3"], "no parameter 'walk.body_height_m'"),  # not per gait
     (["d"], "KEY=V1,V2"),
     (["vx=fast"], "not a number"),
     (["d=0", "d=0.01"], "given twice"),

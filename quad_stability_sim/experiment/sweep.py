@@ -11,6 +11,8 @@ A --grid KEY=V1,V2,... is one axis; the conditions are every point of the produc
                                   grf_controller.qp_delta
   PARAM                           the parameter on every node that has it, e.g. walk_period_s
                                   (the gait scheduler and the CoM planner)
+  [NODE.]walk.PARAM, trot.PARAM   a per-gait parameter's value for that gait only, e.g.
+                                  com_planner.trot.d (docs/parameters.md, "Per gait")
 with the paper's symbols for PARAM: d (stability_margin_m, Eq. 4), T (walk_period_s) and delta
 (qp_delta, Eq. 17). Values are checked against the parameter's type and range.
 
@@ -84,14 +86,17 @@ def parse_axis(spec: str):
         raise GridError(f"--grid {spec!r}: expected KEY=V1,V2,...")
     if key in CONDITION_KEYS:
         return key, None, [_check_condition_value(key, t) for t in values]
-    node, _, name = key.rpartition(".")
-    name = ALIASES.get(name, name)
-    nodes = [node] if node else [n for n, specs in qparams.NODE_PARAMS.items() if any(s.name == name for s in specs)]
+    node, _, name = key.partition(".")
+    if not name or node in qparams.GAITS:  # PARAM, gait.PARAM: no node named
+        node, name = "", key
+    gait, _, name = name.rpartition(".")  # a per-gait form: walk.PARAM
+    name = (gait + "." if gait else "") + ALIASES.get(name, name)
+    nodes = [node] if node else [n for n in qparams.NODE_PARAMS if any(s.name == name for s in qparams.declared(n))]
     if node and node not in qparams.NODE_PARAMS:
         raise GridError(f"--grid {key}: no node {node!r} (one of {', '.join(qparams.NODE_PARAMS)})")
     targets = {}
     for n in nodes:
-        spec_ = next((s for s in qparams.NODE_PARAMS[n] if s.name == name), None)
+        spec_ = next((s for s in qparams.declared(n) if s.name == name), None)
         if spec_ is None:
             raise GridError(f"--grid {key}: {n} has no parameter {name!r}")
         targets[n] = spec_
@@ -107,7 +112,8 @@ def parse_axis(spec: str):
 
 
 def _label(key, value):
-    return f"{key.rpartition('.')[2]}_{value}"
+    node, _, name = key.partition(".")
+    return f"{name if node in qparams.NODE_PARAMS else key}_{value}"
 
 
 def conditions(grid_specs) -> list:
