@@ -274,3 +274,15 @@ def test_the_closed_loop_runs_each_gait_with_its_own_values():
         assert loop.sim.ground_truth().p_base_in_world[2] > 0.2  # still up
     finally:
         loop.close()
+
+
+def test_the_comparison_notes_cite_the_gait_s_own_value():
+    from quad_stability_sim.experiment import com_planning, eco
+    params = {"grf_controller": {"qp_delta": 10.0, "trot.qp_delta": 1.0, "walk.qp_delta": None},
+              "com_planner": {"stability_margin_m": 0.05, "trot.stability_margin_m": 0.03}}
+    for gait, delta in (("walk", "10"), ("trot", "1")):
+        row = {"metric": "mean_fz_N", "gait": gait, "baseline": "b", "treatment": "t", "change_percent": -1.0,
+               "paper_change_percent": -13.42}
+        assert f"(delta = {delta}, paper 10)" in eco.why(row, {}, params)
+    row = {"metric": "stability_margin.mean_m", "gait": "trot", "baseline": "b", "treatment": "t"}
+    assert "a CoM held 0.03 m off it" in com_planning.why(row, {}, params)

@@ -5,6 +5,7 @@ import os
 
 import numpy as np
 
+from quad_stability.params import for_gait
 from quad_stability_sim.experiment.condition import Condition
 from quad_stability_sim.experiment.plots import error_bars, mean_and_ci95, pyplot, save
 from quad_stability_sim.experiment.results import (compared_pairs, fmt, in_window, mean_of, series,
@@ -56,7 +57,7 @@ def why(row, metrics, params):
     if metric.startswith("stability_margin_feet"):
         return None  # the sentences below are on the planner's triangle
     base, treat = row["baseline"], row["treatment"]
-    d = params.get("com_planner", {}).get("stability_margin_m")
+    d = for_gait(params.get("com_planner", {}), gait).get("stability_margin_m")  # the gait's own
     drift = mean_of(metrics, base, "estimation_drift_m.end")
     if metric == "stability_margin.positive_fraction" and gait == "trot":
         pb = mean_of(metrics, base, "stability_margin.positive_fraction")

@@ -3,6 +3,7 @@ import os
 
 import numpy as np
 
+from quad_stability.params import for_gait
 from quad_stability_sim.experiment.condition import Condition
 from quad_stability_sim.experiment.plots import error_bars, mean_and_ci95, pyplot, save
 from quad_stability_sim.experiment.results import compared_pairs, fmt, mean_of, series, stats_of
@@ -38,7 +39,7 @@ def why(row, metrics, params):
         tb = mean_of(metrics, base, "mean_total_fz_N")
         tt = mean_of(metrics, treat, "mean_total_fz_N")
         ratio = (lambda x: None if x is None else x / mg)
-        delta = params.get("grf_controller", {}).get("qp_delta")
+        delta = for_gait(params.get("grf_controller", {}), row["gait"]).get("qp_delta")  # the gait's own
         return (f"The stance feet together must carry the weight (m g = {mg:.0f} N) plus the small commanded "
                 f"vertical acceleration, whatever the objective: the summed f_z is {fmt(ratio(tb), '.3f')} m g "
                 f"without ECO and {fmt(ratio(tt), '.3f')} m g with it, and the mean per stance foot follows. ECO "
