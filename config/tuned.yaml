@@ -16,6 +16,10 @@
     com_target_rule: nearest        # paper Eq. 4-7 jumps a stride each time the diagonal changes; the walk fell within 3 s with it
     com_boundary_velocity: command  # paper: zero; stopping the CoM four times a cycle needs the same large accelerations
     foothold_update: every_tick     # paper: once at lift-off; a foot in the air when the command reverses landed where the old direction needed it, and the walk fell 2 s later; the CoM target follows the re-planned feet, or a sideways reversal swung the CoM 8 cm in 0.25 s
+    walk:                           # the walk's own /cmd_vel limits (paper: not given; the trot keeps params.py's 0.6, 0.4, 0.8)
+      max_vx: 0.2                   # the paper's fastest walk (Sec. 4.3); from a stand it fell at -0.28 and 0.6 m/s
+      max_vy: 0.1                   # the paper's lateral walk command (Eq. 27); sideways from a stand it tilted 0.08 rad at 0.1 m/s, 0.12 at 0.12 (and fell after reversals and trot -> walk switches), and fell at 0.2
+      max_wz: 0.6                   # turning in place at 0.6 rad/s from a stand: tilt 0.034 rad
 
 /**/grf_controller:
   ros__parameters:

@@ -4,13 +4,17 @@
 A non-finite command is dropped; values beyond the limits are clamped; the
 used command moves towards the latest one at bounded acceleration, and after
 `timeout_s` without a command it ramps to zero (the robot comes to a stand).
+The limits can change while a command holds (each gait has its own: a walk's
+are smaller than a trot's); the command as sent is kept, so after a switch to
+larger limits it is no longer clamped to the smaller ones.
 """
 import numpy as np
 
 
 class CommandFilter:
     def __init__(self, max_vx, max_vy, max_wz, max_linear_accel, max_yaw_accel, timeout_s):
-        self.target = np.zeros(3)
+        self.requested = np.zeros(3)  # the latest finite command as sent
+        self.target = np.zeros(3)  # it, clamped to the limits
         self.set_limits(max_vx, max_vy, max_wz, max_linear_accel, max_yaw_accel, timeout_s)
         self.current = np.zeros(3)
         self.t_last_command = None
@@ -30,13 +34,18 @@ class CommandFilter:
         self.limits = np.array([max_vx, max_vy, max_wz], float)
         self.accel = np.array([max_linear_accel, max_linear_accel, max_yaw_accel], float)
         self.timeout_s = float(timeout_s)
-        self.target = np.clip(self.target, -self.limits, self.limits)
+        self.target = np.clip(self.requested, -self.limits, self.limits)
+
+    def configure(self, p: dict) -> None:
+        """The limits of com_planner's parameters (those of the running gait, params.for_gait)."""
+        self.set_limits(*self.limits_from_params(p))
 
     def set(self, t: float, vx: float, vy: float, wz: float) -> str:
         """Takes a new command at time t; returns '' or why it was changed or dropped."""
         raw = np.array([vx, vy, wz], float)
         if not np.all(np.isfinite(raw)):
             return "non-finite command dropped"
+        self.requested = raw
         self.target = np.clip(raw, -self.limits, self.limits)
         self.t_last_command = t
         return "clamped to the limits" if np.any(self.target != raw) else ""

@@ -64,6 +64,7 @@ class ClosedLoop:
         values = self.planner_values.select(name)
         if values is not None:  # another gait runs, with other values (the nodes: the same)
             self.planner.configure(values)
+            self.command.configure(values)
         values = self.controller_values.select(name)
         if values is not None:
             self.controller = GrfController(values, self.sim.torque_limits)

@@ -23,7 +23,7 @@ import numpy as np
 import yaml
 
 from quad_stability.metrics import support_polygon_margin
-from quad_stability.params import COM_PLANNER
+from quad_stability.params import for_gait, load_yaml, resolve
 from quad_stability.paths import share_path
 from quad_stability.rotations import quat_to_rotation, rotation_to_rpy
 from quad_stability_sim.closed_loop import ClosedLoop
@@ -31,13 +31,18 @@ from quad_stability_sim.monitor import FALL_HEIGHT_M, FALL_TILT_RAD
 
 GAITS = ("walk", "trot")
 HOLD_S = (0.5, 3.0)  # each command is held this long (uniform)
-_DEFAULTS = {p.name: p.default for p in COM_PLANNER}
-LIMITS = (_DEFAULTS["max_vx"], _DEFAULTS["max_vy"], _DEFAULTS["max_wz"])  # params.py's /cmd_vel limits
-# What each gait is driven with: the trot over the whole of params.py's limits; the walk
-# (one leg at a time, T = 1 s) within what it does from a stand (measured, docs/measured.md
-# "Driving it like a joystick"): from a stand it fell at vx -0.28, -0.4 and 0.6 m/s and
-# at |vy| 0.2 m/s, and tilted 0.22 rad at vx -0.25 m/s.
-ENVELOPE = {"walk": (0.2, 0.12, 0.6), "trot": LIMITS}
+
+
+def gait_limits(params_file=None) -> dict:
+    """{gait: (max_vx, max_vy, max_wz)}: the /cmd_vel limits each gait runs with (com_planner's,
+    params.for_gait) in a params file (default config/tuned.yaml)."""
+    values = resolve("com_planner", load_yaml(params_file or share_path("config", "tuned.yaml"), "com_planner"))
+    return {g: tuple(for_gait(values, g)[k] for k in ("max_vx", "max_vy", "max_wz")) for g in GAITS}
+
+
+# What each gait is driven with: the whole of its limits in config/tuned.yaml (the trot
+# params.py's, the walk its own: docs/measured.md "Driving it like a joystick").
+ENVELOPE = gait_limits()
 
 
 @dataclass
@@ -243,7 +248,7 @@ def main(argv=None) -> int:
         print(_row(record), flush=True)
         if args.json:
             with open(args.json, "w") as f:
-                json.dump({"limits": LIMITS, "envelope": ENVELOPE, "hold_s": HOLD_S, "overrides": overrides,
+                json.dump({"envelope": ENVELOPE, "hold_s": HOLD_S, "overrides": overrides,
                            "records": done}, f, indent=1)
 
     records = campaign(args.sequences, args.duration, gaits, args.seed, args.params_file, overrides, progress)

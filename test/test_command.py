@@ -76,3 +76,18 @@ def test_the_limit_holds_exactly_after_a_reversal():
     assert -0.5 + (0.6 - -0.5) > 0.6  # the rounding this is about
     f.set(0.1, 0.6, 0.0, 0.0)
     assert f.update(0.2)[0] == 0.6
+
+
+def test_a_gaits_smaller_limits_clamp_the_command_and_larger_ones_release_it():
+    """The walk's limits (tuned.yaml: 0.2, 0.1, 0.6) clamp a held trot command; back to the
+    trot's, the command as sent holds again without a new /cmd_vel."""
+    f = make()
+    f.set(0.0, -0.5, 0.3, 0.7)
+    f.configure({"max_vx": 0.2, "max_vy": 0.1, "max_wz": 0.6, "max_linear_accel": 1.0, "max_yaw_accel": 2.0,
+                 "cmd_timeout_s": 0.5})
+    np.testing.assert_array_equal(f.target, [-0.2, 0.1, 0.6])
+    for k in range(1, 901):
+        used = f.update(k * 0.5e-3)  # 0.45 s of 0.5 ms steps: the ramp's 0.3 s, within the timeout
+    np.testing.assert_allclose(used, [-0.2, 0.1, 0.6])
+    f.set_limits(0.6, 0.4, 0.8, 1.0, 2.0, 0.5)
+    np.testing.assert_array_equal(f.target, [-0.5, 0.3, 0.7])

@@ -23,7 +23,7 @@ from quad_stability_msgs.msg import JointCommand
 from test_nodes import SIM_TIME, Driver, qos_of, spin_until, stamp_of
 
 DT = 0.002
-SWITCH_AT_S = 0.4  # walking since 0.3 s: the walk ends at the touch-down at 0.55, the trot starts at 0.85
+SWITCH_AT_S = 0.4  # walking since 0.3 s: the walk ends at the touch-down at 0.55, the trot starts at 1.15
 PARAMS_FILE = """
 /**/com_planner:
   ros__parameters:
@@ -32,6 +32,7 @@ PARAMS_FILE = """
     walk:
       raibert_k: 0.15
       step_height_m: 0.04
+      max_vy: 0.15
     trot:
       raibert_k: 0.25
       step_height_m: 0.08
@@ -87,7 +88,8 @@ def test_every_per_gait_form_has_the_plain_ones_type_range_and_live_rule():
             assert (form.default, form.low, form.high, form.choices, form.length, form.live) == \
                 (spec.default, spec.low, spec.high, spec.choices, spec.length, spec.live)
     assert {s.name for s in NODE_PARAMS["com_planner"] if s.per_gait} == {
-        "stability_margin_m", "raibert_k", "com_target_rule", "com_boundary_velocity", "foothold_update", "step_height_m"}
+        "stability_margin_m", "raibert_k", "com_target_rule", "com_boundary_velocity", "foothold_update", "step_height_m",
+        "max_vx", "max_vy", "max_wz"}
     assert {"kp_com", "kd_base", "kp_swing", "kd_stance", "qp_S", "qp_W_leg", "qp_delta", "eco", "fz_max_N"} <= {
         s.name for s in NODE_PARAMS["grf_controller"] if s.per_gait}
 
@@ -174,7 +176,7 @@ def test_nodes_run_the_walk_values_while_walking_and_the_trot_values_after_a_swi
         foot_z = feet_positions_in_world(p_com, np.eye(3), q)[:, 2]
         apex = {g: [] for g in EXPECTED}
         seen = set()
-        for t, running, (phase, period, duty) in scheduled("walk", 1.3, switch_to="trot"):
+        for t, running, (phase, period, duty) in scheduled("walk", 1.6, switch_to="trot"):
             stamp = stamp_of(t)
             pubs["/joint_states"].publish(joint_state_msg(stamp, q, np.zeros(12)))
             pubs["/odom"].publish(odometry_msg(stamp, p_com, [0.0, 0.0, 0.0, 1.0], np.zeros(3), np.zeros(3)))
@@ -193,6 +195,7 @@ def test_nodes_run_the_walk_values_while_walking_and_the_trot_values_after_a_swi
             if t > SET_AT_S:
                 kp, delta = {"walk": 85.0, "trot": 120.0, "stand": 100.0}[running], 2.0 if running == "trot" else delta
             assert (planner.planner.raibert_k, planner.planner.step_height) == (k, h), (t, running)
+            assert planner.command.limits[1] == {"walk": 0.15}.get(running, 0.4), (t, running)  # /cmd_vel's vy
             assert controller.controller.gains["kp_swing"].tolist() == [kp] * 3, (t, running)
             assert controller.controller.qp.delta == delta, (t, running)
             swinging = np.asarray(phase) < 1.0 - np.asarray(duty)
@@ -253,13 +256,13 @@ def test_the_closed_loop_runs_each_gait_with_its_own_values():
     from quad_stability.paths import share_path
     from quad_stability_sim.closed_loop import ClosedLoop
     overrides = {"gait_scheduler": {"gait": "walk"},
-                 "com_planner": {"walk.step_height_m": 0.05, "trot.step_height_m": 0.07},
+                 "com_planner": {"walk.step_height_m": 0.05, "trot.step_height_m": 0.07, "walk.max_vx": 0.08},
                  "grf_controller": {"walk.kp_swing": [90.0] * 3, "trot.kp_swing": [110.0] * 3}}
     loop = ClosedLoop(share_path("config", "tuned.yaml"), overrides=overrides)
     expected = {"walk": (0.05, 90.0), "stand": (0.06, 100.0), "trot": (0.07, 110.0)}
     seen = set()
     try:
-        while loop.t < 1.2 - 1e-9:
+        while loop.t < 1.5 - 1e-9:
             if loop.t >= SWITCH_AT_S:
                 loop.gait = "trot"
             loop.command.set(loop.t, 0.1, 0.0, 0.0)
@@ -267,6 +270,7 @@ def test_the_closed_loop_runs_each_gait_with_its_own_values():
             running = loop.scheduler.current
             h, kp = expected[running]
             assert loop.planner.step_height == h, (loop.t, running)
+            assert loop.command.target[0] == (0.08 if running == "walk" else 0.1), (loop.t, running)
             swinging = ~plan.contact
             assert np.all(out.kp.reshape(N_LEGS, 3)[swinging] == kp), (loop.t, running)
             seen.add(running)

@@ -73,8 +73,9 @@ class ComPlannerNode(common.ParameterNode):
         make_planner(values)  # the scheme against the walk's duty, as at start-up
 
     def on_parameters_changed(self, changed):
-        self.planner.configure(self.gait_values.refresh())
-        self.command.set_limits(*CommandFilter.limits_from_params(self.p))
+        values = self.gait_values.refresh()
+        self.planner.configure(values)
+        self.command.configure(values)
         self.sync.max_age_ns = round(self.p["joint_states_max_age_s"] * 1e9)
         self.marker_every_ticks = self.marker_period_ticks()
 
@@ -122,6 +123,7 @@ class ComPlannerNode(common.ParameterNode):
         values = self.gait_values.select(gait_name(*m["gait"]))
         if values is not None:  # another gait runs, with other values: its own from this tick on
             self.planner.configure(values)
+            self.command.configure(values)
         q = m["joints"]
         v_cmd = self.command.update(t, standing=gait.next_swing_leg < 0)
         p_feet = feet_positions_in_world(p_com, R, q)  # Eq. 8
