@@ -16,10 +16,12 @@
     com_target_rule: nearest        # paper Eq. 4-7 jumps a stride each time the diagonal changes; the walk fell within 3 s with it
     com_boundary_velocity: command  # paper: zero; stopping the CoM four times a cycle needs the same large accelerations
     foothold_update: every_tick     # paper: once at lift-off; a foot in the air when the command reverses landed where the old direction needed it, and the walk fell 2 s later; the CoM target follows the re-planned feet, or a sideways reversal swung the CoM 8 cm in 0.25 s
-    walk:                           # the walk's own /cmd_vel limits (paper: not given; the trot keeps params.py's 0.6, 0.4, 0.8)
+    walk:                           # the walk's own values; the trot runs with the plain ones above
+      stability_margin_m: 0.0       # paper 0.05, trot 0.01; the target on the edge of the next triangle nearest the commanded path: every cm of d is sway a sideways walk must cross back each phase (a reversal at 0.1 m/s at the end of RH's swing fell with 0.01, tilt 0.126 rad with 0; docs/measured.md)
+                                    # the /cmd_vel limits (paper: not given; the trot keeps params.py's 0.6, 0.4, 0.8):
       max_vx: 0.2                   # the paper's fastest walk (Sec. 4.3); from a stand it fell at -0.28 and 0.6 m/s
-      max_vy: 0.1                   # the paper's lateral walk command (Eq. 27); sideways from a stand it tilted 0.08 rad at 0.1 m/s, 0.12 at 0.12 (and fell after reversals and trot -> walk switches), and fell at 0.2
-      max_wz: 0.6                   # turning in place at 0.6 rad/s from a stand: tilt 0.034 rad
+      max_vy: 0.1                   # the paper's lateral walk command (Eq. 27), the joystick campaign's; sideways from a stand: tilt 0.032 rad (0.037 at 0.12); with d 0.01 it fell at 0.2
+      max_wz: 0.6                   # turning in place at 0.6 rad/s from a stand: tilt 0.05 rad
 
 /**/grf_controller:
   ros__parameters:

@@ -118,32 +118,28 @@ def test_joystick_sequence_through_the_in_process_stack(gait, seed):
     assert summary["max_tilt_rad"] < 0.35, summary
 
 
-# A sideways reversal at 0.12 m/s in four phases of the walk's cycle (the walk starts at 0.3 s:
-# 4.0 s is a quarter into LH's swing, 4.75 s the end of RH's). Before the CoM quintic followed
-# each tick's command and footholds (state_machine._retarget_com) the reversals at 4.5 s and
-# 4.75 s fell 1.2 s later, the planned CoM swinging 8 cm in 0.25 s; measured now: tilt at most
-# 0.133 rad at 4.0-4.5 s.
-@pytest.mark.parametrize("t_reverse", [
-    4.0, 4.25, 4.5,
-    pytest.param(4.75, marks=pytest.mark.xfail(strict=True, reason="open: the reversal at the end of RH's swing "
-                                               "still falls (5.67 s): the walk's sideways sway after it asks "
-                                               "the body for 0.35 m/s towards its hind foot (docs/measured.md)")),
-])
+# A sideways reversal at the walk's limit (tuned.yaml: 0.1 m/s) in five phases of its cycle
+# (the walk starts at 0.3 s: 4.0 s is a quarter into LH's swing, 4.75 s the end of RH's).
+# Before the CoM quintic followed each tick's command and footholds (state_machine._retarget_com)
+# the reversals at 4.5 s and 4.75 s fell 1.2 s later, the planned CoM swinging 8 cm in 0.25 s;
+# with the walk's margin d at 0.01 those at 4.75 s and 4.8 s fell (the sway of d each phase);
+# measured now, d = 0: tilt at most 0.126 rad (4.8 s).
+@pytest.mark.parametrize("t_reverse", [4.0, 4.5, 4.75, 4.8, 4.9])
 def test_walk_sideways_reversal_late_in_the_cycle(t_reverse):
-    segments = [Segment(0.0, 0.0, 0.12, 0.0, "walk", "lateral"),
-                Segment(t_reverse, 0.0, -0.12, 0.0, "walk", "reversal")]
+    segments = [Segment(0.0, 0.0, 0.1, 0.0, "walk", "lateral"),
+                Segment(t_reverse, 0.0, -0.1, 0.0, "walk", "reversal")]
     result = run_sequence(segments, t_reverse + 2.5)
     assert not result["fell"], result
-    assert result["max_tilt_rad"] < 0.25, result
+    assert result["max_tilt_rad"] < 0.2, result
 
 
 def test_trot_to_walk_switch_while_trotting_sideways():
     """The trot leaves at a touch-down into a stand while the body moves at 0.33 m/s sideways;
-    the stand brings the CoM into the walk's first support triangle before LF lifts off
-    (state_machine._stand_trajectory). Holding the reference where the trot left it, the walk's
-    first lift-off found the CoM 4 cm outside that triangle and it fell at 6.78 s; measured now:
-    tilt 0.161 rad."""
-    segments = [Segment(0.0, 0.0, -0.33, 0.0, "trot", "lateral"), Segment(4.0, 0.0, -0.12, 0.0, "walk", "switch")]
+    the stand brings the CoM into the walk's first support triangle of the feet where they stand
+    before LF lifts off (state_machine._stand_trajectory, _commanded_path_to_the_feet). Holding the
+    reference where the trot left it, the walk's first lift-off found the CoM 4 cm outside that
+    triangle and it fell at 6.78 s; measured now: tilt TILT rad."""
+    segments = [Segment(0.0, 0.0, -0.33, 0.0, "trot", "lateral"), Segment(4.0, 0.0, -0.1, 0.0, "walk", "switch")]
     result = run_sequence(segments, 8.0)
     assert not result["fell"], result
     assert result["max_tilt_rad"] < 0.25, result
