@@ -70,7 +70,7 @@ REVERSALS = [
 def test_reversals_do_not_make_it_fall(gait, segments):
     result = run_sequence(segments, 8.0)
     assert not result["fell"], result
-    assert result["max_tilt_rad"] < 0.2, result  # measured 0.06 and 0.11
+    assert result["max_tilt_rad"] < 0.15, result  # measured 0.018 and 0.049 (0.06 and 0.11 with the walk's d 0.01)
 
 
 # Seeded joystick sequences: two of the campaign's kind, 12 s (both fell with foothold_update:
@@ -138,8 +138,8 @@ def test_trot_to_walk_switch_while_trotting_sideways():
     the stand brings the CoM into the walk's first support triangle of the feet where they stand
     before LF lifts off (state_machine._stand_trajectory, _commanded_path_to_the_feet). Holding the
     reference where the trot left it, the walk's first lift-off found the CoM 4 cm outside that
-    triangle and it fell at 6.78 s; measured now: tilt TILT rad."""
+    triangle and it fell at 6.78 s; measured now: tilt 0.150 rad."""
     segments = [Segment(0.0, 0.0, -0.33, 0.0, "trot", "lateral"), Segment(4.0, 0.0, -0.1, 0.0, "walk", "switch")]
     result = run_sequence(segments, 8.0)
     assert not result["fell"], result
-    assert result["max_tilt_rad"] < 0.25, result
+    assert result["max_tilt_rad"] < 0.2, result
