@@ -68,6 +68,11 @@ SCHEMES = ("synchronous", "asynchronous", "none")
 FOOTHOLD_UPDATES = ("lift_off", "every_tick")
 _MIN_DURATION_S = 1e-6  # shorter CoM segments are not planned (the reference holds)
 _MIN_SWING_S = 1e-3     # a swing detected this close to its touch-down still gets a spline
+# A stand's CoM shift peaks at about this speed (a minimum-jerk shift over a distance L peaks
+# at 1.875 L / T): after turning in place at 0.6 rad/s the walk's feet stood twisted and the shift
+# into its first triangle was 8.5 cm, which in one swing time (0.25 s) peaked at 0.64 m/s,
+# overshot the four feet, and the robot fell standing (measured).
+_STAND_SHIFT_SPEED_M_S = 0.15
 
 
 @dataclass
@@ -391,16 +396,18 @@ class LocomotionPlanner:
         self._p_nominal_xy = np.mean(self._p_stance_nominal[:, :2] - hips_xy, axis=0)
 
     def _stand_trajectory(self, t, p_ref_xy, v_ref_xy):
-        """A stand: the CoM comes to rest, within one walk swing time, at the point nearest
-        to where it is that lies margin_d inside the triangle of the three legs other than
-        the walk's first swing leg, so that the next gait's first lift-off finds the CoM over
-        its support. (Holding the reference where it was: a stand after a sideways trot left
-        the CoM 4 cm outside the walk's first triangle, and the walk fell; measured.)"""
+        """A stand: the CoM comes to rest at the point nearest to where it is that lies margin_d
+        inside the triangle of the three legs other than the walk's first swing leg, so that
+        the next gait's first lift-off finds the CoM over its support; within one walk swing
+        time, or longer for a shift that would be faster than _STAND_SHIFT_SPEED_M_S. (Holding
+        the reference where it was: a stand after a sideways trot left the CoM 4 cm outside
+        the walk's first triangle, and the walk fell; measured.)"""
         first = min(range(N_LEGS), key=lambda i: self.pattern.swing_start[i])
         legs = [i for i in range(N_LEGS) if i != first]
         target = nearest_target(self._p_stance_nominal[legs, :2], p_ref_xy, self.margin_d).p_xy
-        return QuinticTrajectory(p_ref_xy, target, t, self.pattern.swing_fraction * self.pattern.period_s,
-                                 v_ref_xy, 0.0)
+        distance = float(np.linalg.norm(target - p_ref_xy))
+        duration = max(self.pattern.swing_fraction * self.pattern.period_s, 1.875 * distance / _STAND_SHIFT_SPEED_M_S)
+        return QuinticTrajectory(p_ref_xy, target, t, duration, v_ref_xy, 0.0)
 
     def _plan(self, t, gait, v_cmd_xy_world, wz, events) -> Plan:
         if self.scheme == "none":

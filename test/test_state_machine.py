@@ -432,20 +432,22 @@ def test_sideways_reversal_keeps_the_planned_com_slow(t_reverse):
 
 
 def test_a_stand_brings_the_com_to_rest_inside_the_walks_first_support():
-    """In a stand the CoM reference comes to rest, within one walk swing (0.25 s), at the point
-    margin_d inside the triangle RF-RH-LH (the walk lifts LF first) nearest to where it was:
-    from the centre of the nominal stance, d along the normal of the RF-LH diagonal towards RH
-    (hand-computed)."""
+    """In a stand the CoM reference comes to rest at the point margin_d inside the triangle
+    RF-RH-LH (the walk lifts LF first) nearest to where it was: from the centre of the nominal
+    stance, d along the normal of the RF-LH diagonal towards RH (hand-computed); at a peak speed
+    of 0.15 m/s, so the 5 cm take 1.875 * 0.05 / 0.15 = 0.625 s (a 0.25 s shift, 0.375 m/s)."""
     planner = LocomotionPlanner(GaitPattern.walk(), "synchronous", margin_d=D)
     stand = GaitSchedule(GaitPattern.stand())
-    plans = simulate(planner, (0.0, 0.0, 0.0), 0.4, gait_fn=stand.state)
+    plans = simulate(planner, (0.0, 0.0, 0.0), 0.8, gait_fn=stand.state)
+    assert max(np.linalg.norm(p.v_com_d) for p in plans) == pytest.approx(0.15, abs=1e-3)
+    assert np.linalg.norm(at(plans, 0.6).v_com_d) > 1e-4  # still moving
     rf, lh = HIPS_XY[1], HIPS_XY[3]
     normal = np.array([rf[1] - lh[1], lh[0] - rf[0]])  # the diagonal's direction turned by -90 deg
     normal /= np.linalg.norm(normal)
     assert np.dot(normal, HIPS_XY[2]) > 0  # towards RH
-    np.testing.assert_allclose(at(plans, 0.25).p_com_d[:2], D * normal, atol=1e-9)
-    np.testing.assert_allclose(at(plans, 0.4).p_com_d[:2], D * normal, atol=1e-9)
-    assert np.abs(at(plans, 0.25).v_com_d).max() < 1e-9
+    np.testing.assert_allclose(at(plans, 0.63).p_com_d[:2], D * normal, atol=1e-9)
+    np.testing.assert_allclose(at(plans, 0.8).p_com_d[:2], D * normal, atol=1e-9)
+    assert np.abs(at(plans, 0.63).v_com_d).max() < 1e-9
     triangle = HIPS_XY[[1, 2, 3]]
     assert signed_distance_to_polygon(D * normal, triangle) == pytest.approx(D)
 
@@ -469,7 +471,7 @@ def test_a_stand_after_a_lagging_trot_plans_over_the_real_feet():
         return scheduler.update(t)
 
     planner = LocomotionPlanner(GaitPattern.walk(), "synchronous", margin_d=D, raibert_k=K_RAIBERT)
-    plans = simulate(planner, (0.0, 0.0, 0.0), 2.0, offset_xy=0.04 * normal, gait_fn=gait_at)
+    plans = simulate(planner, (0.0, 0.0, 0.0), 3.0, offset_xy=0.04 * normal, gait_fn=gait_at)
     rest = plans[-1]
     assert rest.gait.next_swing_leg < 0 and np.abs(rest.v_com_d).max() < 1e-9
     feet_triangle = rest.p_feet_d[[1, 2, 3], :2]
