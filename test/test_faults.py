@@ -27,7 +27,10 @@ def kill(stack, name):
     stack.executor.remove_node(stack.nodes[name])
 
 
-def assert_walked(summary, vx, rel=0.25):
+# Mean vx over the run as a share of the command, measured 2026-12-21 (in-process, lockstep):
+# walk 0.1 m/s 1.003 (lossy and late joint states) and 1.005 (5x sensor noise); trot 0.2 m/s
+# 1.003-1.006 (lossy and late, lost alone, 5x noise, 5 % of the commands lost). Bound: 3 %.
+def assert_walked(summary, vx, rel=0.03):
     assert not summary["fell"], f"fell at {summary['fell_at_s']} s"
     assert summary["mean_velocity"]["vx"] == pytest.approx(vx, rel=rel), summary["mean_velocity"]
 
@@ -147,8 +150,8 @@ def test_the_watchdog_sends_nothing_before_the_first_command():
         spy.destroy_node()
 
 
-@pytest.mark.parametrize("schedule,vx,rel", [(WALK, 0.1, 0.25), (TROT, 0.2, 0.25)], ids=["walk", "trot"])
-def test_lossy_and_late_joint_states_it_still_walks(schedule, vx, rel):
+@pytest.mark.parametrize("schedule,vx", [(WALK, 0.1), (TROT, 0.2)], ids=["walk", "trot"])
+def test_lossy_and_late_joint_states_it_still_walks(schedule, vx):
     # 6 ms (5 ms rounded up to 3 control ticks) late: the drives close the PD on their own encoders,
     # so only the controller's IK and feed-forward see the latency (Table 2's gains as they are)
     faults = {"joint_states_drop_fraction": 0.1, "joint_states_delay_s": 0.005}
@@ -160,7 +163,7 @@ def test_lossy_and_late_joint_states_it_still_walks(schedule, vx, rel):
         assert 0.07 * ticks < sim.dropped_joint_states < 0.13 * ticks
         assert sim.deadline_misses == 0  # no tick stalls on a lost sample
         assert not stack.nodes["grf_controller"].safe_mode
-    assert_walked(summary, vx, rel)  # the trot is slower with late sensors: see docs/faults.md
+    assert_walked(summary, vx)
 
 
 def test_lost_joint_states_alone_need_no_retuning():
@@ -195,4 +198,4 @@ def test_late_commands_cost_little_the_drives_hold_their_targets(faults):
         assert lost == 25  # 50 ms of 2 ms ticks
     # measured vx over 1-6 s: 0.201 without a fault, 0.174 after the 50 ms stall (the trot stumbles,
     # tilt 0.15 rad; before the estimator's IMU and stance-edge terms 0.193 of 0.211, tilt 0.09)
-    assert_walked(summary, 0.2, rel=0.15 if "joint_commands_stall_s" in faults else 0.1)
+    assert_walked(summary, 0.2, rel=0.15 if "joint_commands_stall_s" in faults else 0.03)
