@@ -67,6 +67,7 @@ if TYPE_CHECKING:
 DEFAULT_DOMAIN_ID = 42
 STOP_TIMEOUT_S = 5.0  # SIGINT, then SIGKILL after this long
 LOG_TAIL_LINES = 20
+STUCK_TAIL_LINES = 60  # a child that did not stop: enough for the stacks of its threads
 NODE_WAIT_S = 60.0  # bounded wait for the controller nodes before the simulator starts
 NODE_SETTLE_S = 0.5
 STALL_WARN_S = 30.0
@@ -242,7 +243,9 @@ class Children:
             time.sleep(0.05)
         for name, proc in self.procs.items():
             if proc.poll() is None:
-                log(f"{name} did not stop within {timeout_s:.0f} s: SIGKILL")
+                # its log ends with its threads' stacks (stopping.STACKS_AFTER_STOP_S)
+                log(f"{name} did not stop within {timeout_s:.0f} s: SIGKILL; the end of its log:")
+                print(self.tail(name, STUCK_TAIL_LINES), end="", file=sys.stderr, flush=True)
             self._signal(proc, signal.SIGKILL)  # also whatever else is left in its group
             proc.wait()
 

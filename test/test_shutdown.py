@@ -289,6 +289,36 @@ def test_the_launcher_stops_quietly_with_a_complete_bag(mode, tmp_path):
     assert reader.topic_counts().get("/joint_commands", 0) > 0
 
 
+def test_a_child_that_does_not_stop_is_killed_and_its_stacks_shown(children, tmp_path, capsys):
+    """A child whose main ignores the stop flag (a teardown that hangs, say): its log
+    gets every thread's stack before the SIGKILL, and the launcher prints them."""
+    (tmp_path / "stuck_child.py").write_text(
+        "import time\n"
+        "from quad_stability.nodes import stopping\n"
+        "def hang_in_teardown():\n"
+        "    while True:\n"
+        "        time.sleep(0.01)\n"
+        "def main():\n"
+        "    stopping.STOP.raising = False  # spinning, as common.run: a stop is only the flag\n"
+        "    print('spinning', flush=True)\n"
+        "    hang_in_teardown()\n")
+    code = ("import sys; from quad_stability.nodes.stopping import run_main; "
+            "sys.exit(run_main('stuck_child'))")
+    env = dict(launcher.child_env(str(tmp_path)), PYTHONPATH=os.pathsep.join([str(tmp_path)] + sys.path))
+    proc, log_path = children.start("stuck", [sys.executable, "-c", code], env)
+    assert wait_until(lambda: "spinning" in log_path_text(log_path), 60.0, 0.01), log_path_text(log_path)
+    children.stop(timeout_s=launcher.STOP_TIMEOUT_S)
+    assert proc.returncode == -signal.SIGKILL
+    captured = capsys.readouterr()
+    assert "stuck did not stop within 5 s: SIGKILL" in captured.out, captured.out
+    assert "most recent call first" in captured.err and "hang_in_teardown" in captured.err, captured.err
+
+
+def log_path_text(path) -> str:
+    with open(path, errors="replace") as f:
+        return f.read()
+
+
 # -- the pieces, in this process --
 
 def test_deferred_holds_a_signal_until_the_block_ends():

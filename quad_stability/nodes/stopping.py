@@ -23,12 +23,16 @@ Only the main thread may install handlers (Python's rule); everything here is
 meant for the main thread of a process.
 """
 import contextlib
+import faulthandler
 import importlib
 import os
 import signal
 import threading
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
+# a child still running this long after its stop request writes every thread's stack
+# to its log: the launcher's SIGKILL comes at 5 s, and its message then shows the tail
+STACKS_AFTER_STOP_S = 4.0
 
 
 class StopRequested(BaseException):
@@ -141,6 +145,7 @@ def run_main(module: str, raising: bool = True) -> int:
     "module:function", default main) and return that function's result; a stop before
     the node spins is exit code 0. With raising=False (the bag recorder, which must
     always finish its file) a stop is only ever the flag."""
+    STOP.listeners.append(_stacks_if_still_running)
     try:
         install(raising=raising)
         module, _, function = module.partition(":")
@@ -148,3 +153,9 @@ def run_main(module: str, raising: bool = True) -> int:
         return main()
     except StopRequested:
         return 0
+
+
+def _stacks_if_still_running(signum: int) -> None:
+    """run_main's listener: each stop request (re)starts a timer (faulthandler's own
+    thread) that dumps the stacks if this process has not exited by then."""
+    faulthandler.dump_traceback_later(STACKS_AFTER_STOP_S, exit=False)
