@@ -37,7 +37,7 @@ import numpy as np
 import yaml
 
 from quad_stability.metrics import MetricsAccumulator, support_polygon_margin
-from quad_stability.params import NODE_PARAMS, load_yaml
+from quad_stability.params import declared, load_yaml
 from quad_stability.paths import share_path
 from quad_stability.rotations import quat_to_rotation, rotation_to_rpy
 from quad_stability_sim.closed_loop import ClosedLoop
@@ -68,11 +68,12 @@ def tuned_departures(paper_file=None, tuned_file=None) -> dict:
 
 
 def overrides_for(departures: dict, gait: str) -> dict:
-    """Per-node overrides: each departure on every node that has the parameter."""
+    """Per-node overrides: each departure on every node that has the parameter (a per-gait
+    form, `walk.x`, on every node that has x per gait)."""
     out = {node: {} for node in NODES}
     unknown = set(departures)
     for node in NODES:
-        names = {p.name for p in NODE_PARAMS[node]}
+        names = {p.name for p in declared(node)}
         for name, value in departures.items():
             if name in names:
                 out[node][name] = value
