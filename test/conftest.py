@@ -8,6 +8,12 @@ id (the in-process tests' domain) and QUAD_STABILITY_TEST_DOMAINS the others
 (test/domains.py hands them out to the tests that start processes). A run given
 QUAD_STABILITY_TEST_DOMAINS explicitly (a comma list) uses those ids instead, and
 ROS_DOMAIN_ID stays as given, so a caller that manages its own domains keeps them.
+Each pytest-xdist worker is a run of its own here: it reserves its own block.
+
+The tests of SERIAL_MODULES carry the marker `serial`: they start processes (the
+launcher, the CLIs, Ray, colcon) or measure wall time (realtime mode, deadlines,
+rates), so they must have the machine to themselves. scripts/test.sh runs the others
+on pytest-xdist workers (one per core) and then these one at a time.
 """
 import fcntl
 import os
@@ -38,12 +44,36 @@ def _reserve_block() -> int:
     raise RuntimeError(f"no free block of {BLOCK_SIZE} ROS domains: every lock in {lock_dir} is held")
 
 
+SERIAL_MODULES = {
+    # child processes: the launcher, the bag recorder, the CLIs, Ray, colcon
+    "test_bag", "test_colcon", "test_experiment", "test_faults", "test_foxglove", "test_launcher",
+    "test_live_params", "test_lockstep_order", "test_namespaces", "test_params_per_gait", "test_push",
+    "test_shutdown", "test_sweep", "test_domain_blocks",
+    # wall time: realtime mode and its deadlines, measured rates
+    "test_nodes", "test_benchmarks", "test_pybullet_backend",
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.path.stem in SERIAL_MODULES:
+            item.add_marker(pytest.mark.serial)
+
+
+RESERVED_BY = "QUAD_STABILITY_TEST_DOMAINS_RESERVED_BY"  # the pid whose reservation the ids are
+
+
 def pytest_configure(config):
+    config.addinivalue_line("markers", "serial: needs the machine to itself (scripts/test.sh runs these one at a time)")
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    if os.environ.get("QUAD_STABILITY_TEST_DOMAINS"):
+    # an xdist worker inherits its controller's environment: ids the controller reserved are
+    # not the worker's (two workers' in-process stacks on one domain hear each other's ticks)
+    inherited = os.environ.get(RESERVED_BY) not in (None, str(os.getpid()))
+    if os.environ.get("QUAD_STABILITY_TEST_DOMAINS") and not inherited:
         os.environ.setdefault("ROS_DOMAIN_ID", os.environ["QUAD_STABILITY_TEST_DOMAINS"].split(",")[0])
         return
     first = _reserve_block()
+    os.environ[RESERVED_BY] = str(os.getpid())
     os.environ["ROS_DOMAIN_ID"] = str(first)
     os.environ["QUAD_STABILITY_TEST_DOMAINS"] = ",".join(str(first + k) for k in range(1, BLOCK_SIZE))
 
