@@ -305,18 +305,13 @@ def test_a_child_that_does_not_stop_is_killed_and_its_stacks_shown(children, tmp
     code = ("import sys; from quad_stability.nodes.stopping import run_main; "
             "sys.exit(run_main('stuck_child'))")
     env = dict(launcher.child_env(str(tmp_path)), PYTHONPATH=os.pathsep.join([str(tmp_path)] + sys.path))
-    proc, log_path = children.start("stuck", [sys.executable, "-c", code], env)
-    assert wait_until(lambda: "spinning" in log_path_text(log_path), 60.0, 0.01), log_path_text(log_path)
+    proc, _ = children.start("stuck", [sys.executable, "-c", code], env)
+    assert wait_until(lambda: "spinning" in children.tail("stuck"), 60.0, 0.01), children.tail("stuck")
     children.stop(timeout_s=launcher.STOP_TIMEOUT_S)
     assert proc.returncode == -signal.SIGKILL
     captured = capsys.readouterr()
     assert "stuck did not stop within 5 s: SIGKILL" in captured.out, captured.out
     assert "most recent call first" in captured.err and "hang_in_teardown" in captured.err, captured.err
-
-
-def log_path_text(path) -> str:
-    with open(path, errors="replace") as f:
-        return f.read()
 
 
 # -- the pieces, in this process --
