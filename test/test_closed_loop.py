@@ -42,35 +42,29 @@ def test_stands_at_the_paper_height():
     assert summary["distance_m"] < 0.02
 
 
-@pytest.mark.parametrize("gait,vx", [("walk", 0.1), ("walk", 0.2), ("trot", 0.2), ("trot", 0.4)])
+# Through the nodes, two commands per gait; every direction alone, and tracking to 2 %, are
+# test_tracking's (the ROS-free loop, the same core objects), command changes test_joystick's.
+RUN_S = 6.0  # the mean velocity is taken from 1 s on: five walk cycles, twenty trot cycles
+
+
+@pytest.mark.parametrize("gait,vx", [("walk", 0.2), ("trot", 0.4)])
 def test_walks_and_trots_forward(gait, vx):
-    summary, samples, _ = run([CommandStep(0.0, vx, 0.0, 0.0, gait)], 10.0)
+    summary, samples, _ = run([CommandStep(0.0, vx, 0.0, 0.0, gait)], RUN_S)
     assert_upright(summary, samples)
     measured = summary["mean_velocity"]
     assert measured["vx"] == pytest.approx(vx, rel=0.03)  # measured within 1 % (docs/measured.md)
     assert abs(measured["vy"]) < 0.03  # small lateral drift
-    assert abs(samples[-1, 2]) < 0.15  # m sideways after 10 s
+    assert abs(samples[-1, 2]) < 0.1  # m sideways after 6 s
 
 
-@pytest.mark.parametrize("gait,cmd", [
-    ("walk", (0.2, 0.1, 0.1)),   # Eq. 27, walk
-    ("trot", (0.4, 0.2, 0.2)),   # Eq. 27, trot
-    ("trot", (0.0, 0.1, 0.0)),   # lateral only
-    ("walk", (0.0, 0.1, 0.0)),   # lateral only, walk
-    ("trot", (0.0, 0.0, 0.4)),   # turn in place
-    ("walk", (0.0, 0.0, 0.2)),   # turn in place, walk
-])
-def test_omnidirectional_commands_are_tracked(gait, cmd):
-    summary, samples, _ = run([CommandStep(0.0, *cmd, gait)], 10.0)
+@pytest.mark.parametrize("gait,cmd", [("walk", (0.2, 0.1, 0.1)), ("trot", (0.4, 0.2, 0.2))])
+def test_the_eq27_command_is_tracked(gait, cmd):
+    summary, samples, _ = run([CommandStep(0.0, *cmd, gait)], RUN_S)
     assert_upright(summary, samples)
     measured = summary["mean_velocity"]
     for name, commanded in zip(("vx", "vy", "wz"), cmd):
-        if commanded == 0.0:
-            assert abs(measured[name]) < 0.05, (name, measured)
-        else:
-            # measured within 1 %, but the walk's vy (0.102 of 0.1; 0.105 in Eq. 27): the mean
-            # starts after 1 s, and the walk needs 4 s to settle sideways (test_tracking)
-            assert measured[name] == pytest.approx(commanded, rel=0.08), (name, measured)
+        # the walk's vy settles over 4 s (test_tracking), and the mean starts at 1 s
+        assert measured[name] == pytest.approx(commanded, rel=0.08), (name, measured)
 
 
 def test_command_timeout_brings_it_to_a_stand():

@@ -54,6 +54,8 @@ def mean_velocity(gait, cmd):
     ("trot", (-0.2, 0.0, 0.0)),   # feet in the air at the stance edges: 19 % fast when trusted
     ("trot", (0.0, 0.1, 0.0)),
     ("trot", (0.0, 0.0, -0.5)),
+    ("walk", (0.2, 0.1, 0.1)),    # Eq. 27
+    ("trot", (0.4, 0.2, 0.2)),    # Eq. 27
 ])
 def test_ground_truth_velocity_tracks_the_command(gait, cmd):
     measured = mean_velocity(gait, cmd)
