@@ -104,6 +104,12 @@ def wrench_matrix(r_feet_in_world):
 # (params.py) at most 12 and 31.
 MAX_ITER = 30
 MAX_ITER_IN = 10
+# The solver's absolute tolerance (N). At 1e-9 the QP without ECO (singular but for its 1e-4
+# regulariser), warm-started tick after tick in the walk, missed it within the bound once a
+# cycle, at the same phase (10-11 of 5000 ticks with the experiments' sensor noise, still 2 with
+# a regulariser of 1e-3): so small a residual is below what its ill-conditioned steps reach. At
+# 1e-7 every tick solved, in at most 11 inner iterations (docs/paper-notes.md).
+EPS_ABS = 1e-7
 
 
 @dataclass
@@ -131,7 +137,7 @@ class GrfQp:
     N_IN = 4 * N_LEGS
 
     def __init__(self, S_diag, W_leg_diag, delta, mu, fz_min, fz_max, eco=True,
-                 regularization=1e-4, eps_abs=1e-9, max_iter=MAX_ITER, max_iter_in=MAX_ITER_IN, warm_start=True):
+                 regularization=1e-4, eps_abs=EPS_ABS, max_iter=MAX_ITER, max_iter_in=MAX_ITER_IN, warm_start=True):
         if fz_min < 0.0 or fz_max < fz_min:
             raise ValueError("need 0 <= fz_min <= fz_max")
         self.S_diag = np.asarray(S_diag, float).reshape(6)

@@ -165,9 +165,9 @@ def test_the_ros_free_closed_loop_trots_like_the_nodes():
 def test_the_eco_off_baseline_at_the_smallest_regularisation_solves_every_tick_of_a_walk():
     """The QP without ECO (delta = 0) is singular but for its regulariser; warm-started tick after
     tick in a walk, ProxQP hits the controller's iteration bound unless the regulariser is large
-    enough (measured at 0.2 m/s without sensor noise: 334 of 2500 ticks in 5 s at 0, 1 of 5000 in
-    10 s at 3e-5, none at 5e-5; with noise 1e-4). params.py's lower bound is that smallest value:
-    every tick solves."""
+    enough and the tolerance not too tight (docs/paper-notes.md: at eps_abs 1e-9 the walk missed
+    10-11 of 5000 ticks at 1e-4 with the experiments' noise; at 1e-7 none, at most 13 inner
+    iterations). params.py's lower bound is that smallest value: every tick solves."""
     from quad_stability.metrics import MetricsAccumulator
     from quad_stability.params import GRF_CONTROLLER
     from quad_stability.paths import share_path

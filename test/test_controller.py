@@ -10,6 +10,7 @@ import pytest
 import quadprog
 
 from quad_stability.controller import BaseState, GrfController, Reference
+from quad_stability.grf_qp import EPS_ABS
 from quad_stability.kinematics import nominal_joint_positions
 from quad_stability.params import resolve
 from quad_stability.robot_model import RobotModel
@@ -17,7 +18,7 @@ from test_grf_qp import wrench_by_pinocchio  # the oracle of Eq. 16's A f
 
 G = 9.81
 HEIGHT_M = 0.315
-FORCE_TOL_N = 1e-5  # ProxQP (eps_abs 1e-9) against quadprog
+FORCE_TOL_N = 1e-5  # ProxQP (eps_abs 1e-7, grf_qp.EPS_ABS) against quadprog
 
 
 def rot_x(a):
@@ -184,4 +185,7 @@ def test_the_forces_give_the_wrench_they_were_asked_for_when_it_is_reachable(yaw
     assert out.qp.ok, out.qp.status
     assert np.all(np.abs(out.wrench_d[[0, 1, 3]]) > 0.3)  # a real force and roll moment asked
     np.testing.assert_allclose(wrench_by_pinocchio(feet_from_com(R), out.f_world), out.wrench_d, atol=0.01)
-    np.testing.assert_allclose(out.f_world, oracle_forces(p, feet_from_com(R), out.wrench_d), atol=FORCE_TOL_N)
+    # so small a delta leaves H's smallest eigenvalue at 2 delta W_min = 4e-4: the solver's residual
+    # (grf_qp.EPS_ABS, 1e-7) allows forces 2.5e-4 N off the optimum (measured up to 8e-5)
+    np.testing.assert_allclose(out.f_world, oracle_forces(p, feet_from_com(R), out.wrench_d),
+                               atol=EPS_ABS / (2 * 1e-3 * min(p["qp_W_leg"])))

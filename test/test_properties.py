@@ -32,7 +32,7 @@ CONFIG_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file
 PARAM_FILES = ("tuned", "paper")
 ALL_CONTACTS = list(itertools.product((False, True), repeat=N_LEGS))  # the 16 patterns
 MAX_TILT_RAD = 0.5
-FORCE_TOL_N = 1e-5  # constraint slack of the QP (ProxQP eps_abs is 1e-9; forces are ~100 N)
+FORCE_TOL_N = 1e-5  # constraint slack of the QP (ProxQP eps_abs is 1e-7; forces are ~100 N)
 
 
 def deterministic(n):
