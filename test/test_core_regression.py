@@ -7,7 +7,9 @@ of its torques on these runs; the per-leg code's own trace before the drives:
 commit 6eb34e5). Re-recorded when the estimator's Eq. 13 took the rolling foot
 spheres into account (a change of the numbers by design: docs/measured.md), and when
 the walk's CoM target came to follow each tick's footholds (state_machine._retarget_com,
-the stand's CoM shift: docs/measured.md, "Why the walk fell in the campaign").
+the stand's CoM shift: docs/measured.md, "Why the walk fell in the campaign"), and
+when config/tuned.yaml became the per-gait minimal set and ProxQP's tolerance went from
+1e-9 to 1e-7 (grf_qp.EPS_ABS; docs/paper-notes.md).
 
 Re-record (only when a change of the numbers is intended):
     python test/test_core_regression.py --record
