@@ -41,11 +41,14 @@ CONDITION_KEYS = {"gait": ("walk", "trot"), "vx": float, "vy": float, "wz": floa
                   "scheme": ("synchronous", "asynchronous", "none"), "eco": bool}
 BASE = {"gait": "walk", "vx": 0.2}  # where no axis says otherwise: the walk of Sec. 4.4
 # (metric, unit, label) of each point; the figures have one panel each
-METRICS = (("stability_margin.mean_m", "m", "mean stability margin"),
-           ("stability_margin.positive_fraction", "", "positive margin share"),
+# (the margins by both definitions, the powers by both models: docs/comparisons.md)
+METRICS = (("stability_margin.mean_m", "m", "mean margin, planner's triangle"),
+           ("stability_margin_feet.mean_m", "m", "mean margin, paper's triangle"),
+           ("stability_margin_feet.positive_fraction", "", "positive share, paper's triangle"),
            ("velocity_rmse.vx", "m/s", "vx tracking RMSE"),
-           ("average_power_W", "W", "average power"),
-           ("mean_fz_N", "N", "mean f_z per stance foot"),
+           ("average_power_W", "W", "average power, motor model"),
+           ("average_power_tau_W", "W", "average power, from the torques"),
+           ("mean_fz_commanded_N", "N", "mean commanded f_z per stance foot"),
            ("cost_of_transport", "", "cost of transport"))
 
 
@@ -164,7 +167,7 @@ def plot_axis(out_dir, rows, key, keys):
     xs = sorted({r["values"][key] for r in rows}, key=lambda v: (str(type(v)), v))
     numeric = _numeric(xs)
     groups = sorted({tuple(r["values"][k] for k in others) for r in rows}, key=str)
-    fig, axes = pyplot().subplots(2, 3, figsize=(14, 7))
+    fig, axes = pyplot().subplots(2, 4, figsize=(18, 7))
     for ax, (metric, unit, label) in zip(axes.flat, METRICS):
         for gi, group in enumerate(groups):
             pts = [r for r in rows if tuple(r["values"][k] for k in others) == group
