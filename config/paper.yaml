@@ -48,7 +48,7 @@
     qp_W_leg: [0.5, 0.5, 0.2]       # Table 2: W, whose nine numbers are a per-leg pattern
     qp_delta: 10.0                  # Table 2: delta
     eco: true                       # the paper's controller includes the energy term
-    qp_regularization: 1.0e-4       # not given; eco off only (delta = 0: H singular): the smallest with which every tick solves
+    qp_regularization: 1.0e-4       # not given; without the energy term only (eco off or delta = 0: H singular): the smallest with which every tick solves
     fz_min_N: 1.0                   # not given; Eq. 21 lower bound, > 0 keeps stance feet loaded
     fz_max_N: 150.0                 # not given; about 1.5 m g on one foot
     sensor_timeout_s: 0.05          # not given; 25 control ticks

@@ -185,10 +185,10 @@ class GrfQp:
         self._l_box_stance = np.tile([-fxy_max, -fxy_max, self.fz_min], N_LEGS)  # Eq. 21 (stance)
         self._u_box_stance = np.tile([fxy_max, fxy_max, self.fz_max], N_LEGS)
         self._I_blocks = np.tile(np.eye(3), N_LEGS)  # A's force rows, all legs in stance
-        if self.eco:
+        if self.eco and self.delta > 0.0:
             self._H_constant = 2.0 * self.delta * np.diag(self.W_diag)  # Eq. 20, energy (ECO) term
-        else:
-            self._H_constant = self.regularization * np.eye(self.N_VAR)  # keeps H strictly convex without ECO
+        else:  # no energy term (eco off, or delta = 0, as a sweep over delta has it): H is singular
+            self._H_constant = self.regularization * np.eye(self.N_VAR)  # keeps H strictly convex
         self._A = np.zeros((6, self.N_VAR))
         self._ATS2 = np.empty((6, self.N_VAR)).T  # 2 A^T S, laid out as A.T * S is (the same BLAS path)
         self._H_raw = np.empty((self.N_VAR, self.N_VAR))

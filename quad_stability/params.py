@@ -217,7 +217,7 @@ GRF_CONTROLLER = (
     # experiments' sensor noise 3e-5 missed 6 of 5000 ticks, 5e-5 3, 1e-4 none (3 seeds); without noise,
     # since the estimator's IMU and stance-edge terms, 3e-5 missed 1 of 5000, 5e-5 none. The lower bound
     # is the smallest value that missed no tick in either.
-    P("qp_regularization", 1e-4, "Diagonal added to H when eco is off (delta = 0 leaves H singular): the smallest "
+    P("qp_regularization", 1e-4, "Diagonal added to H without the energy term (eco off, or delta = 0: H singular): the smallest "
       "that lets ProxQP solve every tick within its iteration bound.", 1e-4, 1e-2, live=NEXT_TICK, per_gait=True),
     P("fz_min_N", 1.0, "Lower bound on a stance foot's normal force (N), Eq. 21.", 0.0, 100.0, live=NEXT_TICK, per_gait=True),
     P("fz_max_N", 150.0, "Upper bound on a stance foot's normal force (N), Eq. 21.", 1.0, 2000.0, live=NEXT_TICK, per_gait=True),

@@ -455,3 +455,12 @@ def test_eco_off_at_the_smallest_regularisation_solves_the_singular_case_as_osqp
     f_free = solve_with_osqp(H - reg * np.eye(12), g, C, l, u, l_box, u_box).reshape(4, 3)
     assert weighted_wrench_error(res.f_world, SINGULAR_R, SINGULAR_B) <= \
         weighted_wrench_error(f_free, SINGULAR_R, SINGULAR_B) + reg * np.sum(res.f_world ** 2) + 1e-6
+
+
+def test_eco_at_delta_zero_is_the_regularised_qp_without_eco():
+    """delta = 0 leaves no energy term either (a sweep over delta starts there): the same
+    regulariser as eco off keeps H strictly convex, and the forces are eco off's, bit for bit."""
+    on = make_qp(delta=0.0, eco=True).solve(SINGULAR_R, (True, True, False, True), SINGULAR_B)
+    off = make_qp(delta=0.0, eco=False).solve(SINGULAR_R, (True, True, False, True), SINGULAR_B)
+    assert on.status == "PROXQP_SOLVED"
+    np.testing.assert_array_equal(on.f_world, off.f_world)
