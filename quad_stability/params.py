@@ -241,6 +241,11 @@ SIMULATOR = (
     P("startup_timeout_s", 30.0, "Wall time to wait at tick 0 for the very first command before stepping and counting "
       "deadlines (s).",
       0.0, 600.0, live=NEXT_TICK),
+    # set by the launcher to what its own view of the graph holds: the simulator's view may lag (DDS
+    # discovery under load), and a subscriber it does not list yet would miss the first ticks
+    P("startup_joint_states_subscribers", 0, "Tick 0 waits (up to startup_timeout_s) until /joint_states has matched at "
+      "least this many subscriptions, besides those the simulator's view of the graph lists.", 0, 1000),
+    P("startup_clock_subscribers", 0, "The same for /clock.", 0, 1000),
     P("command_timeout_s", 0.05, "No fresh /joint_commands for this long (sim time): the motors go to damping (s).",
       0.001, 10.0, live=NEXT_TICK),
     P("motor_damping_kd", 1.0, "Joint damping of the motors without commands (N m s/rad).", 0.0, 50.0, live=NEXT_TICK),

@@ -257,12 +257,15 @@ class Children:
                 proc.wait()
 
 
-def child_argv(name: str, params_file: str, args) -> list:
-    """This interpreter running the node's main() with its ROS arguments."""
+def child_argv(name: str, params_file: str, args, sensor_subscribers=(0, 0)) -> list:
+    """This interpreter running the node's main() with its ROS arguments. sensor_subscribers: the
+    subscriptions on /joint_states and /clock the simulator waits for at tick 0."""
     code = f"import sys; from quad_stability.nodes.stopping import run_main; sys.exit(run_main({NODE_MODULES[name]!r}))"
     ros = ["--ros-args", "--params-file", params_file] + ros_namespace.ros_arguments(args.namespace)
     if name == "pybullet_sim":
-        ros += ["-p", "use_sim_time:=false", "-p", f"mode:={args.mode}"]
+        ros += ["-p", "use_sim_time:=false", "-p", f"mode:={args.mode}",
+                "-p", f"startup_joint_states_subscribers:={sensor_subscribers[0]}",
+                "-p", f"startup_clock_subscribers:={sensor_subscribers[1]}"]
         if args.gui:
             ros += ["-p", "gui:=true"]
     else:
@@ -467,15 +470,20 @@ def run_multi_process(args, params_file: str) -> int:
         if args.foxglove is not None:
             children.start("foxglove_bridge", foxglove_argv(args.foxglove, args.allow_remote), env)
             log(f"Foxglove: ws://127.0.0.1:{args.foxglove} (layout config/foxglove_layout.json)")
+        sensor_subscribers = (0, 0)
         for name in NODE_MODULES:
             if name == "pybullet_sim":
                 wait_for_nodes(monitor, executor, children, waited, min_subscriptions=min_subscriptions,
                                namespace=args.namespace)
+                # what this process sees subscribed (itself included): the simulator, a new process,
+                # waits at tick 0 until as many have matched, for its view of the graph may lag
+                sensor_subscribers = (monitor.count_subscribers("joint_states"),
+                                      monitor.count_subscribers(ros_namespace.clock_topic(args.namespace)))
                 if not (_stop or children.dead() or monitor.send_first_step(lambda: executor.spin_once(timeout_sec=0.05))):
                     log("warning: the schedule's first step was not acknowledged; starting the simulator anyway")
             if _stop or children.dead():
                 break  # the main loop below reports it
-            children.start(name, child_argv(name, params_file, args), env)
+            children.start(name, child_argv(name, params_file, args, sensor_subscribers), env)
         children.write_pids()
         log(f"pids in {os.path.join(log_dir, 'pids.json')}; "
             + (f"running {args.duration:g} s of sim time" if args.duration else "running until Ctrl-C"))

@@ -303,10 +303,14 @@ class PybulletSimNode(common.ParameterNode):
         self.advance()
 
     def sensor_subscribers_matched(self) -> bool:
-        """Every subscription the ROS graph lists on the sensor topics has matched this node's
-        publisher. Discovery and matching are separate steps of DDS: a recorder (or a node) that
-        is in the graph but not yet matched would not get tick 0."""
-        return all(pub.get_subscription_count() >= self.count_subscribers(pub.topic_name)
+        """Every subscription the ROS graph lists on the sensor topics, and at least as many as the
+        launcher saw (startup_*_subscribers), has matched this node's publisher. Discovery and
+        matching are separate steps of DDS: a recorder (or a node) that is in the graph but not yet
+        matched, or not yet in this node's view of it, would not get tick 0."""
+        seen_by_launcher = {self.joint_pub.topic_name: self.p["startup_joint_states_subscribers"],
+                            self.clock_pub.topic_name: self.p["startup_clock_subscribers"]}
+        return all(pub.get_subscription_count() >= max(self.count_subscribers(pub.topic_name),
+                                                       seen_by_launcher.get(pub.topic_name, 0))
                    for pub in (self.joint_pub, self.imu_pub, self.clock_pub, self.truth_pub))
 
     def waiting_for_first_command(self) -> bool:

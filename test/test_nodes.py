@@ -512,6 +512,28 @@ def test_realtime_simulator_counts_a_command_later_than_one_period_as_missed(ctx
     driver.destroy_node()
 
 
+def test_the_simulator_holds_tick_0_until_as_many_subscribers_as_the_launcher_saw_have_matched(ctx):
+    """The launcher passes the subscriptions it sees on /joint_states and /clock: the simulator's own
+    view of the graph may not list them all yet, and a recorder would then miss the first ticks (157
+    of a 2 s run's 1002, once, in a CI run)."""
+    params = [Parameter("mode", value="lockstep"), Parameter("startup_joint_states_subscribers", value=2)]
+    sim = PybulletSimNode(context=ctx, parameter_overrides=params)
+    driver = Driver(ctx)
+    first, second = [], []
+    driver.create_subscription(JointState, "joint_states", lambda m: first.append(common.stamp_ns(m.header.stamp)),
+                               common.QOS_JOINT_STATES)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(sim)
+    executor.add_node(driver)
+    assert not spin_until(executor, lambda: first, timeout_s=1.0)  # one subscription of two: tick 0 waits
+    driver.create_subscription(JointState, "joint_states", lambda m: second.append(common.stamp_ns(m.header.stamp)),
+                               common.QOS_JOINT_STATES)
+    assert spin_until(executor, lambda: first and second)
+    assert first[0] == second[0] == 0  # both from tick 0
+    sim.destroy_node()
+    driver.destroy_node()
+
+
 def test_realtime_simulator_waits_at_tick_0_for_the_first_command(ctx):
     """Start-up: a realtime simulator does not let the robot fall before its controller is up."""
     sim = PybulletSimNode(context=ctx, parameter_overrides=[Parameter("mode", value="realtime")])

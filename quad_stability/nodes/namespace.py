@@ -28,3 +28,8 @@ def ros_arguments(namespace: str | None) -> list:
         return []
     ns = normalize(namespace)
     return ["-r", f"__ns:={ns}", "-r", f"/clock:={ns}/clock"]
+
+
+def clock_topic(namespace: str | None) -> str:
+    """The clock's topic as the nodes of the robot in `namespace` resolve it (ros_arguments' rule)."""
+    return "/clock" if namespace is None or normalize(namespace) == "/" else f"{normalize(namespace)}/clock"
