@@ -54,16 +54,8 @@ SERIAL_MODULES = {
 }
 
 
-# serial, and in a pytest process of their own (scripts/test.sh's last pass): after test_launcher
-# in one process, in-process stacks of test_nodes, test_params_per_gait and test_push failed
-# (a trot fell at 0.16 s, 3 deadline misses), each passing without it; the cause is not found
-ISOLATED_MODULES = {"test_launcher"}
-
-
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        if item.path.stem in ISOLATED_MODULES:
-            item.add_marker(pytest.mark.isolated)
         if item.path.stem in SERIAL_MODULES:
             item.add_marker(pytest.mark.serial)
 
@@ -73,7 +65,6 @@ RESERVED_BY = "QUAD_STABILITY_TEST_DOMAINS_RESERVED_BY"  # the pid whose reserva
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "serial: needs the machine to itself (scripts/test.sh runs these one at a time)")
-    config.addinivalue_line("markers", "isolated: serial, and run by scripts/test.sh in a pytest process of its own")
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     # an xdist worker inherits its controller's environment: ids the controller reserved are
     # not the worker's (two workers' in-process stacks on one domain hear each other's ticks)
