@@ -108,7 +108,7 @@ MAX_ITER_IN = 10
 # regulariser), warm-started tick after tick in the walk, missed it within the bound once a
 # cycle, at the same phase (10-11 of 5000 ticks with the experiments' sensor noise, still 2 with
 # a regulariser of 1e-3): so small a residual is below what its ill-conditioned steps reach. At
-# 1e-7 every tick solved, in at most 11 inner iterations (docs/paper-notes.md).
+# 1e-7 every tick solved, in at most 13 inner iterations (docs/paper-notes.md).
 EPS_ABS = 1e-7
 
 
