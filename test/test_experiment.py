@@ -227,3 +227,24 @@ def test_the_figures_error_bars_are_the_95_percent_ci_of_the_mean():
     assert plots.mean_and_ci95(ms[:1], "stability_margin.mean_m") == (pytest.approx(0.01), (0.0, 0.0))
     means, yerr = plots.error_bars([(1.0, (0.1, 0.2)), (2.0, (0.3, 0.4))])
     assert means == [1.0, 2.0] and yerr.tolist() == [[0.1, 0.3], [0.2, 0.4]]
+
+
+def test_the_asynchronous_table_gives_the_planned_velocity_spread_when_the_last_plan_is_missing(tmp_path):
+    """The walk's asynchronous pair (Fig. 4c-d): the planned CoM vx is 0.1, 0.3, 0.1 m/s in the
+    metrics' window (std sqrt(2/225) = 0.094), and the bag has no plan for the run's last tick
+    (NaN, as in every recorded run): the table reads 0.094, not nan."""
+    import numpy as np
+    from quad_stability_sim.experiment import com_planning
+    conds = [c for c in com_planning.conditions() if c.walk_duty is not None]
+    t = np.arange(0.0, 2.0, 0.5)
+    v = np.zeros((len(t), 3))
+    v[:, 0] = [0.1, 0.3, 0.1, np.nan]
+    window = {"t_start_s": 0.0, "t_end_s": 1.5}
+    for c in conds:
+        _write_run(tmp_path, c.name, 0, {"fell": False, "window": window,
+                                          "stability_margin": {"mean_m": 0.02, "positive_fraction": 0.9}})
+        np.savez(tmp_path / c.name / "seed0" / "series.npz", t=t, v_com_d=v)
+    from quad_stability_sim.experiment.results import load_metrics
+    lines = com_planning.async_table(str(tmp_path), conds, load_metrics(str(tmp_path), conds, 1), 1)
+    rows = [line for line in lines if line.startswith("| walk-")]
+    assert len(rows) == 2 and all("| planned 0.094 |" in r for r in rows), rows

@@ -130,7 +130,8 @@ def async_table(out_dir, conds, metrics, seeds) -> list:
         for k in range(seeds):
             s = series(out_dir, c.name, k)
             if s is not None and ms:
-                vstd.append(float(np.std(s["v_com_d"][in_window(s, ms[0]["window"]), 0])))
+                # nanstd: the plan of the run's last tick is not in the bag
+                vstd.append(float(np.nanstd(s["v_com_d"][in_window(s, ms[0]["window"]), 0])))
         lines.append(f"| {c.name} | {fmt(mm[0])} +- {fmt(mm[1], '.2g')} | {fmt(pf[0], '.3f')} +- "
                      f"{fmt(pf[1], '.2g')} | planned {fmt(np.mean(vstd) if vstd else None, '.3f')} | {len(ms)} |")
     return lines
