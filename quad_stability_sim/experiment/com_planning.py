@@ -141,43 +141,51 @@ def plots(out_dir, conds, metrics) -> list:
     return margin_plot(out_dir, conds, metrics) + velocity_plot(out_dir, conds)
 
 
+# Fig. 13's rows: the paper's triangle (the real stance feet and the swing leg's planned
+# foothold), then the project's (the planner's triangle); quad_stability/metrics.py defines both
+MARGIN_ROWS = (("stability_margin_feet", "paper's triangle"), ("stability_margin", "planner's triangle"))
+
+
 def margin_plot(out_dir, conds, metrics) -> list:
-    """Fig. 13: seed 0's stability margin with and without CoM planning per gait, and the
-    positive share and mean over seeds with their 95 % CIs."""
+    """Fig. 13, one row per margin definition: seed 0's stability margin with and without CoM
+    planning per gait, and the positive share and mean over seeds with their 95 % CIs."""
     pairs = compared_pairs(conds, metrics)
     if not pairs:
         return []
-    fig, axes = pyplot().subplots(1, len(pairs) + 1, figsize=(5 * (len(pairs) + 1), 4))
-    for letter, ax, (gait, base, treat) in zip("ab", axes, pairs):
-        for c, color in ((base, "C3"), (treat, "C0")):
-            s = series(out_dir, c.name)
-            if s is not None:
-                has = np.isfinite(s["stability_margin"])  # the triangle comes at marker_rate_hz
-                ax.plot(s["t"][has], s["stability_margin"][has], color=color, lw=0.8,
-                        label=f"{'without' if c.scheme == 'none' else 'with'} CoM planning ({c.scheme})")
-        ax.axhline(0, color="k", lw=0.8)
-        ax.set_title(f"({letter}) {gait}, seed 0")
-        ax.set_xlabel("t (s)")
-        ax.set_ylabel("stability margin (m)")
-        ax.legend(loc="lower right", fontsize=8)
-        ax.grid(alpha=0.3)
-    ax = axes[-1]
-    x = np.arange(len(pairs))
-    ax2 = ax.twinx()
-    for k, color in enumerate(("C3", "C0")):
-        cs = [p[1 + k] for p in pairs]
-        pf, pf_err = error_bars([mean_and_ci95(metrics[c.name], "stability_margin.positive_fraction", 100) for c in cs])
-        mm, mm_err = error_bars([mean_and_ci95(metrics[c.name], "stability_margin.mean_m", 1000) for c in cs])
-        ax.bar(x + (k - 0.5) * 0.35, pf, 0.35, yerr=pf_err, capsize=3, color=color, alpha=0.8,
-               label=f"positive share, {cs[0].scheme}")
-        ax2.errorbar(x + (k - 0.5) * 0.35 + 0.07, mm, yerr=mm_err, fmt="o", capsize=3, color="k" if k else "0.5",
-                     label=f"mean margin, {cs[0].scheme}")
-    ax.set_xticks(x, [gait for gait, _, _ in pairs])
-    ax.set_ylabel("positive margin share (%)")
-    ax2.set_ylabel("mean margin (mm)")
-    ax.legend(loc="upper right", fontsize=8)
-    ax2.legend(loc="center right", fontsize=8)
-    ax.set_title("(c) proportions and averages (mean, 95 % CI over seeds)")
+    fig, grid = pyplot().subplots(len(MARGIN_ROWS), len(pairs) + 1, figsize=(5 * (len(pairs) + 1), 8),
+                                  squeeze=False)
+    for row, (axes, (key, label)) in enumerate(zip(grid, MARGIN_ROWS)):
+        letters = "abc" if row == 0 else "def"
+        for letter, ax, (gait, base, treat) in zip(letters, axes, pairs):
+            for c, color in ((base, "C3"), (treat, "C0")):
+                s = series(out_dir, c.name)
+                if s is not None:
+                    has = np.isfinite(s[key])  # the planner's triangle comes at marker_rate_hz
+                    ax.plot(s["t"][has], s[key][has], color=color, lw=0.8,
+                            label=f"{'without' if c.scheme == 'none' else 'with'} CoM planning ({c.scheme})")
+            ax.axhline(0, color="k", lw=0.8)
+            ax.set_title(f"({letter}) {gait}, seed 0, {label}")
+            ax.set_xlabel("t (s)")
+            ax.set_ylabel("stability margin (m)")
+            ax.legend(loc="lower right", fontsize=8)
+            ax.grid(alpha=0.3)
+        ax = axes[-1]
+        x = np.arange(len(pairs))
+        ax2 = ax.twinx()
+        for k, color in enumerate(("C3", "C0")):
+            cs = [p[1 + k] for p in pairs]
+            pf, pf_err = error_bars([mean_and_ci95(metrics[c.name], f"{key}.positive_fraction", 100) for c in cs])
+            mm, mm_err = error_bars([mean_and_ci95(metrics[c.name], f"{key}.mean_m", 1000) for c in cs])
+            ax.bar(x + (k - 0.5) * 0.35, pf, 0.35, yerr=pf_err, capsize=3, color=color, alpha=0.8,
+                   label=f"positive share, {cs[0].scheme}")
+            ax2.errorbar(x + (k - 0.5) * 0.35 + 0.07, mm, yerr=mm_err, fmt="o", capsize=3,
+                         color="k" if k else "0.5", label=f"mean margin, {cs[0].scheme}")
+        ax.set_xticks(x, [gait for gait, _, _ in pairs])
+        ax.set_ylabel("positive margin share (%)")
+        ax2.set_ylabel("mean margin (mm)")
+        ax.legend(loc="upper right", fontsize=8)
+        ax2.legend(loc="center right", fontsize=8)
+        ax.set_title(f"({letters[len(pairs)]}) {label}: mean, 95 % CI over seeds")
     return [save(fig, os.path.join(out_dir, "fig13_stability_margin_comparison.png"))]
 
 
