@@ -289,4 +289,4 @@ def test_the_comparison_notes_cite_the_gait_s_own_value():
                "paper_change_percent": -13.42}
         assert f"(delta = {delta}, paper 10)" in eco.why(row, {}, params)
     row = {"metric": "stability_margin.mean_m", "gait": "trot", "baseline": "b", "treatment": "t"}
-    assert "a CoM held 0.03 m off it" in com_planning.why(row, {}, params)
+    assert "a CoM held 0.015 m off it" in com_planning.why(row, {}, params)  # d sin 30, d the trot's 0.03

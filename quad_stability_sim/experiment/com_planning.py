@@ -50,48 +50,47 @@ def conditions() -> list:
     return out
 
 
+# Eq. 4's target lies d along the travel direction from the midpoint of the stance diagonal,
+# which runs at 30 degrees to x (Table 1's feet): d sin 30 off the two-foot line in a forward trot
+DIAGONAL_TO_X_RAD = np.radians(30.0)
+
+
 def why(row, metrics, params):
     """Why our change in the stability margin differs from the paper's, from the measured runs
-    (None for another metric)."""
+    and the parameters they ran with (None for another metric)."""
     gait, metric = row["gait"], row["metric"]
-    if metric.startswith("stability_margin_feet"):
-        return None  # the sentences below are on the planner's triangle
+    if not metric.endswith(("mean_m", "positive_fraction")):
+        return None  # the positive share's other readings: its positive_fraction row says it
     base, treat = row["baseline"], row["treatment"]
-    d = for_gait(params.get("com_planner", {}), gait).get("stability_margin_m")  # the gait's own
-    drift = mean_of(metrics, base, "estimation_drift_m.end")
-    if metric == "stability_margin.positive_fraction" and gait == "trot":
-        pb = mean_of(metrics, base, "stability_margin.positive_fraction")
-        pt = mean_of(metrics, treat, "stability_margin.positive_fraction")
-        return (f"As for the mean: the CoM rides on the triangle's stance edge, so it is about as often just "
-                f"outside as just inside ({fmt(100 * pb if pb is not None else None, '.0f')} % and "
-                f"{fmt(100 * pt if pt is not None else None, '.0f')} % positive).")
-    if metric.startswith("stability_margin") and gait == "trot":
+    planner = for_gait(params.get("com_planner", {}), gait)  # the gait's own values
+    d = planner.get("stability_margin_m")
+    nearest = planner.get("com_target_rule") == "nearest"
+    triangle = "paper's" if metric.startswith("stability_margin_feet") else "planner's"
+    if gait == "trot":
         line_b = mean_of(metrics, base, "support_polygon_margin.mean_m")
         line_t = mean_of(metrics, treat, "support_polygon_margin.mean_m")
-        raw_b = mean_of(metrics, base, "stability_margin_odom.mean_m")
-        raw_pf = mean_of(metrics, base, "stability_margin_odom.positive_fraction")
-        return (f"In a trot two feet carry the robot, so the CoM can only be held over the line between them "
-                f"(measured: {fmt(line_b, '+.4f')} m from it without and {fmt(line_t, '+.4f')} m with CoM planning), "
-                f"and that line is an edge of the planner's triangle, whose third vertex is a foothold not yet on "
-                f"the ground: the CoM sits on that edge and the margin is about zero in both schemes. Two point "
-                f"contacts give no moment about the line through them, so a CoM held {fmt(d, '.2f')} m off it "
-                f"(inside the triangle) would tip the robot about the diagonal. (Against the triangle as "
-                f"published, in the leg odometry's frame, the baseline reads {fmt(raw_b, '+.4f')} m and "
-                f"{fmt(100 * raw_pf if raw_pf is not None else None, '.0f')} % positive, only because the odometry "
-                f"under-reads the speed and the true CoM runs ahead into the triangle: {fmt(drift, '.2f')} m of "
-                f"drift by the end of the run.)")
-    if metric == "stability_margin.mean_m":
-        return (f"The CoM target is the point at least d = {fmt(d, '.2f')} m inside the triangle nearest to the "
-                f"commanded path (config/tuned.yaml's 'nearest' rule; with the paper's d = 0.05 m and Eq. 4-7 "
-                f"target the walk fell here), so CoM planning moves the CoM off the baseline's straight path only "
-                f"where that path runs less than d inside, and then only to d inside; the paper's five times "
-                f"larger d likely explains most of its larger gain.")
-    if metric == "stability_margin.positive_fraction":
-        return (f"Ours is {fmt(row['change_percent'], '+.1f')} % relative, {fmt(100 * row['change'], '+.1f')} "
-                f"percentage points (the paper does not say which its figure is). With d = {fmt(d, '.2f')} m the "
-                f"planned CoM reaches a new triangle only just inside it, and after each support switch the CoM is "
-                f"briefly outside the new triangle in both schemes (the dips in fig13, as in the paper's Fig. 13).")
-    return None
+        off = (lambda dd: None if dd is None else dd if nearest else dd * np.sin(DIAGONAL_TO_X_RAD))
+        return (f"Two point feet carry a trot, and they give no moment about the line through them: the CoM "
+                f"rides on that line (measured: {fmt(line_b, '+.4f')} m from it without and {fmt(line_t, '+.4f')} "
+                f"m with CoM planning), an edge of the {triangle} triangle, so the margin stays about zero in both "
+                f"schemes. The target ({'the nearest rule' if nearest else 'Eq. 4-7'}, d = {fmt(d, '.2f')} m) asks "
+                f"for a CoM held {fmt(off(d), '.3f')} m off it; the paper's d = 0.05 m asks for "
+                f"{fmt(off(0.05), '.3f')} m, which tipped the robot about the diagonal here (docs/paper-notes.md, "
+                f"Tuning).")
+    vx_b = mean_of(metrics, base, "velocity_rmse.vx")
+    vx_t = mean_of(metrics, treat, "velocity_rmse.vx")
+    target = (f"the point d = {fmt(d, '.2f')} m inside the next triangle nearest to the commanded path (the "
+              f"'nearest' rule: Eq. 4-7's target jumps a stride at each diagonal change, more acceleration than "
+              f"friction allows, and the walk fell)" if nearest else f"Eq. 4-7's, d = {fmt(d, '.2f')} m")
+    if planner.get("com_boundary_velocity") == "command":
+        how = ("its quintics end at the commanded velocity, so the planned CoM leaves the baseline's path only "
+               "where that path runs less than d inside")
+    else:
+        how = (f"its quintics end each phase at zero velocity (Sec. 3.3.2), so the CoM stops inside each "
+               f"triangle and starts again (vx RMSE against the command {fmt(vx_b, '.3f')} m/s without and "
+               f"{fmt(vx_t, '.3f')} m/s with CoM planning)")
+    return (f"The walk's CoM target is {target}, and {how}. The paper's d = 0.05 m against our "
+            f"{fmt(d, '.2f')} m likely explains most of its larger gain.")
 
 
 def sections(out_dir, conds, metrics, seeds) -> list:

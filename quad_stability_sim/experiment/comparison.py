@@ -106,8 +106,11 @@ def comparison_lines(module, rows, metrics, params, command_line):
     notes = [(r, w) for r, w in notes if w]
     if notes:
         lines += ["", "## Where ours differ", ""]
+        said = {}  # a sentence given once, then referred to
         for r, w in notes:
-            lines.append(f"- {r['gait']}, {r['metric']}: {w}")
+            first = said.setdefault(w, f"{r['gait']}, {r['metric']}")
+            text = w if first == f"{r['gait']}, {r['metric']}" else f"As for {first}."
+            lines.append(f"- {r['gait']}, {r['metric']}: {text}")
     return lines
 
 
