@@ -183,13 +183,21 @@ def plot_axis(out_dir, rows, key, keys):
             high = np.array([r["metrics"][metric]["ci95_high"] if r["metrics"][metric]["ci95_high"] is not None
                              else r["metrics"][metric]["mean"] for r in pts])
             name = ", ".join(f"{k}={v}" for k, v in zip(others, group)) or None
-            ax.errorbar(x, mean, yerr=[mean - low, high - mean], marker="o", capsize=3, label=name)
+            line = ax.errorbar(x, mean, yerr=[mean - low, high - mean], marker="o", capsize=3, label=name)
+            fell = np.array([r["falls"] > 0 for r in pts])
+            if fell.any():  # a point where a seed fell is no operating point: marked, not hidden
+                ax.plot(x[fell], mean[fell], "x", ms=12, mew=2, color="red", zorder=5,
+                        label="a seed fell" if gi == 0 else None)
+                for xi, yi, r in zip(x[fell], mean[fell], (r for r, f in zip(pts, fell) if f)):
+                    if ax is axes.flat[0]:
+                        ax.annotate(f"fell {r['falls']}/{r['seeds']}", (xi, yi), textcoords="offset points",
+                                    xytext=(6, 6), fontsize=8, color=line[0].get_color())
         if not numeric:
             ax.set_xticks(range(len(xs)), [str(v) for v in xs])
         ax.set_xlabel(key)
         ax.set_ylabel(f"{label} ({unit})" if unit else label)
         ax.grid(alpha=0.3)
-        if others and ax is axes.flat[0]:
+        if ax is axes.flat[0] and ax.get_legend_handles_labels()[1]:
             ax.legend(fontsize=8)
     fig.suptitle(f"sweep over {key}: mean and 95 % CI over seeds")
     return save(fig, os.path.join(out_dir, f"sweep_{key.replace('.', '_')}.png"))
