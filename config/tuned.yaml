@@ -12,8 +12,8 @@
 
 /**/com_planner:
   ros__parameters:
-    stability_margin_m: 0.01        # paper 0.05; the trot's Eq. 4 target lies d sin 30 deg off the two-foot line (2.5 cm for 5 cm: a moment two feet cannot hold); tilt 0.368 rad with 0.05
-    foothold_update: every_tick     # paper: once at lift-off; a foot in the air when the command reverses landed where the old direction needed it, and the walk fell 2 s later (docs/measured.md)
+    stability_margin_m: 0.01        # paper 0.05; the trot's Eq. 4 target lies d sin 30 deg off the two-foot line (2.5 cm for 5 cm: a moment two feet cannot hold); with 0.05 the paper's two commands went 20 s (tilt 0.19, 0.26 rad) but the trot backward at 0.1 m/s from a stand ran at 0.22 m/s, sideways at 0.024 of 0.1
+    foothold_update: every_tick     # paper: once at lift-off; a foot in the air when the command reverses landed where the old direction needed it, and the walk fell 2 s later (docs/measured.md); for the walk alone, the joystick campaign's trot-first seed 15 fell 2 s after a trot -> walk switch, seeds 4 and 12 tilted 0.32, 0.33 rad
     walk:                           # the walk's own values; the trot runs with the plain ones above
       com_target_rule: nearest      # paper Eq. 4-7 jumps a stride each time the diagonal changes: it plans 10.7 m/s^2 (p95) where friction allows 5.9, and the walk fell at 1.9 s
       stability_margin_m: 0.0       # paper 0.05 (5 cm fell at 1.7 s, 3 cm at 3.1 s); every cm of d is sway a sideways walk must cross back each phase (a reversal at 0.1 m/s at the end of RH's swing fell with 0.01, tilt 0.126 rad with 0; docs/measured.md)
