@@ -55,6 +55,22 @@ def test_a_bad_grid_is_a_clear_error(grid, message, capsys):
     assert e.value.code == 2 and message in capsys.readouterr().err
 
 
+def test_an_axis_a_gait_s_own_value_shadows_is_refused_before_any_run(tmp_path):
+    """A file that gives the walk its own d (as tuned.yaml does) and a plain d axis: the walk's
+    points would all run the same d. Named for the walk and for nothing else; the walk's own
+    form, or a gait the file leaves alone, passes."""
+    params = tmp_path / "p.yaml"
+    params.write_text("/**/com_planner:\n  ros__parameters:\n    walk:\n      stability_margin_m: 0.0\n")
+    problems = sweep.shadowed(sweep.conditions(["com_planner.d=0,0.02", "gait=walk,trot"]), str(params))
+    assert problems == ["the walk runs with p.yaml's com_planner walk.stability_margin_m = 0.0, which the plain "
+                        "stability_margin_m does not change: sweep com_planner.walk.stability_margin_m instead"]
+    assert sweep.shadowed(sweep.conditions(["com_planner.walk.d=0,0.02"]), str(params)) == []
+    assert sweep.shadowed(sweep.conditions(["gait=trot", "d=0,0.02"]), str(params)) == []
+    with pytest.raises(SystemExit, match="walk.stability_margin_m = 0.0"):
+        cli.main(["sweep", "--grid", "d=0,0.02", "--params", str(params), "--out", str(tmp_path / "out")])
+    assert not (tmp_path / "out").exists()  # nothing ran
+
+
 def _write_run(out, cond, seed, metrics):
     d = out / cond / f"seed{seed}"
     d.mkdir(parents=True)

@@ -15,7 +15,7 @@ Experiments (base parameters config/tuned.yaml; the command starts at t = 0):
                 support windows), asynchronous against synchronous (Fig. 4c-d)
   eco           Fig. 14: vx 0.2 m/s, walk and trot, the QP's energy term (ECO) on against off
   sweep         a grid of parameters given with --grid (see quad_stability_sim/experiment/sweep.py):
-                --grid com_planner.d=0,0.02,0.04,0.06 --grid gait=walk,trot
+                --grid com_planner.walk.d=0,0.01,0.02,0.04 --grid T=0.8,1.0
 
 Every condition x seed is one run: a Ray task (a local Ray of --jobs CPUs, or the cluster at
 --address) that starts a child process with its own ROS_DOMAIN_ID (--domain-base + the job
@@ -137,6 +137,9 @@ def run_experiment(args, out_dir, params_file, command_line) -> int:
     names = set(args.conditions.split(",")) if args.conditions else None
     every = sweep.conditions(args.grid) if args.experiment == "sweep" else conditions(args.experiment)
     conds = [c for c in every if c.gait in gaits and (names is None or c.name in names)]
+    problems = sweep.shadowed(conds, params_file) if args.experiment == "sweep" else []
+    if problems:  # before any run: such a grid would run the same point again and again
+        raise SystemExit("quad-stability-experiment sweep: " + "; ".join(problems))
     if args.ground != "plane":
         for c in conds:
             c.params.setdefault("pybullet_sim", {})["ground"] = args.ground

@@ -1,7 +1,7 @@
 """sweep: the trade-offs the paper asserts but does not show, on a grid given on the command line.
 
-    quad-stability-experiment sweep --grid com_planner.d=0,0.02,0.04,0.06 --grid gait=walk,trot \
-        --seeds 3 --duration 5
+    quad-stability-experiment sweep --grid com_planner.walk.d=0,0.01,0.02,0.04 --grid T=0.8,1.0 \
+        --seeds 3 --duration 6
 
 A --grid KEY=V1,V2,... is one axis; the conditions are every point of the product of the axes
 (the walk at vx 0.2 m/s where no axis says otherwise), each run for every seed. KEY is
@@ -141,6 +141,22 @@ def conditions(grid_specs) -> list:
         c.sweep = dict(zip(keys, point))  # not a field: run.json keeps the condition's fields
         out.append(c)
     return out
+
+
+def shadowed(conds, params_file) -> list:
+    """Why an axis would change nothing: a plain value set on a point whose gait has its own in
+    params_file (tuned.yaml's walk.stability_margin_m, say), one sentence per axis and gait."""
+    problems = {}
+    for c in conds:
+        for node, values in c.params.items():
+            base = qparams.load_yaml(params_file, node)
+            for name in values:
+                own = f"{c.gait}.{name}"
+                if own not in values and base.get(own) is not None:
+                    problems.setdefault((node, name, c.gait), (
+                        f"the {c.gait} runs with {os.path.basename(params_file)}'s {node} {own} = {base[own]}, "
+                        f"which the plain {name} does not change: sweep {node}.{own} instead"))
+    return list(problems.values())
 
 
 def point_rows(conds, metrics):
