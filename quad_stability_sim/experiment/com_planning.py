@@ -75,8 +75,8 @@ def why(row, metrics, params):
                 f"m with CoM planning), an edge of the {triangle} triangle, so the margin stays about zero in both "
                 f"schemes. The target ({'the nearest rule' if nearest else 'Eq. 4-7'}, d = {fmt(d, '.2f')} m) asks "
                 f"for a CoM held {fmt(off(d), '.3f')} m off it; the paper's d = 0.05 m asks for "
-                f"{fmt(off(0.05), '.3f')} m, which tipped the robot about the diagonal here (docs/paper-notes.md, "
-                f"Tuning).")
+                f"{fmt(off(0.05), '.3f')} m, with which the trot failed backward and sideways commands here "
+                f"(docs/paper-notes.md, Tuning).")
     vx_b = mean_of(metrics, base, "velocity_rmse.vx")
     vx_t = mean_of(metrics, treat, "velocity_rmse.vx")
     target = (f"the point d = {fmt(d, '.2f')} m inside the next triangle nearest to the commanded path (the "

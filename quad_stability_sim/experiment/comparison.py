@@ -108,9 +108,9 @@ def comparison_lines(module, rows, metrics, params, command_line):
         lines += ["", "## Where ours differ", ""]
         said = {}  # a sentence given once, then referred to
         for r, w in notes:
-            first = said.setdefault(w, f"{r['gait']}, {r['metric']}")
-            text = w if first == f"{r['gait']}, {r['metric']}" else f"As for {first}."
-            lines.append(f"- {r['gait']}, {r['metric']}: {text}")
+            label = f"{r['gait']}, {r['metric']}"
+            first = said.setdefault(w, label)
+            lines.append(f"- {label}: {w if first == label else f'As for {first}.'}")
     return lines
 
 
