@@ -104,25 +104,25 @@ def test_a_two_run_sweep_on_a_local_ray(tmp_path):
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(base),
                PYTHONPATH=ROOT, MPLBACKEND="Agg", RAY_USAGE_STATS_ENABLED="0")
     proc = subprocess.run(
-        [sys.executable, "-m", "quad_stability_sim.experiment", "sweep", "--grid", "com_planner.d=0,0.02",
+        [sys.executable, "-m", "quad_stability_sim.experiment", "sweep", "--grid", "com_planner.walk.d=0,0.02",
          "--seeds", "1", "--duration", "1", "--jobs", "2", "--no-render", "--out", str(tmp_path),
          "--domain-base", str(base)],
         cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     logs = "".join(p.read_text()[-2000:] for p in tmp_path.glob("*/seed0/log.txt"))
     assert proc.returncode == 0, proc.stderr[-3000:] + logs
     assert "ray: local, 2 CPUs, up in" in proc.stderr
-    for k, name in enumerate(("d_0.0", "d_0.02")):
+    for k, name in enumerate(("walk.d_0.0", "walk.d_0.02")):
         assert f"sweep {name} seed 0 ... started (domain {base + k})" in proc.stderr
         assert f"sweep {name} seed 0 ... done" in proc.stderr
-    runs = {name: json.loads((tmp_path / name / "seed0" / "run.json").read_text()) for name in ("d_0.0", "d_0.02")}
+    runs = {name: json.loads((tmp_path / name / "seed0" / "run.json").read_text()) for name in ("walk.d_0.0", "walk.d_0.02")}
     # each run really ran in its own domain, with the swept value
     assert sorted(r["ros_domain_id"] for r in runs.values()) == [base, base + 1]
-    assert [runs[n]["params"]["com_planner"]["stability_margin_m"] for n in ("d_0.0", "d_0.02")] == [0.0, 0.02]
+    assert [runs[n]["params"]["com_planner"]["walk.stability_margin_m"] for n in ("walk.d_0.0", "walk.d_0.02")] == [0.0, 0.02]
     assert all(r["status"] == "done" and r["sim_time_s"] == pytest.approx(1.0, abs=0.01) for r in runs.values())
     doc = json.loads((tmp_path / "sweep.json").read_text())
-    assert [p["values"] for p in doc["points"]] == [{"com_planner.d": 0.0}, {"com_planner.d": 0.02}]
+    assert [p["values"] for p in doc["points"]] == [{"com_planner.walk.d": 0.0}, {"com_planner.walk.d": 0.02}]
     for p in doc["points"]:
         assert p["seeds"] == 1 and p["falls"] == 0
         assert p["metrics"]["average_power_W"]["n"] == 1 and p["metrics"]["average_power_W"]["mean"] > 0
-    assert (tmp_path / "sweep_com_planner_d.png").stat().st_size > 0
-    assert "| com_planner.d | seeds | falls |" in proc.stdout
+    assert (tmp_path / "sweep_com_planner_walk_d.png").stat().st_size > 0
+    assert "| com_planner.walk.d | seeds | falls |" in proc.stdout
