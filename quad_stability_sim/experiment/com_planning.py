@@ -2,6 +2,7 @@
 against none; and, for the walk at duty 0.85 (the asynchronous scheme needs four-leg support
 windows), asynchronous against synchronous (Fig. 4c-d)."""
 import os
+import string
 
 import numpy as np
 
@@ -69,14 +70,14 @@ def why(row, metrics, params):
     if gait == "trot":
         line_b = mean_of(metrics, base, "support_polygon_margin.mean_m")
         line_t = mean_of(metrics, treat, "support_polygon_margin.mean_m")
-        off = (lambda dd: None if dd is None else dd if nearest else dd * np.sin(DIAGONAL_TO_X_RAD))
+        off_per_d = 1.0 if nearest else np.sin(DIAGONAL_TO_X_RAD)  # the target's distance from the line per d
         return (f"Two point feet carry a trot, and they give no moment about the line through them: the CoM "
                 f"rides on that line (measured: {fmt(line_b, '+.4f')} m from it without and {fmt(line_t, '+.4f')} "
                 f"m with CoM planning), an edge of the {triangle} triangle, so the margin stays about zero in both "
                 f"schemes. The target ({'the nearest rule' if nearest else 'Eq. 4-7'}, d = {fmt(d, '.2f')} m) asks "
-                f"for a CoM held {fmt(off(d), '.3f')} m off it; the paper's d = 0.05 m asks for "
-                f"{fmt(off(0.05), '.3f')} m, with which the trot failed backward and sideways commands here "
-                f"(docs/paper-notes.md, Tuning).")
+                f"for a CoM held {fmt(None if d is None else d * off_per_d, '.3f')} m off it; the paper's d = 0.05 m "
+                f"asks for {fmt(0.05 * off_per_d, '.3f')} m, with which the trot failed backward and sideways "
+                f"commands here (docs/paper-notes.md, Tuning).")
     vx_b = mean_of(metrics, base, "velocity_rmse.vx")
     vx_t = mean_of(metrics, treat, "velocity_rmse.vx")
     target = (f"the point d = {fmt(d, '.2f')} m inside the next triangle nearest to the commanded path (the "
@@ -154,7 +155,7 @@ def margin_plot(out_dir, conds, metrics) -> list:
     fig, grid = pyplot().subplots(len(MARGIN_ROWS), len(pairs) + 1, figsize=(5 * (len(pairs) + 1), 8),
                                   squeeze=False)
     for row, (axes, (key, label)) in enumerate(zip(grid, MARGIN_ROWS)):
-        letters = "abc" if row == 0 else "def"
+        letters = string.ascii_lowercase[row * len(axes):(row + 1) * len(axes)]  # (a)-(c), then (d)-(f)
         for letter, ax, (gait, base, treat) in zip(letters, axes, pairs):
             for c, color in ((base, "C3"), (treat, "C0")):
                 s = series(out_dir, c.name)

@@ -146,10 +146,12 @@ def conditions(grid_specs) -> list:
 def shadowed(conds, params_file) -> list:
     """Why an axis would change nothing: a plain value set on a point whose gait has its own in
     params_file (tuned.yaml's walk.stability_margin_m, say), one sentence per axis and gait."""
-    problems = {}
+    problems, files = {}, {}
     for c in conds:
         for node, values in c.params.items():
-            base = qparams.load_yaml(params_file, node)
+            if node not in files:  # the file once per node, not once per point
+                files[node] = qparams.load_yaml(params_file, node)
+            base = files[node]
             for name in values:
                 own = f"{c.gait}.{name}"
                 if own not in values and base.get(own) is not None:
@@ -204,8 +206,8 @@ def plot_axis(out_dir, rows, key, keys):
             if fell.any():  # a point where a seed fell is no operating point: marked, not hidden
                 ax.plot(x[fell], mean[fell], "x", ms=12, mew=2, color="red", zorder=5,
                         label="a seed fell" if gi == 0 else None)
-                for xi, yi, r in zip(x[fell], mean[fell], (r for r, f in zip(pts, fell) if f)):
-                    if ax is axes.flat[0]:
+                if ax is axes.flat[0]:
+                    for xi, yi, r in zip(x[fell], mean[fell], (r for r, f in zip(pts, fell) if f)):
                         ax.annotate(f"fell {r['falls']}/{r['seeds']}", (xi, yi), textcoords="offset points",
                                     xytext=(6, 6), fontsize=8, color=line[0].get_color())
         if not numeric:
