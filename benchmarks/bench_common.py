@@ -20,19 +20,19 @@ if REPO_ROOT not in sys.path:  # the scripts run as `python benchmarks/x.py` fro
 DOMAIN_BASE = 91
 DOMAIN_OFFSETS = {"node_timing": 0, "inprocess_rtf": 1, "multiprocess_lockstep": 2, "multiprocess_realtime": 3,
                   "bag_record": 4, "inprocess_realtime": 5, "ceiling_multiprocess": 6, "ceiling_inprocess": 7,
-                  "realtime_soak": 8}
+                  "realtime_soak": 8, "message_cost": 9}
 MAX_DOMAIN_ID = 232  # ROS 2 on Linux
 
 
 def domain_ids(base: int = DOMAIN_BASE) -> dict:
-    """run name -> ROS_DOMAIN_ID, base .. base + 8."""
+    """run name -> ROS_DOMAIN_ID, base .. base + 9."""
     if not 0 <= base <= MAX_DOMAIN_ID - max(DOMAIN_OFFSETS.values()):
         raise ValueError(f"domain base {base}: base .. base + {max(DOMAIN_OFFSETS.values())} must be in "
                          f"[0, {MAX_DOMAIN_ID}]")
     return {name: base + offset for name, offset in DOMAIN_OFFSETS.items()}
 
 
-DOMAIN_IDS = domain_ids()  # the default block, 91-99
+DOMAIN_IDS = domain_ids()  # the default block, 91-100
 
 _T0 = time.monotonic()
 

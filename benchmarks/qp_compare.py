@@ -81,23 +81,28 @@ def capture(gait: str, seconds: float, params_file=None) -> CapturedRun:
     from quad_stability.paths import share_path
     from quad_stability_sim.closed_loop import ClosedLoop
 
+    from quad_stability.grf_qp import GrfQp
+
     loop = ClosedLoop(params_file or share_path("config", "tuned.yaml"), overrides={"gait_scheduler": {"gait": gait}})
     loop.gait = gait
-    grf_qp = loop.controller.qp
-    solve = grf_qp.solve
+    solve = GrfQp.solve
     problems = []
+    solvers = [loop.controller.qp]  # the GrfQp of each problem's controller, the newest last
 
-    def recording_solve(r_feet_in_world, contact, b):
-        result = solve(r_feet_in_world, contact, b)
+    def recording_solve(grf_qp, r_feet_in_world, contact, b):
+        result = solve(grf_qp, r_feet_in_world, contact, b)
         if result.status not in ("NO_STANCE_LEG", "NON_FINITE_INPUT"):  # the solver ran
             H, g, _, _, _, l_box, u_box = grf_qp.qp_matrices(r_feet_in_world, contact, b)
             problems.append(Problem(H.copy(), g.copy(), l_box.copy(), u_box.copy(),
                                     tuple(bool(c) for c in np.asarray(contact).reshape(-1)),
                                     result.f_world.reshape(-1).copy(), result.solve_time_us, result.iterations))
+            if grf_qp is not solvers[-1]:
+                solvers.append(grf_qp)
         return result
 
-    grf_qp.solve = recording_solve  # instance attribute: the controller calls self.qp.solve(...)
-    settings = settings_of(grf_qp.solver_settings)
+    # on the class: a gait with values of its own (tuned.yaml's walk) gets a new controller and QP
+    # at its first tick, and an instance's wrapper would be left behind with the stand's
+    GrfQp.solve = recording_solve
     vx, vy, wz = GAIT_COMMANDS[gait]
     fell_at_s = None
     try:
@@ -107,9 +112,18 @@ def capture(gait: str, seconds: float, params_file=None) -> CapturedRun:
             if loop.sim.fell():
                 fell_at_s = loop.t
                 break
-        _, _, C, l, u, _, _ = grf_qp.qp_matrices(np.zeros((4, 3)), np.ones(4, bool), np.zeros(6))
     finally:
+        GrfQp.solve = solve
         loop.close()
+    # one run is replayed with one set of solver settings and friction rows: those of every QP it had
+    # (the gaits' own values in tuned.yaml differ in weights, which each problem's H and g carry)
+    settings = settings_of(solvers[-1].solver_settings)
+    rows = [qp.qp_matrices(np.zeros((4, 3)), np.ones(4, bool), np.zeros(6))[2:5] for qp in solvers]
+    C, l, u = rows[-1]
+    if any(settings_of(qp.solver_settings) != settings for qp in solvers) or \
+            any(not all(np.array_equal(a, b) for a, b in zip(r, rows[-1])) for r in rows):
+        raise RuntimeError(f"the {gait}'s controllers had different QP settings or friction rows: "
+                           "the replay needs one of each per run")
     return CapturedRun(gait, C.copy(), l.copy(), u.copy(), settings, problems, fell_at_s)
 
 

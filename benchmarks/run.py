@@ -8,7 +8,7 @@ figure means and how it is measured.
 --quick: shorter runs (a few minutes in all; the realtime soak is 20 s instead
 of 60, the report's time is measured on a 10 s bag and scaled to 60 s). Every
 ROS process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a domain of
-its own: --domain-base N .. N + 8 (default 91-99).
+its own: --domain-base N .. N + 9 (default 91-100).
 """
 import argparse
 import datetime
@@ -28,10 +28,10 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 DURATIONS = {
     "full": {"qp_seconds_per_gait": 10.2, "node_timing": 20.0, "inprocess_rtf": 20.0, "ceiling_inprocess": 20.0,
              "multiprocess_lockstep": 20.0, "ceiling_multiprocess": 20.0, "multiprocess_realtime": 20.0,
-             "realtime_soak": 60.0, "inprocess_realtime": 10.0, "bag": 60.0},
+             "realtime_soak": 60.0, "inprocess_realtime": 10.0, "bag": 60.0, "message_cost_wall_s": 15.0},
     "quick": {"qp_seconds_per_gait": 10.2, "node_timing": 4.0, "inprocess_rtf": 4.0, "ceiling_inprocess": 4.0,
               "multiprocess_lockstep": 4.0, "ceiling_multiprocess": 4.0, "multiprocess_realtime": 4.0,
-              "realtime_soak": 20.0, "inprocess_realtime": 4.0, "bag": 10.0},
+              "realtime_soak": 20.0, "inprocess_realtime": 4.0, "bag": 10.0, "message_cost_wall_s": 10.0},
 }
 # the speed goals these figures feed (README of the benchmarks): (level, key, op, limit).
 # floor and target: the real-time issue's; earlier: the first benchmark issue's, still checked
@@ -94,6 +94,18 @@ def multiprocess(name: str, mode: str, sim_seconds: float, domain_id: int, out_d
         progress(f"  {name}: the stack STALLED (sim time stopped; see {result['launcher_log']})")
     result["log"] = log_path
     return result
+
+
+def message_cost(wall_s: float, domain_id: int, out_dir: str) -> dict:
+    """Runs benchmarks/message_cost.py (a do-nothing publisher and two subscribers per variant)."""
+    result_path = os.path.join(out_dir, "message_cost.json")
+    argv = [sys.executable, os.path.join(HERE, "message_cost.py"), "--seconds", f"{wall_s:g}", "--out", result_path]
+    code, _, _ = run_child(argv, ros_env(domain_id), os.path.join(out_dir, "logs", "message_cost.log"),
+                           300.0 + 10 * wall_s)
+    if code != 0 or not os.path.exists(result_path):
+        return {"error": f"exit code {code}"}
+    with open(result_path) as f:
+        return json.load(f)
 
 
 def run_report(bag_dir: str, out_dir: str, domain_id: int) -> dict:
@@ -167,6 +179,20 @@ def collect(runs: dict, qp: dict) -> dict:
     out["ceiling_cpu_us_per_tick"] = ccpu.get("per_process_us")
     out["inprocess_cpu_us_per_tick"] = ip.get("cpu_us_per_tick")
     out["ceiling_inprocess_cpu_us_per_tick"] = cip.get("cpu_us_per_tick")
+    # what the messages alone cost a tick: each publish and delivery of a do-nothing pair of processes
+    # times the messages a tick publishes and delivers (counted in the node-timing run)
+    stack_qos = _get(runs.get("message_cost") or {}, "variants", "stack") or {}
+    counted = nt.get("messages") or {}
+    out["message_cpu_us_per_publish"] = stack_qos.get("publish_cpu_us")
+    out["message_cpu_us_per_delivery"] = stack_qos.get("delivery_cpu_us")
+    out["message_cost_variants"] = {v: {k: f.get(k) for k in ("publish_cpu_us", "delivery_cpu_us")}
+                                    for v, f in (_get(runs.get("message_cost") or {}, "variants") or {}).items()}
+    out["messages_per_tick"] = counted
+    out["messages_cpu_us_per_tick"] = (
+        counted["publishes_per_tick"] * out["message_cpu_us_per_publish"]
+        + counted["deliveries_per_tick"] * out["message_cpu_us_per_delivery"]
+        if counted and out["message_cpu_us_per_publish"] and out["message_cpu_us_per_delivery"] else None)
+    out["cpu_us_per_tick_available"] = (os.cpu_count() or 1) * 1e6 / control_rate_hz
     # the realtime soak: one process per node, the recorder on, the demo's schedule
     soak_count = soak.get("simulator_count") or {}
     soak_summary = soak.get("summary") or {}
@@ -302,6 +328,7 @@ def table(b: dict, markdown: bool = False) -> str:
               + f"); pass-through {fmt(b.get('ceiling_cpu_us_per_tick_all_nodes'), '.0f')} us; in-process stack "
               f"{fmt(b.get('inprocess_cpu_us_per_tick'), '.0f')} us (pass-through "
               f"{fmt(b.get('ceiling_inprocess_cpu_us_per_tick'), '.0f')} us)"),
+             ("messages alone, CPU per tick", messages_text(b)),
              ("realtime soak (multi-process, recorder on)", soak_text(b)),
              ("realtime missed deadlines", f"multi-process {fmt(_pct(b['realtime_deadline_miss_fraction']), '.1f', ' %')} "
                                            f"{'(STALLED) ' if rt['multiprocess_stalled'] else ''}"
@@ -330,6 +357,19 @@ def table(b: dict, markdown: bool = False) -> str:
     return "\n".join(f"  {name.ljust(width)}  {value}" for name, value in rows)
 
 
+def messages_text(b: dict) -> str:
+    counted = b.get("messages_per_tick") or {}
+    if not counted or b.get("messages_cpu_us_per_tick") is None:
+        return "n/a"
+    variants = ", ".join(f"{v} {fmt(f.get('publish_cpu_us'), '.0f')} / {fmt(f.get('delivery_cpu_us'), '.0f')}"
+                         for v, f in (b.get("message_cost_variants") or {}).items())
+    return (f"{fmt(b['messages_cpu_us_per_tick'], '.0f')} us of the {fmt(b['cpu_us_per_tick_available'], '.0f')} us "
+            f"the cores have: a tick publishes {fmt(counted['publishes_per_tick'], '.1f')} and delivers "
+            f"{fmt(counted['deliveries_per_tick'], '.1f')} messages; a do-nothing publisher / subscriber process pays "
+            f"{fmt(b['message_cpu_us_per_publish'], '.0f')} / {fmt(b['message_cpu_us_per_delivery'], '.0f')} us CPU "
+            f"a message (publish / delivery; {variants})")
+
+
 def soak_text(b: dict) -> str:
     soak = b.get("realtime_soak") or {}
     if soak.get("duration_s") is None:
@@ -356,7 +396,7 @@ def main(argv=None):
     parser.add_argument("--table", metavar="JSON", help="only print the table of an existing benchmarks.json")
     parser.add_argument("--markdown", action="store_true", help="with --table: as a Markdown table (docs/speed.md's)")
     parser.add_argument("--domain-base", type=int, default=DOMAIN_BASE,
-                        help=f"ROS domains of the runs: N .. N + 8 (default {DOMAIN_BASE})")
+                        help=f"ROS domains of the runs: N .. N + 9 (default {DOMAIN_BASE})")
     args = parser.parse_args(argv)
     if args.table:
         with open(args.table) as f:
@@ -393,6 +433,10 @@ def main(argv=None):
     qp = step("qp", f"QP: solving the {n_problems} captured problems with proxsuite, quadprog and OSQP "
                     "(one after the other per problem)", lambda: qp_compare.compare(qp_runs))
     del qp_runs
+
+    runs["message_cost"] = step("message_cost", f"messages alone: a do-nothing publisher and two subscriber "
+                                                f"processes, {d['message_cost_wall_s']:g} s per QoS variant",
+                                lambda: message_cost(d["message_cost_wall_s"], domains["message_cost"], out_dir))
 
     # 2. per-node callbacks and latency: in-process stack, lockstep, callbacks wrapped
     runs["node_timing"] = step("node_timing", f"in-process stack, lockstep, {d['node_timing']:g} s of sim time with "

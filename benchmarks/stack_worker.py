@@ -31,6 +31,7 @@ from collections import defaultdict
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from bench_common import arrival_order_check, own_peak_rss_mb, percentiles_us, write_json  # noqa: E402
+from quad_stability.nodes.common import header_stamp_ns  # noqa: E402
 
 KINDS = ("node_timing", "rtf", "ceiling", "realtime", "record")
 CONTROLLER_NODES = ("pybullet_sim", "gait_scheduler", "state_estimator", "com_planner", "grf_controller")
@@ -43,6 +44,9 @@ def demo_schedule(duration_s: float):
 
 def message_tick(msg, tick_ns: int):
     """The control tick a message belongs to (from its stamp), or None (e.g. /cmd_vel)."""
+    if isinstance(msg, bytes):  # a raw subscription: a stamped message's header (a Clock's time) leads
+        ns = header_stamp_ns(msg) if len(msg) >= 12 else -1
+        return ns // tick_ns if ns >= 0 and ns % tick_ns == 0 else None
     stamp = getattr(msg, "clock", None)
     if stamp is None:
         header = getattr(msg, "header", None)
@@ -150,15 +154,43 @@ def instrument(stack, timer: CallbackTimer) -> None:
         for sub in node.subscriptions:
             sub.callback = timer.callback(name, subscription_label(sub), sub.callback)
     grf = stack.nodes["grf_controller"]
-    # instance attributes shadow the methods: the node calls self.compute(ns),
-    # self.controller.compute(...) and self.qp.solve(...) through them. One the node no
-    # longer has is left out (its figure is then missing, see instrumented_but_never_called)
-    for owner, name, label in ((grf, "compute", GRF_TICK), (grf.controller, "compute", GRF_CORE),
-                               (getattr(grf.controller, "qp", None), "solve", GRF_QP)):
+    # the node's tick on its instance (it calls self.compute); the core and the QP on their classes,
+    # as a gait with values of its own builds a new controller at its first tick (this process is
+    # the benchmark's own). One the code no longer has is left out (its figure is then missing,
+    # see instrumented_but_never_called)
+    for owner, name, label in ((grf, "compute", GRF_TICK), (type(grf.controller), "compute", GRF_CORE),
+                               (type(getattr(grf.controller, "qp", None)), "solve", GRF_QP)):
         if callable(getattr(owner, name, None)):
             setattr(owner, name, timer.function(label, getattr(owner, name)))
         else:
             timer.samples[label] = []
+
+
+class MessageCounter:
+    """Counts, per topic, the messages of a control tick (stamped on a tick) that every node of
+    the stack publishes and that its subscriptions take: what one tick costs in messages."""
+
+    def __init__(self, stack, tick_ns: int):
+        self.published, self.delivered = defaultdict(int), defaultdict(int)
+        for node in stack._all_nodes():
+            for sub in node.subscriptions:
+                sub.callback = self._counting(self.delivered, sub.topic_name, sub.callback, tick_ns)
+            for pub in node.publishers:
+                pub.publish = self._counting(self.published, pub.topic_name, pub.publish, tick_ns)
+
+    @staticmethod
+    def _counting(counts, topic, function, tick_ns):
+        def counted(msg):
+            if message_tick(msg, tick_ns) is not None:
+                counts[topic] += 1
+            return function(msg)
+        return counted
+
+    def figures(self, ticks: int) -> dict:
+        per_tick = lambda counts: {t: n / ticks for t, n in sorted(counts.items())}  # noqa: E731
+        return {"published_per_tick": per_tick(self.published), "delivered_per_tick": per_tick(self.delivered),
+                "publishes_per_tick": sum(self.published.values()) / ticks,
+                "deliveries_per_tick": sum(self.delivered.values()) / ticks}
 
 
 def latency_figures(latency: dict, skip_ticks: int) -> dict:
@@ -184,6 +216,7 @@ def run(kind: str, duration_s: float, bag_dir=None) -> dict:
                 passthrough.apply(name, node)
         if kind == "node_timing":
             instrument(stack, timer)
+            messages = MessageCounter(stack, sim.tick_ns)
         if kind in ("node_timing", "realtime"):
             watch_simulator(stack, latency)  # after the timers: its own work is not timed
         # start-up (discovery, the first command) is left out of the wall time
@@ -219,6 +252,7 @@ def run(kind: str, duration_s: float, bag_dir=None) -> dict:
         if kind == "node_timing":
             skip = 10  # tick 0 is offered again and again until every node is up
             out.update(timer.figures(skip))
+            out["messages"] = messages.figures(max(sim.tick, 1))
             out.update(latency_figures(latency, skip))
             # a wrapper that saw no call means the node no longer calls through it (say, a
             # callback bound at construction): that figure is then missing, not zero

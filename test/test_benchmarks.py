@@ -26,6 +26,7 @@ def _load(name, file):
 
 
 bench_run = _load("benchmarks_run", "run.py")
+stack_worker = _load("stack_worker", "stack_worker.py")
 
 REQUIRED_KEYS = ("qp", "lockstep_rtf_inprocess", "lockstep_rtf_multiprocess", "realtime_deadline_miss_fraction",
                  "grf_tick_us_p99", "report_seconds_per_60s_bag", "stack_rss_mb", "nodes",
@@ -34,7 +35,10 @@ REQUIRED_KEYS = ("qp", "lockstep_rtf_inprocess", "lockstep_rtf_multiprocess", "r
                  "ceiling_rtf_multiprocess", "ceiling_rtf_inprocess", "lockstep_rtf_share_of_ceiling",
                  "lockstep_rtf_inprocess_share_of_ceiling", "realtime_soak_miss_fraction", "realtime_soak_fell",
                  "realtime_soak_rtf", "realtime_soak_duration_s", "realtime_soak", "cpu_us_per_tick_all_nodes",
-                 "cpu_us_per_tick", "ceiling_cpu_us_per_tick_all_nodes", "grf_tick_cpu_us_p99")
+                 "cpu_us_per_tick", "ceiling_cpu_us_per_tick_all_nodes", "grf_tick_cpu_us_p99",
+                 # what the messages alone cost
+                 "message_cpu_us_per_publish", "message_cpu_us_per_delivery", "messages_per_tick",
+                 "messages_cpu_us_per_tick", "cpu_us_per_tick_available")
 REQUIRED_QP_KEYS = ("proxsuite_us_p50", "proxsuite_us_p99", "quadprog_us_p50", "osqp_us_p50", "max_solution_diff")
 
 
@@ -67,7 +71,7 @@ def test_captured_problems_are_the_controllers(captured_trot):
 
 
 RUNS = ("node_timing", "inprocess_rtf", "ceiling_inprocess", "multiprocess_lockstep", "ceiling_multiprocess",
-        "multiprocess_realtime", "realtime_soak", "inprocess_realtime", "bag_record", "report")
+        "multiprocess_realtime", "realtime_soak", "inprocess_realtime", "bag_record", "report", "message_cost")
 
 
 def test_benchmarks_json_has_its_keys_even_when_runs_failed():
@@ -112,6 +116,20 @@ def test_the_new_figures_come_from_their_runs():
     assert goals["floor: realtime_soak_fell == false"]["met"] is True
     assert goals["floor: lockstep_rtf_multiprocess >= 1"]["met"] is False
     assert goals["target: cpu_us_per_tick_all_nodes <= 1500"]["met"] is False
+
+
+def test_the_messages_cost_per_tick_is_counted_messages_times_their_cost():
+    runs = {k: {} for k in RUNS}
+    runs["message_cost"] = {"variants": {"stack": {"publish_cpu_us": 100.0, "delivery_cpu_us": 50.0},
+                                         "raw": {"publish_cpu_us": 90.0, "delivery_cpu_us": 30.0}}}
+    runs["node_timing"] = {"control_rate_hz": 500.0,
+                           "messages": {"publishes_per_tick": 8.0, "deliveries_per_tick": 15.0}}
+    bench = bench_run.collect(runs, {})
+    assert bench["messages_cpu_us_per_tick"] == pytest.approx(8 * 100.0 + 15 * 50.0)
+    assert bench["cpu_us_per_tick_available"] == pytest.approx(bench_run.os.cpu_count() * 2000.0)
+    bench["machine"] = bench_run.machine_info()
+    bench["suite"] = {"quick": True, "total_wall_s": 1.0, "load_average_at_end": None}
+    assert "1550 us of the" in bench_run.table(bench)
 
 
 def test_the_listener_reads_the_stamp_from_cdr_bytes():
@@ -170,6 +188,7 @@ def test_passthrough_nodes_run_the_real_message_flow_without_computing():
     try:
         for name, node in stack.nodes.items():
             passthrough.apply(name, node)
+        messages = stack_worker.MessageCounter(stack, stack.nodes["pybullet_sim"].tick_ns)
         deadline_s = 60.0  # generous: the machine may be shared; a tick takes ~2 ms
         t0 = time.monotonic()
         # to tick 251: the simulator's diagnostics (backend.fell) come every 250 ticks, and tick 0's
@@ -184,6 +203,11 @@ def test_passthrough_nodes_run_the_real_message_flow_without_computing():
                 assert stub.how == "noop" or stub.has_answer
         # the robot does not move: the answers are constant
         assert stack.nodes["pybullet_sim"].backend.step_count == 0
+        # every node's messages counted, the raw subscriptions' (state publisher, monitor) too
+        counted = messages.figures(stack.nodes["pybullet_sim"].tick)
+        assert counted["delivered_per_tick"]["/joint_states"] == pytest.approx(4.0, abs=0.1)
+        assert counted["delivered_per_tick"]["/ground_truth/odom"] == pytest.approx(1.0, abs=0.1)
+        assert counted["published_per_tick"]["/joint_commands"] == pytest.approx(1.0, abs=0.1)
     finally:
         stack.close()
     with pytest.raises(AttributeError, match="CORES"):
