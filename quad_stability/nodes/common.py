@@ -3,6 +3,7 @@ import array
 import math
 import struct
 import sys
+import time
 
 import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
@@ -421,6 +422,9 @@ def run(node_class, args=None) -> int:
         return 0
 
 
+CONTEXT_CHECK_PERIOD_S = 0.1  # wall time
+
+
 def _spin(node_class, args, stop, state) -> int:
     rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     state["rclpy"] = True
@@ -434,9 +438,17 @@ def _spin(node_class, args, stop, state) -> int:
     state["executor"] = executor = EventsExecutor()
     executor.add_node(node)
     stop.raising = False  # from here on callbacks run: the signal only sets the flag
+    # the context is looked at about every 0.1 s, not after each callback: rclpy.ok() takes a lock
+    # and costs tens of us here, at several callbacks per 2 ms tick (a shutdown wakes the executor)
+    context = rclpy.get_default_context()
+    next_check = 0.0
     try:
-        while not stop and rclpy.ok():
+        while not stop:
             executor.spin_once(timeout_sec=0.1)
+            if time.monotonic() >= next_check:
+                if not context.ok():
+                    break
+                next_check = time.monotonic() + CONTEXT_CHECK_PERIOD_S
     except rclpy.executors.ExternalShutdownException:
         pass
     return 0
