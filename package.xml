@@ -37,11 +37,12 @@
   <exec_depend>proxsuite</exec_depend>
   <exec_depend>python3-pybullet-pip</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
+  <!-- the nodes decode their 500 Hz inputs with rosbags' CDR deserializer (nodes/common.py) -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
   <test_depend>quadprog-pip</test_depend>
-  <test_depend>python3-rosbags-pip</test_depend>
   <test_depend>mcap-ros2-support</test_depend>
 
   <export>

@@ -245,6 +245,33 @@ def test_each_bad_content_is_rejected_with_its_kind(topic, parse, good, cases):
         assert info.value.kind == kind, (i, kind, str(info.value))
 
 
+DECODED = [p for p in PARSERS if p[0] in ("joint_states", "imu", "gait", "odom")]  # the nodes' decoded inputs
+
+
+@pytest.mark.parametrize("topic,parse,good,cases", DECODED, ids=[p[0] for p in DECODED])
+def test_a_decoded_message_parses_as_rclpys_own(topic, parse, good, cases):
+    """common.cdr_decoder's objects (the nodes' 500 Hz inputs) against rclpy's messages, the oracle:
+    the same stamp, the same arrays to the bit, the same rejections."""
+    from rclpy.serialization import serialize_message
+    decode = common.cdr_decoder(type(good(0)))
+    for kind, make in [("good", good)] + list(cases):
+        msg = make(0)
+        decoded = decode(serialize_message(msg))
+        assert (decoded.header.stamp.sec, decoded.header.stamp.nanosec) == \
+            (msg.header.stamp.sec, msg.header.stamp.nanosec), kind
+        try:
+            expected = parse(msg)
+        except MalformedMessage as e:
+            with pytest.raises(MalformedMessage) as info:
+                parse(decoded)
+            assert info.value.kind == e.kind, kind
+            continue
+        got = parse(decoded)
+        assert len(got) == len(expected)
+        for a, b in zip(got, expected):
+            np.testing.assert_array_equal(a, b, err_msg=kind)
+
+
 def test_a_good_joint_state_in_any_order_passes_and_values_at_the_bounds_pass():
     order = np.random.default_rng(3).permutation(12)
     q = Q0.copy()

@@ -128,7 +128,7 @@ def deliver_joint_states_last(node, trigger_topic):
 
     def trigger_cb(msg):
         on_trigger(msg)
-        state["trigger_ns"] = max(state["trigger_ns"], common.stamp_ns(msg.header.stamp))
+        state["trigger_ns"] = max(state["trigger_ns"], common.header_stamp_ns(msg))  # raw: CDR bytes
         release()
 
     joints.callback, trigger.callback = joints_cb, trigger_cb

@@ -58,11 +58,12 @@ class ComPlannerNode(common.ParameterNode):
         self.plan_msg = None  # the published message, filled again every tick
         self.triangle_pub = self.create_publisher(MarkerArray, "plan/support_triangle", common.QOS_STREAM)
         self.diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", common.QOS_DIAGNOSTICS)
-        self.create_subscription(Odometry, "odom", lambda m: self.on_input("odom", m),
-                                 common.QOS_NEWEST if self.p["newest_inputs"] else common.QOS_STREAM)
-        self.create_subscription(JointState, "gait/state", lambda m: self.on_input("gait", m), common.QOS_STREAM)
-        self.create_subscription(JointState, "joint_states", lambda m: self.on_input("joints", m),
-                                 common.joint_states_qos(self.p["newest_inputs"]))
+        common.create_decoded_subscription(self, Odometry, "odom", lambda m: self.on_input("odom", m),
+                                           common.QOS_NEWEST if self.p["newest_inputs"] else common.QOS_STREAM)
+        common.create_decoded_subscription(self, JointState, "gait/state", lambda m: self.on_input("gait", m),
+                                           common.QOS_STREAM)
+        common.create_decoded_subscription(self, JointState, "joint_states", lambda m: self.on_input("joints", m),
+                                           common.joint_states_qos(self.p["newest_inputs"]))
         self.create_subscription(Twist, "cmd_vel", self.on_cmd, common.QOS_COMMAND)
 
     def marker_period_ticks(self) -> int:

@@ -1,5 +1,6 @@
 """What every node shares: parameters (declared, checked, changed live), QoS, stamp sync, diagnostics, main()."""
 import array
+import functools
 import math
 import struct
 import sys
@@ -177,6 +178,29 @@ def stamp_ns(stamp) -> int:
 
 def time_msg(ns: int) -> TimeMsg:
     return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+@functools.lru_cache(maxsize=None)
+def _typestore():
+    from rosbags.typesys import Stores, get_typestore
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def cdr_decoder(msg_type):
+    """CDR bytes of msg_type -> an object with the message's fields (rosbags' deserializer; float64
+    sequences as read-only numpy arrays)."""
+    typename = f"{msg_type.__module__.split('.')[0]}/msg/{msg_type.__name__}"
+    return functools.partial(_typestore().deserialize_cdr, typename=typename)
+
+
+def create_decoded_subscription(node, msg_type, topic: str, callback, qos):
+    """A subscription taken as CDR bytes and decoded by cdr_decoder, for the 500 Hz inputs: per
+    delivery it costs about 100 us (JointState) to 190 us (Odometry) less CPU than rclpy's own
+    message, which builds a Python object per nested message (benchmarks/message_cost.py,
+    2026-12-23). Not for trajectory_msgs/JointTrajectory, which rosbags 0.11 rejects (a size
+    mismatch)."""
+    decode = cdr_decoder(msg_type)
+    return node.create_subscription(msg_type, topic, lambda raw: callback(decode(raw)), qos, raw=True)
 
 
 def header_stamp(raw: bytes) -> tuple:

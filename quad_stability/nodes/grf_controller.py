@@ -140,12 +140,14 @@ class GrfControllerNode(common.ParameterNode):
         self.qp_msg = DiagnosticArray(status=[common.diagnostic_status(
             "grf_controller/qp", "quad_stability", DiagnosticStatus.OK, "",
             dict.fromkeys(("ok", "fallback", "iterations", "solve_time_us", "eco"), 0))])
-        self.create_subscription(JointState, "joint_states", lambda m: self.on_input("joints", m),
-                                 common.joint_states_qos(self.p["newest_inputs"]))
-        self.create_subscription(Imu, "imu/data", lambda m: self.on_input("imu", m),
-                                 common.QOS_NEWEST if self.p["newest_inputs"] else common.QOS_STREAM)
-        self.create_subscription(JointState, "gait/state", lambda m: self.on_input("gait", m), common.QOS_STREAM)
-        self.create_subscription(Odometry, "odom", lambda m: self.on_input("odom", m), common.QOS_STREAM)
+        common.create_decoded_subscription(self, JointState, "joint_states", lambda m: self.on_input("joints", m),
+                                           common.joint_states_qos(self.p["newest_inputs"]))
+        common.create_decoded_subscription(self, Imu, "imu/data", lambda m: self.on_input("imu", m),
+                                           common.QOS_NEWEST if self.p["newest_inputs"] else common.QOS_STREAM)
+        common.create_decoded_subscription(self, JointState, "gait/state", lambda m: self.on_input("gait", m),
+                                           common.QOS_STREAM)
+        common.create_decoded_subscription(self, Odometry, "odom", lambda m: self.on_input("odom", m),
+                                           common.QOS_STREAM)
         self.create_subscription(JointTrajectory, "plan/reference", lambda m: self.on_input("plan", m),
                                  common.QOS_STREAM)
         self.create_timer(0.1, self.on_watchdog, clock=RclpyClock(clock_type=ClockType.STEADY_TIME))
@@ -190,7 +192,7 @@ class GrfControllerNode(common.ParameterNode):
             if tick is not None and tick[0] > self.last_command_ns:
                 self.compute(*tick)
         if name == "imu" and ns > self.last_command_ns:
-            self.check_stale(ns, msg)
+            self.check_stale(ns)
 
     @staticmethod
     def parse(name, msg):
@@ -234,7 +236,7 @@ class GrfControllerNode(common.ParameterNode):
         self.publish(stamp, ns, (out.q_d, out.qd_d, out.tau_ff, out.kp, out.kd))  # first: the simulator waits for it
         self.publish_tick_data(stamp, out.f_world, out.qp)
 
-    def check_stale(self, now_ns, imu_msg):
+    def check_stale(self, now_ns):
         """At a tick (its /imu/data) that has not been commanded: a needed input older than
         sensor_timeout_s means safe mode for this tick."""
         needed = {"joints": now_ns, "imu": now_ns, "gait": now_ns,
@@ -247,8 +249,9 @@ class GrfControllerNode(common.ParameterNode):
             self.get_logger().error(f"SAFE MODE (joint damping only): {reason}")
         self.safe_mode, self.safe_reason = True, reason
         self.counts["safe_ticks"] += 1
-        self.publish(imu_msg.header.stamp, now_ns, self.controller.safe_command())
-        self.publish_tick_data(imu_msg.header.stamp, np.zeros((len(LEG_NAMES), 3)), None)
+        stamp = common.time_msg(now_ns)  # the tick's (the /imu/data message is not an rclpy message)
+        self.publish(stamp, now_ns, self.controller.safe_command())
+        self.publish_tick_data(stamp, np.zeros((len(LEG_NAMES), 3)), None)
 
     def on_watchdog(self):
         self.apply_parameter_changes()

@@ -37,11 +37,12 @@ class StateEstimatorNode(common.ParameterNode):
         self.odom_msg = Odometry(child_frame_id=BASE_FRAME)  # filled again every tick
         self.tf = common.TfAtRate(self, WORLD_FRAME, BASE_FRAME, self.p["tf_rate_hz"])
         self.diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", common.QOS_DIAGNOSTICS)
-        self.create_subscription(JointState, "joint_states", lambda m: self.on_input("joints", m),
-                                 common.joint_states_qos(self.p["newest_inputs"]))
-        self.create_subscription(Imu, "imu/data", lambda m: self.on_input("imu", m),
-                                 common.QOS_NEWEST if self.p["newest_inputs"] else common.QOS_STREAM)
-        self.create_subscription(JointState, "gait/state", lambda m: self.on_input("gait", m), common.QOS_STREAM)
+        common.create_decoded_subscription(self, JointState, "joint_states", lambda m: self.on_input("joints", m),
+                                           common.joint_states_qos(self.p["newest_inputs"]))
+        common.create_decoded_subscription(self, Imu, "imu/data", lambda m: self.on_input("imu", m),
+                                           common.QOS_NEWEST if self.p["newest_inputs"] else common.QOS_STREAM)
+        common.create_decoded_subscription(self, JointState, "gait/state", lambda m: self.on_input("gait", m),
+                                           common.QOS_STREAM)
 
     def on_parameters_changed(self, changed):
         self.odometry.lowpass_cutoff_hz = self.p["lowpass_cutoff_hz"]
