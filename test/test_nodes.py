@@ -569,6 +569,18 @@ def test_newest_inputs_take_the_newest_fresh_sample_of_each_input():
     assert sync.put("imu", "imu75", 75)[1]["odom"] == ("o70", 70)
 
 
+def test_newest_inputs_keep_a_re_offered_tick_until_it_is_computed():
+    """At start-up the gait scheduler sends the states of ticks 0 and 1 again with every re-offered
+    /clock of tick 0: tick 0 stays usable however often (realtime start-up stalled on this once)."""
+    from quad_stability.nodes.grf_controller import NewestInputs
+    sync = NewestInputs("imu", ["gait"], max_age_ns=50)
+    for _ in range(10):
+        sync.put("gait", "g0", 0)
+        sync.put("gait", "g2", 2)
+    assert not sync.older("gait", 0)
+    assert sync.put("imu", "imu0", 0) == (0, {"imu": "imu0", "gait": ("g0", 0)})
+
+
 def test_a_gait_state_carried_forward_equals_the_schedulers_own():
     """gait_at(t) from the /gait/state of an earlier tick: the scheduler's own state at t."""
     from quad_stability.gait_scheduler import GaitScheduler, patterns_from_params

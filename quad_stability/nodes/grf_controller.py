@@ -74,10 +74,11 @@ class NewestInputs:
 
     def put(self, name, item, ns):
         if name != self.trigger:
-            box = self.kept[name]
-            box.append((ns, item))
+            # a stamp offered again replaces its copy: the start-up re-offers of ticks 0 and 1 would
+            # otherwise fill the box with copies of tick 1 and push tick 0 out before tick 0 is computed
+            box = [pair for pair in self.kept[name] if pair[0] != ns] + [(ns, item)]
             box.sort(key=lambda pair: pair[0])
-            del box[:-self.depth]
+            self.kept[name] = box[-self.depth:]
             return None
         self.last_trigger_ns = max(self.last_trigger_ns, ns)
         inputs = {self.trigger: item}
