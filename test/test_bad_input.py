@@ -254,7 +254,10 @@ def test_a_decoded_message_parses_as_rclpys_own(topic, parse, good, cases):
     the same stamp, the same arrays to the bit, the same rejections."""
     from rclpy.serialization import serialize_message
     decode = common.cdr_decoder(type(good(0)))
-    for kind, make in [("good", good)] + list(cases):
+    extra = []
+    if topic == "joint_states":  # no efforts, as many drivers send: rosbags cannot read it, rclpy does
+        extra = [("no efforts", lambda k: joint_state_msg(ts(k), Q0, ZEROS))]
+    for kind, make in [("good", good)] + extra + list(cases):
         msg = make(0)
         decoded = decode(serialize_message(msg))
         assert (decoded.header.stamp.sec, decoded.header.stamp.nanosec) == \

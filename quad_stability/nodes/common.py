@@ -188,9 +188,20 @@ def _typestore():
 
 def cdr_decoder(msg_type):
     """CDR bytes of msg_type -> an object with the message's fields (rosbags' deserializer; float64
-    sequences as read-only numpy arrays)."""
+    sequences as read-only numpy arrays). What rosbags cannot read, rclpy does: rosbags 0.11 rejects
+    a message with an empty float64 sequence after an unaligned offset (a JointState without
+    efforts, as many drivers send)."""
+    from rclpy.serialization import deserialize_message
+    from rosbags.serde import SerdeError
     typename = f"{msg_type.__module__.split('.')[0]}/msg/{msg_type.__name__}"
-    return functools.partial(_typestore().deserialize_cdr, typename=typename)
+    rosbags_decode = _typestore().deserialize_cdr
+
+    def decode(raw):
+        try:
+            return rosbags_decode(raw, typename)
+        except SerdeError:
+            return deserialize_message(raw, msg_type)
+    return decode
 
 
 def create_decoded_subscription(node, msg_type, topic: str, callback, qos):
