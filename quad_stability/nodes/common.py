@@ -189,8 +189,7 @@ def _typestore():
 def cdr_decoder(msg_type):
     """CDR bytes of msg_type -> an object with the message's fields (rosbags' deserializer; float64
     sequences as read-only numpy arrays). What rosbags cannot read, rclpy does: rosbags 0.11 rejects
-    a message with an empty float64 sequence after an unaligned offset (a JointState without
-    efforts, as many drivers send)."""
+    messages with an empty float64 sequence (a JointState without efforts, as many drivers send)."""
     from rclpy.serialization import deserialize_message
     from rosbags.serde import SerdeError
     typename = f"{msg_type.__module__.split('.')[0]}/msg/{msg_type.__name__}"
@@ -474,7 +473,8 @@ def _spin(node_class, args, stop, state) -> int:
     executor.add_node(node)
     stop.raising = False  # from here on callbacks run: the signal only sets the flag
     # the context is looked at about every 0.1 s, not after each callback: rclpy.ok() takes a lock
-    # and costs tens of us here, at several callbacks per 2 ms tick (a shutdown wakes the executor)
+    # and costs about 7 us of CPU on a slow machine, at several callbacks per 2 ms tick (a shutdown
+    # wakes the executor)
     context = rclpy.get_default_context()
     next_check = 0.0
     try:
