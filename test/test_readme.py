@@ -48,7 +48,7 @@ def test_every_topic_the_nodes_use_is_in_the_topic_table():
                 with open(os.path.join(ROOT, folder, name)) as f:
                     sources += f.read()
     # every name given to create_publisher / _subscription / _service / _client
-    topics = set(re.findall(r'create_(?:decoded_)?(?:publisher|subscription|service|client)\(\s*(?:self,\s*)?\w+,\s*"([^"]+)"',
+    topics = set(re.findall(r'create_(?:decoded_)?(?:publisher|subscription|service|client)\(\s*(?:(?:self|node),\s*)?\w+,\s*"([^"]+)"',
                             sources))
     assert {"joint_states", "cmd_vel", "sim/reset", "/clock"} <= topics  # the pattern still finds them
     topics = {t for t in topics if not t.startswith("gait_scheduler/")}  # parameter services

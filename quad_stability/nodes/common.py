@@ -11,6 +11,7 @@ from builtin_interfaces.msg import Time as TimeMsg
 from rclpy.experimental import EventsExecutor
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
+from sensor_msgs.msg import Imu, JointState
 from tf2_msgs.msg import TFMessage
 from rclpy.clock_type import ClockType
 from rclpy.exceptions import ParameterNotDeclaredException
@@ -211,6 +212,16 @@ def create_decoded_subscription(node, msg_type, topic: str, callback, qos):
     mismatch)."""
     decode = cdr_decoder(msg_type)
     return node.create_subscription(msg_type, topic, lambda raw: callback(decode(raw)), qos, raw=True)
+
+
+def subscribe_sensors_and_gait(node, on_input, newest_inputs: bool) -> None:
+    """/joint_states, /imu/data and /gait/state, decoded, into on_input("joints" | "imu" | "gait",
+    msg), with the mode's QoS: the 500 Hz inputs the estimator and the controller share."""
+    create_decoded_subscription(node, JointState, "joint_states", lambda m: on_input("joints", m),
+                                joint_states_qos(newest_inputs))
+    create_decoded_subscription(node, Imu, "imu/data", lambda m: on_input("imu", m),
+                                QOS_NEWEST if newest_inputs else QOS_STREAM)
+    create_decoded_subscription(node, JointState, "gait/state", lambda m: on_input("gait", m), QOS_STREAM)
 
 
 def header_stamp(raw: bytes) -> tuple:

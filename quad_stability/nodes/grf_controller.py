@@ -34,7 +34,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock as RclpyClock, ClockType
-from sensor_msgs.msg import Imu, JointState
+from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from quad_stability.controller import GrfController, Reference, base_state_carried_forward
@@ -141,12 +141,7 @@ class GrfControllerNode(common.ParameterNode):
         self.qp_msg = DiagnosticArray(status=[common.diagnostic_status(
             "grf_controller/qp", "quad_stability", DiagnosticStatus.OK, "",
             dict.fromkeys(("ok", "fallback", "iterations", "solve_time_us", "eco"), 0))])
-        common.create_decoded_subscription(self, JointState, "joint_states", lambda m: self.on_input("joints", m),
-                                           common.joint_states_qos(self.p["newest_inputs"]))
-        common.create_decoded_subscription(self, Imu, "imu/data", lambda m: self.on_input("imu", m),
-                                           common.QOS_NEWEST if self.p["newest_inputs"] else common.QOS_STREAM)
-        common.create_decoded_subscription(self, JointState, "gait/state", lambda m: self.on_input("gait", m),
-                                           common.QOS_STREAM)
+        common.subscribe_sensors_and_gait(self, self.on_input, self.p["newest_inputs"])
         common.create_decoded_subscription(self, Odometry, "odom", lambda m: self.on_input("odom", m),
                                            common.QOS_STREAM)
         self.create_subscription(JointTrajectory, "plan/reference", lambda m: self.on_input("plan", m),

@@ -2,7 +2,6 @@
 and the same pose as odom -> base_link on tf at tf_rate_hz (REP 105)."""
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
-from sensor_msgs.msg import Imu, JointState
 
 from quad_stability.estimator import LegOdometry, trusted_stance_legs
 from quad_stability.gait_scheduler import gait_state_from_phases
@@ -37,12 +36,7 @@ class StateEstimatorNode(common.ParameterNode):
         self.odom_msg = Odometry(child_frame_id=BASE_FRAME)  # filled again every tick
         self.tf = common.TfAtRate(self, WORLD_FRAME, BASE_FRAME, self.p["tf_rate_hz"])
         self.diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", common.QOS_DIAGNOSTICS)
-        common.create_decoded_subscription(self, JointState, "joint_states", lambda m: self.on_input("joints", m),
-                                           common.joint_states_qos(self.p["newest_inputs"]))
-        common.create_decoded_subscription(self, Imu, "imu/data", lambda m: self.on_input("imu", m),
-                                           common.QOS_NEWEST if self.p["newest_inputs"] else common.QOS_STREAM)
-        common.create_decoded_subscription(self, JointState, "gait/state", lambda m: self.on_input("gait", m),
-                                           common.QOS_STREAM)
+        common.subscribe_sensors_and_gait(self, self.on_input, self.p["newest_inputs"])
 
     def on_parameters_changed(self, changed):
         self.odometry.lowpass_cutoff_hz = self.p["lowpass_cutoff_hz"]
