@@ -65,11 +65,7 @@ def child(role: str, variant: str, seconds: float) -> dict:
             count[0] += 1
         node.create_timer(1.0 / RATE_HZ, send)
     else:
-        decode = None
-        if variant == "raw_rosbags":
-            from rosbags.typesys import Stores, get_typestore
-            store = get_typestore(Stores.ROS2_JAZZY)
-            decode = lambda raw: store.deserialize_cdr(raw, "sensor_msgs/msg/JointState")  # noqa: E731
+        decode = common.cdr_decoder(JointState) if variant == "raw_rosbags" else None  # the nodes' own decoding
 
         def take(msg):
             if decode is not None:
