@@ -205,11 +205,11 @@ def cdr_decoder(msg_type):
 
 
 def create_decoded_subscription(node, msg_type, topic: str, callback, qos):
-    """A subscription taken as CDR bytes and decoded by cdr_decoder, for the 500 Hz inputs: per
-    delivery it costs about 100 us (JointState) to 190 us (Odometry) less CPU than rclpy's own
-    message, which builds a Python object per nested message (benchmarks/message_cost.py,
-    2026-12-23). Not for trajectory_msgs/JointTrajectory, which rosbags 0.11 rejects (a size
-    mismatch)."""
+    """A subscription taken as CDR bytes and decoded by cdr_decoder, for the 500 Hz inputs. On a slow
+    machine a delivery cost about 100 us (JointState) to 190 us (Odometry) less CPU than rclpy's own
+    message, which builds a Python object per nested message; on a faster one the two cost about the
+    same (benchmarks/message_cost.py, docs/speed.md, 2026-12-23). Not for
+    trajectory_msgs/JointTrajectory, which rosbags 0.11 rejects (a size mismatch)."""
     decode = cdr_decoder(msg_type)
     return node.create_subscription(msg_type, topic, lambda raw: callback(decode(raw)), qos, raw=True)
 
