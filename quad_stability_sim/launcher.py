@@ -257,6 +257,18 @@ class Children:
                 proc.wait()
 
 
+def monitor_truth_rate_hz() -> float:
+    """What the launcher's monitor samples of ground truth (Hz)."""
+    from quad_stability_sim.monitor import SAMPLE_PERIOD_NS
+    return 1e9 / SAMPLE_PERIOD_NS
+
+
+def watched_in_full(args) -> bool:
+    """Whether something besides the monitor takes every tick's ground truth (a bag, Foxglove); if
+    not, the simulator sends it at the monitor's rate: a publish and a delivery a tick less."""
+    return bool(args.record) or args.foxglove is not None
+
+
 def child_argv(name: str, params_file: str, args, sensor_subscribers=(0, 0)) -> list:
     """This interpreter running the node's main() with its ROS arguments. sensor_subscribers: the
     subscriptions on /joint_states and /clock the simulator waits for at tick 0."""
@@ -268,6 +280,8 @@ def child_argv(name: str, params_file: str, args, sensor_subscribers=(0, 0)) -> 
                 "-p", f"startup_clock_subscribers:={sensor_subscribers[1]}"]
         if args.gui:
             ros += ["-p", "gui:=true"]
+        if not watched_in_full(args):
+            ros += ["-p", f"ground_truth_rate_hz:={monitor_truth_rate_hz()}"]
     else:
         ros += ["-p", "use_sim_time:=true"]
     if name in NEWEST_INPUTS_NODES:
@@ -531,7 +545,9 @@ def run_multi_process(args, params_file: str) -> int:
 def run_in_process(args, params_file: str) -> int:
     from quad_stability_sim.stack import InProcessStack
 
-    overrides = {"pybullet_sim": {"gui": True}} if args.gui else None
+    overrides = {"pybullet_sim": {"gui": True}} if args.gui else {}
+    if not watched_in_full(args):
+        overrides.setdefault("pybullet_sim", {})["ground_truth_rate_hz"] = monitor_truth_rate_hz()
     with InProcessStack(params_file, overrides=overrides, gait=args.gait, mode=args.mode, schedule=args.cmd,
                         record_dir=args.record, namespace=args.namespace) as stack:
         if args.record:

@@ -57,7 +57,8 @@ class Monitor(Node):
         self.cmd_period_ns = round(1e9 / cmd_rate_hz)
         self.cmd_pub = self.create_publisher(Twist, "cmd_vel", common.QOS_COMMAND)
         self.gait_client = self.create_client(SetParameters, "gait_scheduler/set_parameters")
-        # sim time from ground truth's stamps (the simulator sends it every tick): no /clock subscription
+        # sim time from ground truth's stamps (every tick, or at SAMPLE_PERIOD_NS where the launcher
+        # has the simulator send it at this monitor's rate): no /clock subscription
         self.sim_clock = common.SimClockFromStamps(self)
         # raw: every tick's stamp is read from the bytes (the schedule, sim time), and only one
         # sample every SAMPLE_PERIOD_S is decoded (the summary): 500 decoded Odometry messages a

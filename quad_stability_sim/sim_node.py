@@ -65,6 +65,11 @@ class PybulletSimNode(common.ParameterNode):
         if abs(ratio - round(ratio)) > 1e-9 or ratio < 1:
             raise common.ParameterError("pybullet_sim: physics_rate_hz must be a whole multiple of control_rate_hz")
         self.steps_per_tick = int(round(ratio))
+        truth_ratio = self.p["control_rate_hz"] / (self.p["ground_truth_rate_hz"] or self.p["control_rate_hz"])
+        if abs(truth_ratio - round(truth_ratio)) > 1e-9 or truth_ratio < 1:
+            raise common.ParameterError("pybullet_sim: ground_truth_rate_hz must be 0 or a whole divisor of "
+                                        "control_rate_hz")
+        self.truth_every_ticks = int(round(truth_ratio))
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])
         self.backend = PybulletBackend(SimConfig.from_params(self.p))
         self.tick = 0
@@ -173,8 +178,9 @@ class PybulletSimNode(common.ParameterNode):
         self.imu_pub.publish(imu)
         self.clock_msg.clock = stamp
         self.clock_pub.publish(self.clock_msg)
-        self.truth_pub.publish(odometry_msg(stamp, *self.backend.base_truth(), out=self.truth_msg,
-                                            frame=SIM_WORLD_FRAME))
+        odometry_msg(stamp, *self.backend.base_truth(), out=self.truth_msg, frame=SIM_WORLD_FRAME)
+        if self.tick % self.truth_every_ticks == 0:  # every tick unless ground_truth_rate_hz says less
+            self.truth_pub.publish(self.truth_msg)
         self.truth_tf.offer(self.tick * self.tick_ns, stamp, self.truth_msg.pose.pose)
         if self.foot_force_pub.get_subscription_count():  # for metrics and bags: a contact query a tick
             self.foot_force_msg.header.stamp = stamp

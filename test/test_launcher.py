@@ -385,3 +385,20 @@ def test_progress_option():
     assert parse_args(["--progress", "0"]).progress == 0.0
     with pytest.raises(SystemExit):
         parse_args(["--progress", "-1"])
+
+
+def test_the_simulator_sends_ground_truth_at_the_monitors_rate_unless_a_bag_or_foxglove_takes_it():
+    from quad_stability_sim import launcher
+    from quad_stability_sim.monitor import SAMPLE_PERIOD_NS
+
+    def truth_rate(argv):
+        args = launcher.parse_args(argv)
+        ros = launcher.child_argv("pybullet_sim", "/p.yaml", args)
+        rates = [a for a in ros if a.startswith("ground_truth_rate_hz:=")]
+        return float(rates[0].split(":=")[1]) if rates else None
+
+    assert truth_rate([]) == 1e9 / SAMPLE_PERIOD_NS == 100.0
+    assert truth_rate(["--record", "/tmp/bag"]) is None  # every tick: the report reads it at 500 Hz
+    assert truth_rate(["--foxglove"]) is None
+    args = launcher.parse_args([])
+    assert not any(a.startswith("ground_truth_rate_hz") for a in launcher.child_argv("grf_controller", "/p.yaml", args))

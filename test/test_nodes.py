@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import rclpy
 from geometry_msgs.msg import Twist, WrenchStamped
+from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -163,7 +164,7 @@ def test_gait_scheduler_walks_in_the_paper_order_when_commanded(ctx):
 def test_estimator_rejects_a_malformed_joint_state(ctx):
     node = StateEstimatorNode(context=ctx, parameter_overrides=SIM_TIME)
     driver = Driver(ctx)
-    driver.record("odom", __import__("nav_msgs.msg", fromlist=["Odometry"]).Odometry)
+    driver.record("odom", Odometry)
     joints = driver.create_publisher(JointState, "joint_states", common.QOS_JOINT_STATES)  # the simulator's
     imu = driver.create_publisher(Imu, "imu/data", common.QOS_STREAM)
     gait = driver.create_publisher(JointState, "gait/state", common.QOS_STREAM)
@@ -215,7 +216,6 @@ def by_name(names, values):
 def test_estimator_maps_shuffled_joint_states_by_name(ctx):
     """The /odom of joint states sent in a shuffled order is the core's on the same joints in
     JOINT_NAMES order (LegOdometry, the same parameters): each joint a different angle and rate."""
-    from nav_msgs.msg import Odometry
 
     from quad_stability.estimator import LegOdometry
     from quad_stability.kinematics import nominal_joint_positions
@@ -355,7 +355,6 @@ def test_controller_counts_limited_inputs_and_qp_iteration_limits(ctx):
 def test_planner_maps_shuffled_joint_states_by_name(ctx):
     """The plan of a tick whose /joint_states come shuffled is the core's (the same planner, feet by
     Eq. 8 from the joints in JOINT_NAMES order): standing, the stance feet are planned where they stand."""
-    from nav_msgs.msg import Odometry
     from trajectory_msgs.msg import JointTrajectory
 
     from quad_stability.kinematics import feet_positions_in_world, nominal_joint_positions
@@ -410,6 +409,31 @@ def test_simulator_maps_shuffled_joint_commands_by_name(ctx):
     after = next(m for m in driver.received["/joint_states"] if common.stamp_ns(m.header.stamp) == 2_000_000)
     np.testing.assert_allclose(by_name(after.name, after.effort), by_name(SHUFFLED, tau_shuffled), rtol=0, atol=1e-9)
     assert sim.rejected_commands == 0
+    sim.destroy_node()
+    driver.destroy_node()
+
+
+def test_simulator_sends_ground_truth_at_its_rate_and_refuses_a_rate_that_does_not_divide_the_ticks(ctx):
+    """ground_truth_rate_hz 100 at 500 Hz control: the truth of every fifth tick, stamped with it;
+    /joint_states still every tick."""
+    with pytest.raises(ParameterError, match="ground_truth_rate_hz"):
+        PybulletSimNode(context=ctx, parameter_overrides=[Parameter("ground_truth_rate_hz", value=300.0)])
+    sim = PybulletSimNode(context=ctx, parameter_overrides=[Parameter("mode", value="lockstep"),
+                                                            Parameter("ground_truth_rate_hz", value=100.0)])
+    driver = Driver(ctx)
+    driver.record("/joint_states", JointState)
+    driver.record("/ground_truth/odom", Odometry)
+    commands = driver.create_publisher(JointCommand, "/joint_commands", common.QOS_STREAM)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(sim)
+    executor.add_node(driver)
+    assert spin_until(executor, lambda: commands.get_subscription_count())
+    for k in range(12):
+        commands.publish(torque_command(stamp_of(k * 0.002), ZEROS))
+        assert spin_until(executor, lambda: sim.tick == k + 1)
+    assert spin_until(executor, lambda: len(driver.received["/joint_states"]) == 13)
+    truth_ns = sorted(common.stamp_ns(m.header.stamp) for m in driver.received["/ground_truth/odom"])
+    assert [ns for ns in truth_ns if ns > 0] == [10_000_000, 20_000_000]  # tick 0's: before the match
     sim.destroy_node()
     driver.destroy_node()
 
