@@ -25,6 +25,7 @@ from quad_stability.rotations import quat_to_rotation, rotation_to_rpy
 FALL_HEIGHT_M = 0.20  # base below this, or tilted more than FALL_TILT_RAD: fallen
 FALL_TILT_RAD = 0.6
 SAMPLE_PERIOD_NS = 10_000_000  # ground truth sampled for the summary at 100 Hz (every tick for sim time)
+FIRST_COMMAND_REPEAT_S, FIRST_COMMAND_REPEAT_PERIOD_S = 0.5, 0.05  # wall time (Monitor.send_first_step)
 SETTLE_S = 1.0  # a segment's first second (ramp, gait switch) is left out of its mean velocity
 
 
@@ -125,7 +126,18 @@ class Monitor(Node):
                 future = self.set_gait(step.gait)
                 ok = wait(future.done)
         ok = wait(lambda: self.cmd_pub.get_subscription_count() >= 2) and ok  # gait scheduler, planner
-        self.send_command(step)
+        # sent again for a while: a subscriber this side sees as matched may not yet have matched this
+        # publisher on its own side, and drops what comes before (/cmd_vel is volatile). Seen once under
+        # load: the gait scheduler's tick 0 had no command and stood, so the walk came out 12 % slower.
+        # The simulator starts only after this, so every copy arrives before its tick 0.
+        repeat_until = time.monotonic() + FIRST_COMMAND_REPEAT_S
+        while True:
+            self.send_command(step)
+            next_send = time.monotonic() + FIRST_COMMAND_REPEAT_PERIOD_S
+            while time.monotonic() < min(next_send, repeat_until):
+                spin_once()
+            if time.monotonic() >= repeat_until:
+                break
         self.last_cmd_ns = 0
         return ok
 

@@ -624,3 +624,31 @@ def test_a_gait_state_carried_forward_equals_the_schedulers_own():
             swing_share = 1.0 - float(np.min(then[2]))
             tie = (np.abs(own.phase - swing_share) < 1e-9) | (np.minimum(own.phase, 1.0 - own.phase) < 1e-9)
             np.testing.assert_array_equal(carried.contact[~tie], own.contact[~tie])
+
+
+def test_the_monitors_first_command_reaches_a_subscriber_that_matches_only_after_it_was_first_sent(ctx):
+    """Monitor.send_first_step sends the t = 0 command again for a while: a subscriber that had not
+    matched yet when it was first sent (as a node can be, on its own side, under load) still gets it
+    before the simulator starts."""
+    from quad_stability_sim.monitor import CommandStep, Monitor
+    monitor = Monitor([CommandStep(0.0, 0.2, 0.1, 0.1, None)], context=ctx)
+    driver = Driver(ctx)
+    early, late = [], []
+    for _ in range(2):  # the gait scheduler's and the planner's subscriptions
+        driver.create_subscription(Twist, "cmd_vel", early.append, common.QOS_COMMAND)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(monitor)
+    executor.add_node(driver)
+    published = []
+    send = monitor.send_command
+    monitor.send_command = lambda step: (published.append(step), send(step))
+
+    def spin_once():
+        if published and not driver.received.get("late"):  # one comes after the first send
+            driver.received["late"] = driver.create_subscription(Twist, "cmd_vel", late.append, common.QOS_COMMAND)
+        executor.spin_once(timeout_sec=0.01)
+
+    assert monitor.send_first_step(spin_once)
+    assert early and late and late[-1].linear.x == 0.2
+    monitor.destroy_node()
+    driver.destroy_node()
