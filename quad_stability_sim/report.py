@@ -81,8 +81,8 @@ from quad_stability.gait_scheduler import gait_state_from_phases
 from quad_stability.kinematics import feet_positions_in_world
 from quad_stability.legs import JOINT_NAMES, JOINT_SUFFIXES, LEG_NAMES, N_LEGS
 from quad_stability.nodes.common import stamp_ns
-from quad_stability.nodes.conversions import (FORCE_NAMES, JOINT_COMMAND_FIELDS, MalformedMessage, plan_arrays,
-                                              quat_xyzw, vec)
+from quad_stability.nodes.conversions import (FORCE_NAMES, JOINT_COMMAND_FIELDS, MalformedMessage, gait_names,
+                                              plan_arrays, quat_xyzw, vec)
 from quad_stability.metrics import MINI_CHEETAH_MOTOR, MetricsAccumulator, feet_support_triangle, \
     stability_margin, support_polygon_margin, total_power_W
 from quad_stability.rotations import quat_to_rotation, rotation_to_rpy, wrap_angle
@@ -140,6 +140,25 @@ def _named(msg_names, values, names):
     return out
 
 
+def _gait_rows(msg):
+    """(phase, period, duty) per leg for each tick of a /gait/state message (its names:
+    conversions.gait_names), NaN where absent."""
+    ticks = max(1, len(msg.name) // N_LEGS)
+    fields = [_named(msg.name, getattr(msg, f), gait_names(ticks)).reshape(ticks, N_LEGS)
+              for f in ("position", "velocity", "effort")]
+    return [tuple(field[i] for field in fields) for i in range(ticks)]
+
+
+def _tick_ns(joint_state_stamps):
+    """The control period (ns): the most common step between /joint_states stamps (one a tick)."""
+    steps = np.diff(np.array(sorted(joint_state_stamps), dtype=np.int64))
+    steps = steps[steps > 0]
+    if not len(steps):
+        return None
+    values, counts = np.unique(steps, return_counts=True)
+    return int(values[np.argmax(counts)])
+
+
 def _parse_float(text):
     try:
         return float(text)
@@ -174,6 +193,7 @@ def collect(messages) -> RunData:
     """RunData from an iterable of messages: the bag reader's BagMessage, or tuples
     (topic, type, log_time_ns, raw, msg) (a list kept in memory); the decoded msg is last."""
     per = defaultdict(dict)  # topic -> stamp_ns -> parsed tuple (the last message of a stamp wins)
+    gait_messages = []  # (stamp ns, rows): a /gait/state message holds the ticks from its stamp on
     data = RunData()
     for item in messages:
         # a bag's BagMessage (..., data, msg) or a list's (topic, type, log_time_ns, raw, msg)
@@ -191,8 +211,7 @@ def collect(messages) -> RunData:
             per[topic][stamp_ns(msg.header.stamp)] = tuple(
                 _named(msg.name, getattr(msg, f), JOINT_NAMES) for f in JOINT_COMMAND_FIELDS)
         elif topic == T_GAIT:
-            per[topic][stamp_ns(msg.header.stamp)] = tuple(
-                _named(msg.name, getattr(msg, f), LEG_NAMES) for f in ("position", "velocity", "effort"))
+            gait_messages.append((stamp_ns(msg.header.stamp), _gait_rows(msg)))
         elif topic == T_FORCES:
             per[topic][stamp_ns(msg.header.stamp)] = _named(msg.name, msg.effort, FORCE_NAMES).reshape(N_LEGS, 3)
         elif topic == T_FOOT_FORCES:
@@ -221,6 +240,10 @@ def collect(messages) -> RunData:
                 data.diagnostics[status.name].append((t, {kv.key: kv.value for kv in status.values}))
         elif topic == T_CMD:
             data.cmd_vel.append((log_ns, msg.linear.x, msg.linear.y, msg.angular.z))
+    tick_ns = _tick_ns(per[T_JOINTS])
+    for stamp, rows in gait_messages:
+        for i, row in enumerate(rows[:1] if tick_ns is None else rows):
+            per[T_GAIT][stamp + i * (tick_ns or 0)] = row
     missing = [t for t in REQUIRED if not per[t]]
     if missing:
         raise ValueError(f"the recording has no {', '.join(missing)}: cannot compute the metrics")

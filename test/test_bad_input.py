@@ -24,7 +24,8 @@ from trajectory_msgs.msg import JointTrajectory
 from quad_stability.kinematics import feet_positions_in_base, nominal_joint_positions
 from quad_stability.legs import JOINT_NAMES, LEG_NAMES
 from quad_stability.nodes import common, validate
-from quad_stability.nodes.conversions import (PLAN_COORDINATES, cmd_vel_arrays, gait_arrays, imu_arrays,
+from quad_stability.nodes.conversions import (MAX_GAIT_TICKS, PLAN_COORDINATES, cmd_vel_arrays, gait_arrays,
+                                              gait_msg, gait_names, gait_ticks, imu_arrays,
                                               joint_command_arrays, joint_command_msg, joint_state_arrays,
                                               joint_state_msg, odometry_arrays, odometry_msg, plan_arrays, plan_msg,
                                               push_force)
@@ -64,6 +65,12 @@ def good_imu(ns):
 
 def good_gait(ns):
     return joint_state_msg(ts(ns), [0.5] * 4, [0.0] * 4, [1.0] * 4, names=LEG_NAMES)
+
+
+def good_gait_ticks(ns, ticks=3):
+    """Consecutive ticks of a walk in one message, as the gait scheduler sends them."""
+    phase = np.array([[0.1, 0.35, 0.6, 0.85]]) + 0.002 * np.arange(ticks)[:, None]
+    return gait_msg(ts(ns), phase, np.full((ticks, 4), 1.0), np.full((ticks, 4), 0.75))
 
 
 def good_odom(ns):
@@ -181,6 +188,13 @@ GAIT_CASES = joint_state_cases(good_gait, LEG_NAMES) + [
     ("implausible", with_field(good_gait, position=set_index(3, 2.0))),  # phase beyond the cycle
     ("implausible", with_field(good_gait, effort=set_index(1, -0.5))),  # negative duty
 ] + stamp_cases(good_gait)
+GAIT_TICKS_CASES = joint_state_cases(good_gait_ticks, gait_names(3)) + [
+    ("names", with_field(good_gait_ticks, name=renamed(gait_names(3), 5, "RF+3"))),  # a tick it does not hold
+    ("names", with_field(good_gait_ticks, name=renamed(gait_names(3), 4, "LF"))),  # LF+1 named as tick 0's
+    ("names", lambda ns: good_gait_ticks(ns, MAX_GAIT_TICKS + 1)),  # more ticks than a node keeps
+    ("implausible", with_field(good_gait_ticks, position=set_index(9, 2.0))),  # the last tick's RF beyond the cycle
+    ("implausible", with_field(good_gait_ticks, effort=set_index(6, -0.5))),  # negative duty
+]
 ODOM_CASES = [
     ("not_finite", with_field(good_odom, pose__pose__position__x=math.nan)),
     ("not_finite", with_field(good_odom, twist__twist__angular__y=-math.inf)),
@@ -226,6 +240,7 @@ PARSERS = [
     ("joint_states", joint_state_arrays, good_joint_states, JOINT_STATES_CASES),
     ("imu", imu_arrays, good_imu, IMU_CASES),
     ("gait", gait_arrays, good_gait, GAIT_CASES),
+    ("gait_ticks", gait_ticks, good_gait_ticks, GAIT_TICKS_CASES),
     ("odom", odometry_arrays, good_odom, ODOM_CASES),
     ("plan", plan_arrays, good_plan, PLAN_CASES),
     ("joint_commands", joint_command_arrays, good_command, COMMAND_CASES),
@@ -565,3 +580,18 @@ def test_bad_imu_for_100_ms_puts_the_controller_in_safe_mode_and_the_walk_goes_o
         assert not controller.safe_mode  # and out of it again
         assert sim.free_running is None
     assert not summary["fell"] and summary["sim_time_s"] >= RUN_S - 1e-9
+
+
+def test_a_gait_message_of_several_ticks_reads_as_the_ticks_it_holds():
+    """gait_ticks: tick i of a message is its entries LF+i ... LH+i (LF ... LH for i = 0), whatever the
+    order of the names."""
+    msg = good_gait_ticks(0, ticks=4)
+    order = np.random.default_rng(3).permutation(16)
+    shuffled = joint_state_msg(msg.header.stamp, np.array(msg.position)[order], np.array(msg.velocity)[order],
+                               np.array(msg.effort)[order], names=[msg.name[i] for i in order])
+    for ticks in (gait_ticks(msg), gait_ticks(shuffled)):
+        assert len(ticks) == 4
+        for i, (phase, period, duty) in enumerate(ticks):
+            np.testing.assert_allclose(phase, [0.1 + 0.002 * i, 0.35 + 0.002 * i, 0.6 + 0.002 * i, 0.85 + 0.002 * i])
+            assert list(period) == [1.0] * 4 and list(duty) == [0.75] * 4
+    assert [list(a) for a in gait_arrays(shuffled)] == [list(a) for a in gait_ticks(msg)[0]]

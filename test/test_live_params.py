@@ -20,6 +20,7 @@ from sensor_msgs.msg import JointState
 
 from quad_stability.gait import GaitPattern
 from quad_stability.gait_scheduler import GaitScheduler, patterns_from_params
+from quad_stability.nodes.conversions import gait_ticks
 from quad_stability.nodes.grf_controller import GrfControllerNode
 from quad_stability.params import NODE_PARAMS, READ_ONLY, ParameterError, resolve
 from quad_stability_msgs.msg import JointCommand
@@ -229,8 +230,11 @@ def test_a_new_walk_period_reaches_the_running_walk_at_a_cycle_boundary():
     with InProcessStack(gait="walk", schedule=[CommandStep(0.0, 0.1, 0.0, 0.0)]) as stack:
         caller = ParamCaller(stack)
         gait = {}  # tick -> (LF phase, period)
-        caller.create_subscription(JointState, "/gait/state", lambda m: gait.setdefault(
-            tick_of(m.header.stamp), (m.position[0], m.velocity[0])), 100)
+
+        def record(msg):  # a message holds the next ticks' schedule
+            for i, (phase, period, _) in enumerate(gait_ticks(msg)):
+                gait.setdefault(tick_of(msg.header.stamp) + i, (phase[0], period[0]))
+        caller.create_subscription(JointState, "/gait/state", record, 100)
         stack.run(1.0)
         assert caller.set("gait_scheduler", "walk_period_s", 0.8).successful
         t_set = stack.monitor.sim_time_s

@@ -20,7 +20,7 @@ from quad_stability.gait_scheduler import gait_state_from_phases
 from quad_stability.legs import JOINT_NAMES, LEG_NAMES
 from quad_stability.nodes import common
 from quad_stability.nodes.com_planner import ComPlannerNode
-from quad_stability.nodes.conversions import gait_arrays, joint_command_msg, joint_state_msg
+from quad_stability.nodes.conversions import gait_arrays, gait_ticks, joint_command_msg, joint_state_msg
 from quad_stability.nodes.gait_scheduler import GaitSchedulerNode
 from quad_stability.nodes.grf_controller import GrfControllerNode
 from quad_stability.nodes.state_estimator import StateEstimatorNode
@@ -132,6 +132,8 @@ class Driver(Node):
 
 
 def test_gait_scheduler_walks_in_the_paper_order_when_commanded(ctx):
+    """At each /clock tick k the state of tick k+1 is out; one message holds ahead_ticks ticks
+    (10 at 500 Hz), the messages follow one another without a gap or an overlap."""
     node = GaitSchedulerNode(context=ctx, parameter_overrides=SIM_TIME)
     driver = Driver(ctx)
     driver.record("gait/state", JointState)
@@ -140,22 +142,33 @@ def test_gait_scheduler_walks_in_the_paper_order_when_commanded(ctx):
     executor.add_node(driver)
     assert spin_until(executor, lambda: node.count_subscribers("/gait/state") >= 1 and
                       driver.count_subscribers("/clock") >= 1)
-    swing_order = []
+    messages = driver.received["gait/state"]
+    states = {}  # tick ns -> (phase, period, duty)
+    read = [0]  # messages read into states
+
+    def has(tick_ns):
+        for msg in messages[read[0]:]:
+            for i, arrays in enumerate(gait_ticks(msg)):
+                assert states.setdefault(common.stamp_ns(msg.header.stamp) + i * 2_000_000, arrays) is arrays
+        read[0] = len(messages)
+        return tick_ns in states
+
     for k in range(0, 1001):  # 2 s of 2 ms ticks
-        t = k * 0.002
-        driver.clock.publish(Clock(clock=stamp_of(t)))
+        driver.clock.publish(Clock(clock=stamp_of(k * 0.002)))
         if k % 25 == 0:
             driver.cmd.publish(Twist())  # a (zero) command keeps it stepping
-        assert spin_until(executor, lambda: len(driver.received["gait/state"]) > k, 5.0)
-        msg = driver.received["gait/state"][-1]
-        assert common.stamp_ns(msg.header.stamp) == round(t * 1e9)
-        state = gait_state_from_phases(t, *gait_arrays(msg))
+        assert spin_until(executor, lambda: has((k + 1) * 2_000_000), 5.0)
+    assert node.ahead_ticks == 10 and len(messages) == 1 + 1000 // 10
+    ends = [common.stamp_ns(m.header.stamp) + (len(m.name) // 4 - 1) * 2_000_000 for m in messages]
+    assert [common.stamp_ns(m.header.stamp) for m in messages] == [0] + [end + 2_000_000 for end in ends[:-1]]
+    swing_order = []
+    for ns in sorted(states):
+        state = gait_state_from_phases(ns * 1e-9, *states[ns])
         swinging = [LEG_NAMES[i] for i in range(4) if not state.contact[i]]
         assert len(swinging) <= 1
         if swinging and (not swing_order or swing_order[-1] != swinging[0]):
             swing_order.append(swinging[0])
-    first_msg = driver.received["gait/state"][0]
-    assert gait_state_from_phases(0.0, *gait_arrays(first_msg)).contact.all()  # starts standing
+    assert gait_state_from_phases(0.0, *states[0]).contact.all()  # starts standing
     assert swing_order[:5] == ["LF", "RH", "RF", "LH", "LF"]
     node.destroy_node()
     driver.destroy_node()

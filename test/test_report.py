@@ -296,3 +296,21 @@ def test_the_papers_margin_is_against_the_real_feet_and_the_planned_foothold():
     assert feet["mean_m"] == pytest.approx(np.mean(per_tick), abs=1e-12)
     assert m["mean_fz_realized_N"] == pytest.approx(24.0)
     assert m["mean_fz_commanded_N"] == pytest.approx(m["mean_fz_N"])
+
+
+def test_gait_messages_of_several_ticks_give_the_same_run_as_one_message_a_tick():
+    """The gait scheduler sends the next ticks' schedule in one /gait/state message (tick i at the
+    stamp plus i control periods; conversions.gait_names): the report reads each tick of it."""
+    from quad_stability.nodes.conversions import gait_msg, gait_ticks
+    per_tick = messages()
+    gait = [m for m in per_tick if m[0] == "/gait/state"]
+    blocks = []
+    for first, last in ((0, 2), (3, 4)):  # ticks 0-2 in one message, 3-4 in another
+        ticks = [gait_ticks(m[-1])[0] for m in gait[first:last + 1]]
+        msg = gait_msg(stamp(first), *(np.array([t[i] for t in ticks]) for i in range(3)))
+        blocks.append(("/gait/state", "JointState", round(first * DT * 1e9), None, msg))
+    grouped = [m for m in per_tick if m[0] != "/gait/state"] + blocks
+    a, b = report.collect(per_tick), report.collect(grouped)
+    assert b.n == a.n == N
+    for field in ("phase", "period", "duty", "contact"):
+        np.testing.assert_array_equal(getattr(b, field), getattr(a, field))

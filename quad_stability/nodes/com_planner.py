@@ -1,6 +1,6 @@
 """com_planner node: footholds, swing splines, support triangle and CoM plan (Sec. 3.2-3.3).
 
-Inputs of tick k: /odom and /gait/state stamped k, the /joint_states message sent at
+Inputs of tick k: /odom stamped k and tick k of /gait/state (common.put_input), the /joint_states message sent at
 tick k (state_estimator.joint_states_sync); plus /cmd_vel whenever it comes. Outputs, stamped k: /plan/reference every tick and, for viewers and
 the metrics, /plan/support_triangle at marker_rate_hz (markers cost more to build
 than the whole plan).
@@ -24,7 +24,7 @@ from quad_stability.kinematics import feet_positions_in_world
 from quad_stability.nodes import common, validate
 from quad_stability.nodes.state_estimator import joint_states_sync
 from quad_stability.params import GaitValues
-from quad_stability.nodes.conversions import (MalformedMessage, cmd_vel_arrays, gait_arrays, joint_state_arrays,
+from quad_stability.nodes.conversions import (MalformedMessage, cmd_vel_arrays, gait_ticks, joint_state_arrays,
                                               odometry_arrays, plan_msg, triangle_markers)
 from quad_stability.rotations import rotation_to_rpy
 from quad_stability.state_machine import LocomotionPlanner
@@ -96,7 +96,7 @@ class ComPlannerNode(common.ParameterNode):
             p_com, _, R, v_com, _ = odometry_arrays(msg)
             return p_com, R, v_com
         if name == "gait":
-            return gait_arrays(msg)
+            return gait_ticks(msg)
         return joint_state_arrays(msg)[0]  # checked as every node checks it; the velocities are not used
 
     def on_input(self, name, msg):
@@ -109,10 +109,10 @@ class ComPlannerNode(common.ParameterNode):
                 self.publish_diagnostics()
             return
         self.sim_clock.advance(taken[0])
-        tick = self.sync.put(name, taken[1], taken[0])
-        if tick is None:
-            return
-        ns, m = tick
+        for tick in common.put_input(self.sync, name, taken[1], taken[0], self.tick_ns):
+            self.plan(*tick)
+
+    def plan(self, ns, m):
         if ns == self.last_tick_ns:
             # a re-offered tick (start-up): sent again as computed, not planned again (the
             # planner moves on at every update; how many re-offers come depends on the load)

@@ -22,7 +22,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from quad_stability.nodes import stopping
-from quad_stability.nodes.conversions import transform_msg
+from quad_stability.nodes.conversions import MAX_GAIT_TICKS, transform_msg
 from quad_stability.params import READ_ONLY, ParameterError, declared
 
 # Sensor streams and per-tick plans: reliable, keep the last few. Reliable so that
@@ -254,7 +254,8 @@ class StampSync:
 
     synced inputs must carry stamp k. lagged inputs are those of tick k - lag_ns (of tick
     0 at the first ticks), returned as (item, stamp ns). The last `depth` stamps of each
-    are kept (one node may run a tick ahead of another).
+    are kept (one node may run a tick ahead of another; `depths`: another number for some,
+    such as /gait/state's ticks, which come up to MAX_GAIT_TICKS ahead).
 
     per_tick inputs come exactly once per tick, in order, each stamped with its sample's
     time, which may be older than the tick (the simulator's /joint_states bus: a lost or
@@ -271,9 +272,11 @@ class StampSync:
     stall the chain; which one that is depends on the delivery order.
     """
 
-    def __init__(self, synced, held=(), max_age_ns=0, depth=8, lagged=(), lag_ns=0, per_tick=(), tick_ns=0):
+    def __init__(self, synced, held=(), max_age_ns=0, depth=8, lagged=(), lag_ns=0, per_tick=(), tick_ns=0,
+                 depths=None):
         if per_tick and tick_ns <= 0:
             raise ValueError("per_tick inputs need tick_ns")
+        self.depths = {name: depth for name in (*synced, *held, *lagged, *per_tick)} | dict(depths or {})
         self.synced = {name: {} for name in synced}  # name -> {stamp ns: item}
         self.lagged = {name: {} for name in lagged}  # name -> {stamp ns: item}
         self.held = {name: [] for name in held}  # name -> the last `depth` (stamp ns, item), in arrival order
@@ -282,7 +285,6 @@ class StampSync:
         self.max_age_ns = max_age_ns
         self.lag_ns = lag_ns
         self.tick_ns = tick_ns
-        self.depth = depth
         self.last_tick_ns = None
 
     def put(self, name, item, ns=None):
@@ -290,7 +292,7 @@ class StampSync:
         if name in self.held:
             box = self.held[name]
             box.append((ns, item))
-            del box[:-self.depth]
+            del box[:-self.depths[name]]
             # a sample that comes after the rest of a tick completes the newest such tick
             pending = [k for k in self._synced_stamps() if self.last_tick_ns is None or k > self.last_tick_ns]
             return self._complete(max(pending)) if pending else None
@@ -301,13 +303,11 @@ class StampSync:
             self.last_per_tick_ns[name] = tick_ns
             box = self.per_tick[name]
             box[tick_ns] = (ns, item)
-            for old in sorted(box)[:-self.depth]:
-                del box[old]
+            self._prune(name, box)
             return self._complete(tick_ns)
         box = self.synced[name] if name in self.synced else self.lagged[name]
         box[ns] = item
-        for old in sorted(box)[:-self.depth]:
-            del box[old]
+        self._prune(name, box)
         if name in self.synced:
             return self._complete(ns)
         # a lagged input of tick j completes tick j + lag (and, at the start, the ticks that use tick 0's)
@@ -317,6 +317,11 @@ class StampSync:
                 if tick is not None:
                     return tick
         return None
+
+    def _prune(self, name, box) -> None:
+        if len(box) > self.depths[name]:  # the oldest stamps go
+            for old in sorted(box)[:-self.depths[name]]:
+                del box[old]
 
     def older(self, name, ns) -> str:
         """Why a message of input `name` stamped ns can no longer be used ('' if it can): a
@@ -371,6 +376,18 @@ class StampSync:
             inputs[name] = max(usable, key=lambda pair: pair[0])[1]
         self.last_tick_ns = ns
         return ns, inputs
+
+
+GAIT_KEPT = 2 * MAX_GAIT_TICKS + 8  # /gait/state ticks a node keeps: two messages' worth and a few more
+
+
+def put_input(sync, name, item, ns, tick_ns) -> list:
+    """sync.put (StampSync's or NewestInputs') of one parsed input; of a /gait/state message
+    (item: conversions.gait_ticks' list), each of its ticks at its own stamp, one control period
+    apart. The ticks this completed, in order: (k, inputs) each."""
+    items = enumerate(item) if name == "gait" else [(0, item)]
+    ticks = (sync.put(name, one, ns + i * tick_ns) for i, one in items)
+    return [tick for tick in ticks if tick is not None]
 
 
 class SimClockFromStamps:

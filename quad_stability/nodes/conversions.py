@@ -202,20 +202,45 @@ def odometry_arrays(msg: Odometry):
     return values[:3], quat, R, R @ values[3:6], R @ values[6:]
 
 
+GAIT_AHEAD_S = 0.02  # a /gait/state message holds this much of the schedule (10 ticks at 500 Hz)
+MAX_GAIT_TICKS = 50  # the most ticks a /gait/state message may hold (the consumers keep two messages' worth)
+
+
+@functools.lru_cache(maxsize=8)
+def gait_names(ticks: int) -> tuple:
+    """The names of a /gait/state message of `ticks` control ticks: LF, RF, RH, LH for the tick of
+    its stamp, then LF+1 ... LH+1 for the tick after it, and so on."""
+    return tuple(LEG_NAMES) + tuple(f"{leg}+{i}" for i in range(1, ticks) for leg in LEG_NAMES)
+
+
 def gait_msg(stamp, phase, period_s, duty) -> JointState:
-    """/gait/state: per leg (name LF, RF, RH, LH) position = phase in [0, 1) with 0 at lift-off,
-    velocity = cycle period T (s, 0 while standing), effort = duty factor (1 while standing)."""
-    return joint_state_msg(stamp, phase, period_s, duty, names=LEG_NAMES)
+    """/gait/state: the schedule of one tick ((4,) each) or of consecutive ticks ((ticks, 4) each,
+    the first at `stamp`, one control period apart). Per leg and tick (names: gait_names) position =
+    phase in [0, 1) with 0 at lift-off, velocity = cycle period T (s, 0 while standing), effort =
+    duty factor (1 while standing)."""
+    phase = np.atleast_2d(phase)
+    return joint_state_msg(stamp, phase, period_s, duty, names=gait_names(len(phase)))
 
 
-def gait_arrays(msg: JointState):
-    """(phase, period_s, duty) per leg of /gait/state; rejects what joint_state_arrays does and a
-    phase outside [0, 1], a negative period or a duty outside [0, 1]."""
-    phase, period, duty = joint_state_arrays(msg, ("position", "velocity", "effort"), names=LEG_NAMES,
+def gait_ticks(msg: JointState) -> list:
+    """[(phase, period_s, duty) per leg] for each tick of a /gait/state message, the first at its
+    stamp; rejects names other than gait_names' (in any order), more than MAX_GAIT_TICKS ticks,
+    what joint_state_arrays does, and a phase outside [0, 1], a negative period or a duty outside
+    [0, 1]."""
+    ticks, rest = divmod(len(msg.name), N_LEGS)
+    if rest or not 1 <= ticks <= MAX_GAIT_TICKS:
+        raise MalformedMessage(f"{len(msg.name)} names: expected LF, RF, RH, LH for each of 1 to "
+                               f"{MAX_GAIT_TICKS} ticks", "names")
+    phase, period, duty = joint_state_arrays(msg, ("position", "velocity", "effort"), names=gait_names(ticks),
                                              bounds=GAIT_BOUNDS)
     if min(phase.min(), period.min(), duty.min()) < 0.0:
         raise MalformedMessage("negative phase, period or duty", "implausible")
-    return phase, period, duty
+    return [(phase[i:i + N_LEGS], period[i:i + N_LEGS], duty[i:i + N_LEGS]) for i in range(0, len(phase), N_LEGS)]
+
+
+def gait_arrays(msg: JointState):
+    """(phase, period_s, duty) per leg of the first tick of a /gait/state message (gait_ticks)."""
+    return gait_ticks(msg)[0]
 
 
 def plan_msg(stamp, p_com, v_com, a_com, yaw, yaw_rate, p_feet, v_feet, a_feet, out=None) -> JointTrajectory:

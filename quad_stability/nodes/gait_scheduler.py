@@ -1,4 +1,7 @@
-"""gait_scheduler node: publishes /gait/state, one control tick ahead of /clock."""
+"""gait_scheduler node: publishes /gait/state, the schedule of the next GAIT_AHEAD_S (10 ticks at 500 Hz) in
+one message, a tick before the first of them; its inputs (/cmd_vel, a new gait) take effect at the
+next message."""
+import numpy as np
 from geometry_msgs.msg import Twist
 from rosgraph_msgs.msg import Clock
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -6,7 +9,7 @@ from sensor_msgs.msg import JointState
 
 from quad_stability.gait_scheduler import GaitScheduler, patterns_from_params
 from quad_stability.nodes import common, validate
-from quad_stability.nodes.conversions import MalformedMessage, cmd_vel_arrays, gait_msg
+from quad_stability.nodes.conversions import GAIT_AHEAD_S, MalformedMessage, cmd_vel_arrays, gait_msg
 
 
 class GaitSchedulerNode(common.ParameterNode):
@@ -16,6 +19,7 @@ class GaitSchedulerNode(common.ParameterNode):
         self.scheduler = GaitScheduler(patterns_from_params(self.p), self.p["gait"],
                                        switch_stand_s=self.p["switch_stand_s"])
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])
+        self.ahead_ticks = max(1, round(GAIT_AHEAD_S * self.p["control_rate_hz"]))
         self.last_cmd_ns = None
         self.last_tick_ns = None  # the newest tick whose state was published
         self.last_clock_ns = None
@@ -45,9 +49,12 @@ class GaitSchedulerNode(common.ParameterNode):
         self.last_cmd_ns = self.get_clock().now().nanoseconds
 
     def on_clock(self, msg: Clock):
-        """At tick k publishes the gait state of tick k+1 (and of k itself at the start):
-        the state is a function of time and the command, so it can be ready before the
-        sensors of k+1, and the estimator need not wait for this node in the chain."""
+        """At tick k, when the state of tick k+1 has not been sent: the states of the ticks from
+        the first one not sent (k itself at the start) to k + ahead_ticks, in one message. The
+        state is a function of time and the command, so it can be ready before the sensors of
+        k+1 and the estimator need not wait for this node in the chain; one message for
+        ahead_ticks ticks saves a publish and three deliveries a tick. The price: a /cmd_vel (its
+        timeout) or a new gait reaches the schedule up to ahead_ticks later."""
         taken = self.guard.take("clock", msg.clock, lambda m: m, msg)
         if taken is None:
             return  # rejected: counted and said; the next tick publishes what this one would have
@@ -60,30 +67,36 @@ class GaitSchedulerNode(common.ParameterNode):
                 self.pub.publish(sent)
             return
         self.last_clock_ns = now_ns
-        for tick_ns in (now_ns, now_ns + self.tick_ns):
-            if self.last_tick_ns is None or tick_ns > self.last_tick_ns:
-                self.publish_tick(tick_ns)
+        if self.last_tick_ns is None or self.last_tick_ns <= now_ns:
+            first_ns = now_ns if self.last_tick_ns is None else max(self.last_tick_ns + self.tick_ns, now_ns)
+            self.publish_ticks(first_ns, now_ns + self.ahead_ticks * self.tick_ns)
 
-    def publish_tick(self, now_ns):
+    def publish_ticks(self, first_ns, last_ns):
+        """The schedule of the ticks first_ns ... last_ns, in one /gait/state message."""
         self.apply_parameter_changes()
-        self.last_tick_ns = now_ns
-        timed_out = self.last_cmd_ns is None or now_ns - self.last_cmd_ns > self.p["cmd_timeout_s"] * 1e9
-        if timed_out != self.idle:
-            self.idle = timed_out
-            self.get_logger().info("no /cmd_vel: coming to a stand" if timed_out else "/cmd_vel received: stepping")
-        self.scheduler.request("stand" if timed_out else self.p["gait"])
-        state = self.scheduler.update(now_ns * 1e-9)
-        phase, period, duty = self.scheduler.wire(state)
-        msg = gait_msg(common.time_msg(now_ns), phase, period, duty)
+        states = []
+        for now_ns in range(first_ns, last_ns + 1, self.tick_ns):
+            timed_out = self.last_cmd_ns is None or now_ns - self.last_cmd_ns > self.p["cmd_timeout_s"] * 1e9
+            if timed_out != self.idle:
+                self.idle = timed_out
+                self.get_logger().info("no /cmd_vel: coming to a stand" if timed_out else "/cmd_vel received: stepping")
+            self.scheduler.request("stand" if timed_out else self.p["gait"])
+            states.append(self.scheduler.wire(self.scheduler.update(now_ns * 1e-9)))
+            if (now_ns // self.tick_ns) % 50 == 0:  # 10 Hz at 500 Hz
+                self.publish_diagnostics(timed_out)
+        self.last_tick_ns = last_ns
+        phase, period, duty = (np.array([s[i] for s in states]) for i in range(3))
+        msg = gait_msg(common.time_msg(first_ns), phase, period, duty)
         self.pub.publish(msg)
         self.sent = (self.sent + [msg])[-2:]
-        if (now_ns // self.tick_ns) % 50 == 0:  # 10 Hz at 500 Hz
-            level = DiagnosticStatus.OK if not timed_out else DiagnosticStatus.WARN
-            common.publish_diagnostics(self, self.diag_pub, [common.diagnostic_status(
-                "gait_scheduler", "quad_stability", level,
-                "cmd_vel timed out: standing" if timed_out else "ok",
-                {"gait": self.scheduler.current, "requested": self.scheduler.requested,
-                 "cmd_vel_timeout": timed_out, **self.guard.diagnostic_values()})])
+
+    def publish_diagnostics(self, timed_out):
+        level = DiagnosticStatus.OK if not timed_out else DiagnosticStatus.WARN
+        common.publish_diagnostics(self, self.diag_pub, [common.diagnostic_status(
+            "gait_scheduler", "quad_stability", level,
+            "cmd_vel timed out: standing" if timed_out else "ok",
+            {"gait": self.scheduler.current, "requested": self.scheduler.requested,
+             "cmd_vel_timeout": timed_out, **self.guard.diagnostic_values()})])
 
 
 def main(args=None):

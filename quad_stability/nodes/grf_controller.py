@@ -1,6 +1,7 @@
 """grf_controller node: Eq. 15-26, from the plan and the state to the joint drives' command.
 
-Inputs of tick k: /imu/data and /gait/state stamped k, the /joint_states message the
+Inputs of tick k: /imu/data stamped k and tick k of /gait/state (a message holds several
+ticks: common.put_input), the /joint_states message the
 simulator sent at tick k (counted, common.StampSync per_tick: after a lost sample it is
 the one before again, at most sensor_timeout_s old, so the tick does not stall), and
 /odom and /plan/reference of tick k-1 (of tick 0 at tick 0), carried forward one tick
@@ -42,7 +43,7 @@ from quad_stability.gait_scheduler import gait_name, gait_state_from_phases
 from quad_stability.legs import JOINT_NAMES, LEG_NAMES
 from quad_stability.nodes import common, validate
 from quad_stability.params import GAITS, GaitValues, for_gait
-from quad_stability.nodes.conversions import (FORCE_NAMES, gait_arrays, imu_arrays,
+from quad_stability.nodes.conversions import (FORCE_NAMES, gait_ticks, imu_arrays,
                                               joint_command_msg, joint_state_arrays, joint_state_msg, odometry_arrays,
                                               plan_arrays)
 from quad_stability.rotations import quat_to_rotation
@@ -59,8 +60,9 @@ class NewestInputs:
     before the sensors of k: the last few of each are kept), returned as (item, stamp ns) as
     StampSync's lagged inputs are. The same put() as StampSync; nothing waits for a tick."""
 
-    def __init__(self, trigger, others, max_age_ns, depth=4):
-        self.trigger, self.max_age_ns, self.depth = trigger, max_age_ns, depth
+    def __init__(self, trigger, others, max_age_ns, depth=4, depths=None):
+        self.trigger, self.max_age_ns = trigger, max_age_ns
+        self.depths = {name: depth for name in others} | dict(depths or {})  # as StampSync's
         self.kept = {name: [] for name in others}  # name -> the last `depth` (stamp ns, item), by stamp
         self.last_trigger_ns = -1
 
@@ -78,7 +80,7 @@ class NewestInputs:
             # otherwise fill the box with copies of tick 1 and push tick 0 out before tick 0 is computed
             box = [pair for pair in self.kept[name] if pair[0] != ns] + [(ns, item)]
             box.sort(key=lambda pair: pair[0])
-            self.kept[name] = box[-self.depth:]
+            self.kept[name] = box[-self.depths[name]:]
             return None
         self.last_trigger_ns = max(self.last_trigger_ns, ns)
         inputs = {self.trigger: item}
@@ -114,10 +116,12 @@ class GrfControllerNode(common.ParameterNode):
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])
         self.timeout_ns = round(self.p["sensor_timeout_s"] * 1e9)
         if self.p["newest_inputs"]:  # real time: the newest of everything, its age carried forward
-            self.sync = NewestInputs("imu", ["joints", "gait", "odom", "plan"], max_age_ns=self.timeout_ns)
+            self.sync = NewestInputs("imu", ["joints", "gait", "odom", "plan"], max_age_ns=self.timeout_ns,
+                                     depths={"gait": common.GAIT_KEPT})
         else:  # lockstep: the tick's sensors and gait, the estimate and plan of exactly the tick before
             self.sync = common.StampSync(["imu", "gait"], per_tick=["joints"], tick_ns=self.tick_ns,
-                                         lagged=["odom", "plan"], lag_ns=self.tick_ns, max_age_ns=self.timeout_ns)
+                                         lagged=["odom", "plan"], lag_ns=self.tick_ns, max_age_ns=self.timeout_ns,
+                                         depths={"gait": common.GAIT_KEPT})
         self.newest_ns = {name: None for name in INPUTS}
         self.last_command_ns = -1
         self.safe_mode = False
@@ -183,10 +187,11 @@ class GrfControllerNode(common.ParameterNode):
         # that the tick is there
         if item is not None:
             self.sim_clock.advance(ns)
-            self.newest_ns[name] = max(ns, self.newest_ns[name] if self.newest_ns[name] is not None else ns)
-            tick = self.sync.put(name, item, ns)
-            if tick is not None and tick[0] > self.last_command_ns:
-                self.compute(*tick)
+            last_ns = ns + (len(item) - 1) * self.tick_ns if name == "gait" else ns  # a message's last tick
+            self.newest_ns[name] = max(last_ns, self.newest_ns[name] if self.newest_ns[name] is not None else last_ns)
+            for tick in common.put_input(self.sync, name, item, ns, self.tick_ns):
+                if tick[0] > self.last_command_ns:
+                    self.compute(*tick)
         if name == "imu" and ns > self.last_command_ns:
             self.check_stale(ns)
 
@@ -200,7 +205,7 @@ class GrfControllerNode(common.ParameterNode):
             quat, gyro, _ = imu_arrays(msg)
             return quat_to_rotation(quat), gyro
         if name == "gait":
-            return gait_arrays(msg)
+            return gait_ticks(msg)
         if name == "odom":
             p_com, _, _, v_com, _ = odometry_arrays(msg)
             return p_com, v_com

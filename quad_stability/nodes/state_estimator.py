@@ -6,7 +6,7 @@ from nav_msgs.msg import Odometry
 from quad_stability.estimator import LegOdometry, trusted_stance_legs
 from quad_stability.gait_scheduler import gait_state_from_phases
 from quad_stability.nodes import common, validate
-from quad_stability.nodes.conversions import (BASE_FRAME, WORLD_FRAME, gait_arrays, imu_arrays, joint_state_arrays,
+from quad_stability.nodes.conversions import (BASE_FRAME, WORLD_FRAME, gait_ticks, imu_arrays, joint_state_arrays,
                                               odometry_msg)
 
 
@@ -14,10 +14,11 @@ def joint_states_sync(p, synced):
     """The estimator's and the planner's tick: `synced` inputs stamped k and /joint_states, in
     lockstep the one the simulator sent at tick k (counted), with newest_inputs the newest."""
     max_age_ns = round(p["joint_states_max_age_s"] * 1e9)
+    depths = {"gait": common.GAIT_KEPT}
     if p["newest_inputs"]:
-        return common.StampSync(synced, held=["joints"], max_age_ns=max_age_ns)
+        return common.StampSync(synced, held=["joints"], max_age_ns=max_age_ns, depths=depths)
     return common.StampSync(synced, per_tick=["joints"], tick_ns=round(1e9 / p["control_rate_hz"]),
-                            max_age_ns=max_age_ns)
+                            max_age_ns=max_age_ns, depths=depths)
 
 
 class StateEstimatorNode(common.ParameterNode):
@@ -26,6 +27,7 @@ class StateEstimatorNode(common.ParameterNode):
         self.p = common.declare_parameters(self, "state_estimator")
         self.odometry = LegOdometry.from_params(self.p)
         self.sync = joint_states_sync(self.p, ["imu", "gait"])
+        self.tick_ns = round(1e9 / self.p["control_rate_hz"])
         self.guard = validate.InputGuard(self, {"joints": "joint_states", "imu": "imu/data", "gait": "gait/state"},
                                          validate.lead_ns(self.p), self.sync.older)
         self.published = 0
@@ -47,7 +49,7 @@ class StateEstimatorNode(common.ParameterNode):
             return joint_state_arrays(msg)
         if name == "imu":
             return imu_arrays(msg)  # (quat, gyro, specific force)
-        return gait_arrays(msg)
+        return gait_ticks(msg)
 
     def on_input(self, name, msg):
         self.apply_parameter_changes()
@@ -60,10 +62,11 @@ class StateEstimatorNode(common.ParameterNode):
             return
         msg_ns, item = taken
         self.sim_clock.advance(msg_ns)
-        tick = self.sync.put(name, (msg_ns, item) if name == "joints" else item, msg_ns)
-        if tick is None:
-            return
-        ns, m = tick
+        for tick in common.put_input(self.sync, name, (msg_ns, item) if name == "joints" else item, msg_ns,
+                                     self.tick_ns):
+            self.estimate(*tick)
+
+    def estimate(self, ns, m):
         # A late /joint_states sample (delayed or the last one before a loss) is paired
         # with the IMU and gait of its own tick, so the leg odometry sees one instant;
         # the position is then carried forward to this tick with the estimated velocity.

@@ -55,14 +55,15 @@ def _push_node_class():
 
     from quad_stability.gait_scheduler import gait_state_from_phases
     from quad_stability.nodes import common
-    from quad_stability.nodes.conversions import gait_arrays, to_vector3
+    from quad_stability.nodes.conversions import gait_ticks, to_vector3
 
     class PushNode(Node):
         """Sends one push on /sim/push at the /clock tick of t_push_s, and notes which legs
         /gait/state has in stance during it."""
 
-        def __init__(self, t_push_s, force_in_world_N, duration_s, **kwargs):
+        def __init__(self, t_push_s, force_in_world_N, duration_s, tick_rate_hz, **kwargs):
             super().__init__("push_trial", **kwargs)
+            self.tick_rate_hz = tick_rate_hz  # the control rate: /gait/state's ticks are its periods
             self.t_push_s, self.t_end_s = t_push_s, t_push_s + duration_s
             self.force = np.asarray(force_in_world_N, float)
             self.pub = self.create_publisher(WrenchStamped, "sim/push", common.QOS_COMMAND)
@@ -83,11 +84,12 @@ def _push_node_class():
                 self.sent_at_s = t
 
         def on_gait(self, msg):
-            t = common.stamp_s(msg.header.stamp)
-            if self.t_push_s - 1e-9 <= t < self.t_end_s - 1e-9:
-                state = gait_state_from_phases(t, *gait_arrays(msg))
-                self.stance_during_push &= state.contact
-                self.gait_ticks_in_push += 1
+            t0, tick_s = common.stamp_s(msg.header.stamp), 1.0 / self.tick_rate_hz
+            for i, arrays in enumerate(gait_ticks(msg)):  # a message holds the next few ticks
+                t = t0 + i * tick_s
+                if self.t_push_s - 1e-9 <= t < self.t_end_s - 1e-9:
+                    self.stance_during_push &= gait_state_from_phases(t, *arrays).contact
+                    self.gait_ticks_in_push += 1
 
     return PushNode
 
@@ -115,8 +117,8 @@ def push_trial(gait: str, direction: str, impulse_Ns: float, params_file=None, s
                               1.0 / sim_p["control_rate_hz"])
         force_N = impulse_Ns / duration_s
         force_in_world = force_N * np.array(PUSH_DIRECTION_IN_WORLD[direction])
-        pusher = _push_node_class()(t_push, force_in_world, duration_s, context=stack.context,
-                                    parameter_overrides=[Parameter("use_sim_time", value=True)])
+        pusher = _push_node_class()(t_push, force_in_world, duration_s, sim_p["control_rate_hz"],
+                                    context=stack.context, parameter_overrides=[Parameter("use_sim_time", value=True)])
         stack.executor.add_node(pusher)
         t_end = t_push + duration_s + after_s
         try:
