@@ -96,6 +96,24 @@ def test_stamp_sync_never_completes_a_tick_older_than_the_last_but_the_same_one_
     assert sync.put("gait", msg(0.004)) is None and sync.put("odom", msg(0.004))[0] == 4_000_000
 
 
+@pytest.mark.parametrize("depths,completed", [({"gait": common.GAIT_KEPT}, 11), (None, 8)])
+def test_the_ticks_of_one_gait_message_each_complete_their_tick(depths, completed):
+    """put_input files a /gait/state message's ticks at their own stamps; the estimator's sync then
+    completes ticks 0 ... 10 one by one as their joints and IMU come. With the default depth of 8 the
+    nearest three ticks of an 11-tick message are pushed out, and those ticks never complete."""
+    sync = common.StampSync(["imu", "gait"], per_tick=["joints"], tick_ns=2_000_000, max_age_ns=10_000_000,
+                            depths=depths)
+    assert common.put_input(sync, "gait", [f"gait{i}" for i in range(11)], 0, 2_000_000) == []
+    done = []
+    for k in range(11):
+        assert common.put_input(sync, "imu", f"imu{k}", k * 2_000_000, 2_000_000) == []
+        done += common.put_input(sync, "joints", f"joints{k}", k * 2_000_000, 2_000_000)
+    assert len(done) == completed
+    for ns, inputs in done:
+        k = ns // 2_000_000
+        assert inputs == {"imu": f"imu{k}", "gait": f"gait{k}", "joints": f"joints{k}"}
+
+
 @pytest.mark.parametrize("override,needle", [
     (Parameter("walk_duty", value=2.0), "'walk_duty' = 2.0 is invalid: allowed in [0.5, 0.95]"),
     (Parameter("gait", value="gallop"), "allowed one of walk, trot, stand"),
