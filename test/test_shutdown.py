@@ -118,7 +118,7 @@ class Children(launcher.Children):
         return self.procs[name], self.logs[name]
 
     def node(self, name):
-        args = argparse.Namespace(mode="lockstep", gui=False, gait=None, namespace="/")
+        args = argparse.Namespace(mode="lockstep", gui=False, gait=None, namespace="/", record=None, foxglove=None)
         return self.start(name, launcher.child_argv(name, default_params_file(), args))
 
     def kill_all(self):
