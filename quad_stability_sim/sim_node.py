@@ -1,5 +1,6 @@
-"""pybullet_sim node: the robot's motor drives and IMU, /clock, and the ground truth (every tick on
-/ground_truth/odom, and as world -> base_link_truth on tf at tf_rate_hz).
+"""pybullet_sim node: the robot's motor drives and IMU, /clock, and the ground truth (on
+/ground_truth/odom every tick or at ground_truth_rate_hz, and as world -> base_link_truth on tf
+at tf_rate_hz).
 
 The drives: each /joint_commands (quad_stability_msgs/JointCommand: q_d, qd_d, tau_ff,
 kp, kd per named joint) is held by the joints' drives, which apply

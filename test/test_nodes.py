@@ -422,17 +422,25 @@ def test_planner_maps_shuffled_joint_states_by_name(ctx):
     driver.destroy_node()
 
 
-def test_simulator_maps_shuffled_joint_commands_by_name(ctx):
-    """A pure torque command in a shuffled order: each joint's applied torque (the next
-    /joint_states' effort, read by name) is the one sent for its name."""
-    sim = PybulletSimNode(context=ctx, parameter_overrides=[Parameter("mode", value="lockstep")])
+def lockstep_simulator(ctx, params, *recorded):
+    """A lockstep simulator with `params`, a driver recording the (topic, type) pairs, the driver's
+    /joint_commands publisher (matched) and an executor with both."""
+    sim = PybulletSimNode(context=ctx, parameter_overrides=[Parameter("mode", value="lockstep"), *params])
     driver = Driver(ctx)
-    driver.record("/joint_states", JointState)
+    for topic, msg_type in recorded:
+        driver.record(topic, msg_type)
     commands = driver.create_publisher(JointCommand, "/joint_commands", common.QOS_STREAM)
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(sim)
     executor.add_node(driver)
     assert spin_until(executor, lambda: commands.get_subscription_count())
+    return sim, driver, commands, executor
+
+
+def test_simulator_maps_shuffled_joint_commands_by_name(ctx):
+    """A pure torque command in a shuffled order: each joint's applied torque (the next
+    /joint_states' effort, read by name) is the one sent for its name."""
+    sim, driver, commands, executor = lockstep_simulator(ctx, [], ("/joint_states", JointState))
     tau_shuffled = np.linspace(-1.2, 1.0, 12)  # N m, one value per name of SHUFFLED, within every limit
     commands.publish(joint_command_msg(stamp_of(0.0), ZEROS, ZEROS, tau_shuffled, ZEROS, ZEROS, names=SHUFFLED))
     assert spin_until(executor, lambda: sim.tick == 1 and any(
@@ -449,16 +457,9 @@ def test_simulator_sends_ground_truth_at_its_rate_and_refuses_a_rate_that_does_n
     /joint_states still every tick."""
     with pytest.raises(ParameterError, match="ground_truth_rate_hz"):
         PybulletSimNode(context=ctx, parameter_overrides=[Parameter("ground_truth_rate_hz", value=300.0)])
-    sim = PybulletSimNode(context=ctx, parameter_overrides=[Parameter("mode", value="lockstep"),
-                                                            Parameter("ground_truth_rate_hz", value=100.0)])
-    driver = Driver(ctx)
-    driver.record("/joint_states", JointState)
-    driver.record("/ground_truth/odom", Odometry)
-    commands = driver.create_publisher(JointCommand, "/joint_commands", common.QOS_STREAM)
-    executor = SingleThreadedExecutor(context=ctx)
-    executor.add_node(sim)
-    executor.add_node(driver)
-    assert spin_until(executor, lambda: commands.get_subscription_count())
+    sim, driver, commands, executor = lockstep_simulator(ctx, [Parameter("ground_truth_rate_hz", value=100.0)],
+                                                         ("/joint_states", JointState),
+                                                         ("/ground_truth/odom", Odometry))
     for k in range(12):
         commands.publish(torque_command(stamp_of(k * 0.002), ZEROS))
         assert spin_until(executor, lambda: sim.tick == k + 1)
