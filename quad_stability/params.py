@@ -246,6 +246,9 @@ SIMULATOR = (
     P("startup_joint_states_subscribers", 0, "Tick 0 waits (up to startup_timeout_s) until /joint_states has matched at "
       "least this many subscriptions, besides those the simulator's view of the graph lists.", 0, 1000),
     P("startup_clock_subscribers", 0, "The same for /clock.", 0, 1000),
+    P("clock_rate_hz", 0.0, "Rate of /clock (Hz, sim time): 0 sends it every control tick, else every tick whose "
+      "time is a multiple of its period, which must divide the gait scheduler's 0.02 s messages (at 500 Hz "
+      "control: 250, 100 or 50 Hz). The launcher sets 50 Hz while nothing records or serves the run.", 0.0, 2000.0),
     P("ground_truth_rate_hz", 0.0, "Rate of /ground_truth/odom (Hz, sim time): 0 sends it every control tick, else "
       "every tick whose time is a multiple of its period (a whole divisor of control_rate_hz). The launcher sets "
       "its monitor's 100 Hz while nothing records or serves the run.", 0.0, 2000.0),

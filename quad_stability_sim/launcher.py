@@ -263,9 +263,16 @@ def monitor_truth_rate_hz() -> float:
     return 1e9 / SAMPLE_PERIOD_NS
 
 
+def gait_clock_rate_hz() -> float:
+    """/clock once per gait scheduler message (its only subscriber in the stack)."""
+    from quad_stability.nodes.conversions import GAIT_AHEAD_S
+    return 1.0 / GAIT_AHEAD_S
+
+
 def watched_in_full(args) -> bool:
-    """Whether something besides the monitor takes every tick's ground truth (a bag, Foxglove); if
-    not, the simulator sends it at the monitor's rate: a publish and a delivery a tick less."""
+    """Whether something besides the stack takes every tick's ground truth and /clock (a bag,
+    Foxglove); if not, the simulator sends ground truth at the monitor's rate and /clock at the gait
+    scheduler's: two publishes and two deliveries a tick less."""
     return bool(args.record) or args.foxglove is not None
 
 
@@ -281,7 +288,8 @@ def child_argv(name: str, params_file: str, args, sensor_subscribers=(0, 0)) -> 
         if args.gui:
             ros += ["-p", "gui:=true"]
         if not watched_in_full(args):
-            ros += ["-p", f"ground_truth_rate_hz:={monitor_truth_rate_hz()}"]
+            ros += ["-p", f"ground_truth_rate_hz:={monitor_truth_rate_hz()}",
+                    "-p", f"clock_rate_hz:={gait_clock_rate_hz()}"]
     else:
         ros += ["-p", "use_sim_time:=true"]
     if name in NEWEST_INPUTS_NODES:
@@ -547,7 +555,8 @@ def run_in_process(args, params_file: str) -> int:
 
     overrides = {"pybullet_sim": {"gui": True}} if args.gui else {}
     if not watched_in_full(args):
-        overrides.setdefault("pybullet_sim", {})["ground_truth_rate_hz"] = monitor_truth_rate_hz()
+        overrides.setdefault("pybullet_sim", {}).update(ground_truth_rate_hz=monitor_truth_rate_hz(),
+                                                        clock_rate_hz=gait_clock_rate_hz())
     with InProcessStack(params_file, overrides=overrides, gait=args.gait, mode=args.mode, schedule=args.cmd,
                         record_dir=args.record, namespace=args.namespace) as stack:
         if args.record:

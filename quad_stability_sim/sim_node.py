@@ -1,6 +1,6 @@
-"""pybullet_sim node: the robot's motor drives and IMU, /clock, and the ground truth (on
-/ground_truth/odom every tick or at ground_truth_rate_hz, and as world -> base_link_truth on tf
-at tf_rate_hz).
+"""pybullet_sim node: the robot's motor drives and IMU, /clock (every tick or at clock_rate_hz), and the
+ground truth (on /ground_truth/odom every tick or at ground_truth_rate_hz, and as world ->
+base_link_truth on tf at tf_rate_hz).
 
 The drives: each /joint_commands (quad_stability_msgs/JointCommand: q_d, qd_d, tau_ff,
 kp, kd per named joint) is held by the joints' drives, which apply
@@ -45,8 +45,9 @@ from std_srvs.srv import Trigger
 
 from quad_stability.nodes import common
 from quad_stability.legs import JOINT_NAMES, LEG_NAMES
-from quad_stability.nodes.conversions import (SIM_WORLD_FRAME, TRUTH_BASE_FRAME, MalformedMessage, joint_command_arrays,
-                                              joint_state_msg, odometry_msg, push_force, set_quaternion, set_vector3)
+from quad_stability.nodes.conversions import (GAIT_AHEAD_S, SIM_WORLD_FRAME, TRUTH_BASE_FRAME, MalformedMessage,
+                                              joint_command_arrays, joint_state_msg, odometry_msg, push_force,
+                                              set_quaternion, set_vector3)
 from quad_stability.nodes.validate import InputGuard
 from quad_stability_msgs.msg import JointCommand
 from quad_stability_sim.pybullet_backend import DriveCommand, PybulletBackend, SimConfig
@@ -71,6 +72,13 @@ class PybulletSimNode(common.ParameterNode):
             raise common.ParameterError("pybullet_sim: ground_truth_rate_hz must be 0 or a whole divisor of "
                                         "control_rate_hz")
         self.truth_every_ticks = int(round(truth_ratio))
+        # /clock: the gait scheduler's tick, so it must come at each of its messages' last ticks
+        gait_ticks = max(1, round(GAIT_AHEAD_S * self.p["control_rate_hz"]))
+        clock_ratio = self.p["control_rate_hz"] / (self.p["clock_rate_hz"] or self.p["control_rate_hz"])
+        if abs(clock_ratio - round(clock_ratio)) > 1e-9 or clock_ratio < 1 or gait_ticks % round(clock_ratio):
+            raise common.ParameterError(f"pybullet_sim: clock_rate_hz must be 0 or a rate whose period in control "
+                                        f"ticks divides the gait scheduler's {gait_ticks}")
+        self.clock_every_ticks = int(round(clock_ratio))
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])
         self.backend = PybulletBackend(SimConfig.from_params(self.p))
         self.tick = 0
@@ -177,8 +185,9 @@ class PybulletSimNode(common.ParameterNode):
         set_vector3(imu.angular_velocity, s.imu_gyro_in_base)
         set_vector3(imu.linear_acceleration, s.imu_accel_in_base)
         self.imu_pub.publish(imu)
-        self.clock_msg.clock = stamp
-        self.clock_pub.publish(self.clock_msg)
+        if self.tick % self.clock_every_ticks == 0:  # every tick unless clock_rate_hz says less
+            self.clock_msg.clock = stamp
+            self.clock_pub.publish(self.clock_msg)
         odometry_msg(stamp, *self.backend.base_truth(), out=self.truth_msg, frame=SIM_WORLD_FRAME)
         if self.tick % self.truth_every_ticks == 0:  # every tick unless ground_truth_rate_hz says less
             self.truth_pub.publish(self.truth_msg)

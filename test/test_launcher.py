@@ -387,18 +387,19 @@ def test_progress_option():
         parse_args(["--progress", "-1"])
 
 
-def test_the_simulator_sends_ground_truth_at_the_monitors_rate_unless_a_bag_or_foxglove_takes_it():
+def test_the_simulator_sends_ground_truth_and_clock_at_the_stacks_rates_unless_a_bag_or_foxglove_takes_them():
     from quad_stability_sim import launcher
     from quad_stability_sim.monitor import SAMPLE_PERIOD_NS
 
-    def truth_rate(argv):
+    def rate(argv, name="ground_truth_rate_hz"):
         args = launcher.parse_args(argv)
         ros = launcher.child_argv("pybullet_sim", "/p.yaml", args)
-        rates = [a for a in ros if a.startswith("ground_truth_rate_hz:=")]
+        rates = [a for a in ros if a.startswith(f"{name}:=")]
         return float(rates[0].split(":=")[1]) if rates else None
 
-    assert truth_rate([]) == 1e9 / SAMPLE_PERIOD_NS == 100.0
-    assert truth_rate(["--record", "/tmp/bag"]) is None  # every tick: the report reads it at 500 Hz
-    assert truth_rate(["--foxglove"]) is None
+    assert rate([]) == 1e9 / SAMPLE_PERIOD_NS == 100.0
+    assert rate([], "clock_rate_hz") == 50.0  # once per gait scheduler message
+    for watched in (["--record", "/tmp/bag"], ["--foxglove"]):  # every tick: the report reads them at 500 Hz
+        assert rate(watched) is None and rate(watched, "clock_rate_hz") is None
     args = launcher.parse_args([])
     assert not any(a.startswith("ground_truth_rate_hz") for a in launcher.child_argv("grf_controller", "/p.yaml", args))

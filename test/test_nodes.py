@@ -149,8 +149,10 @@ class Driver(Node):
         self.create_subscription(msg_type, topic, self.received[topic].append, common.QOS_STREAM)
 
 
-def test_gait_scheduler_walks_in_the_paper_order_when_commanded(ctx):
-    """At each /clock tick k the state of tick k+1 is out; one message holds ahead_ticks ticks
+@pytest.mark.parametrize("clock_every", [1, 10])
+def test_gait_scheduler_walks_in_the_paper_order_when_commanded(ctx, clock_every):
+    """At each /clock tick k the states up to the next /clock's tick are out (the launcher's
+    simulator sends /clock every 10th tick: clock_rate_hz); one message holds ahead_ticks ticks
     (10 at 500 Hz), the messages follow one another without a gap or an overlap."""
     node = GaitSchedulerNode(context=ctx, parameter_overrides=SIM_TIME)
     driver = Driver(ctx)
@@ -171,11 +173,11 @@ def test_gait_scheduler_walks_in_the_paper_order_when_commanded(ctx):
         read[0] = len(messages)
         return tick_ns in states
 
-    for k in range(0, 1001):  # 2 s of 2 ms ticks
+    for k in range(0, 1001, clock_every):  # 2 s of 2 ms ticks
         driver.clock.publish(Clock(clock=stamp_of(k * 0.002)))
-        if k % 25 == 0:
+        if k % 50 == 0:
             driver.cmd.publish(Twist())  # a (zero) command keeps it stepping
-        assert spin_until(executor, lambda: has((k + 1) * 2_000_000), 5.0)
+        assert spin_until(executor, lambda: has((k + clock_every) * 2_000_000), 5.0)
     assert node.ahead_ticks == 10 and len(messages) == 1 + 1000 // 10
     ends = [common.stamp_ns(m.header.stamp) + (len(m.name) // 4 - 1) * 2_000_000 for m in messages]
     assert [common.stamp_ns(m.header.stamp) for m in messages] == [0] + [end + 2_000_000 for end in ends[:-1]]
@@ -284,6 +286,44 @@ def test_estimator_maps_shuffled_joint_states_by_name(ctx):
         np.testing.assert_allclose([v.x, v.y, v.z], expected.v_com_in_world, rtol=0, atol=1e-12)
     assert np.linalg.norm(expected.v_com_in_world) > 0.01  # the rates moved it: the check has teeth
     assert node.rejected == 0
+    node.destroy_node()
+    driver.destroy_node()
+
+
+def test_the_estimator_takes_each_tick_of_a_gait_message_and_refuses_only_one_whose_ticks_are_all_past(ctx):
+    """One /gait/state message for ticks 0-10: the estimator computes ticks 0, 1, 2 from it as their
+    sensors come. The same message offered again (the gait scheduler's start-up re-offer) is not
+    too old: ticks 3-10 are still to come. A one-tick message of tick 0 is (stamp_past)."""
+    from quad_stability.kinematics import nominal_joint_positions
+    from quad_stability.nodes.conversions import gait_msg
+    node = StateEstimatorNode(context=ctx, parameter_overrides=SIM_TIME)
+    driver = Driver(ctx)
+    driver.record("/odom", Odometry)
+    joints = driver.create_publisher(JointState, "/joint_states", common.QOS_JOINT_STATES)
+    imu = driver.create_publisher(Imu, "/imu/data", common.QOS_STREAM)
+    gait = driver.create_publisher(JointState, "/gait/state", common.QOS_STREAM)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    executor.add_node(driver)
+    assert spin_until(executor, lambda: joints.get_subscription_count() and imu.get_subscription_count()
+                      and gait.get_subscription_count())
+    standing = gait_msg(stamp_of(0.0), np.zeros((11, 4)), np.zeros((11, 4)), np.ones((11, 4)))
+    gait.publish(standing)
+    for k in range(3):
+        if k == 2:
+            gait.publish(standing)  # re-offered after ticks 0 and 1 were computed
+        joints.publish(joint_state_msg(stamp_of(0.002 * k), nominal_joint_positions(), np.zeros(12)))
+        m = Imu()
+        m.header.stamp = stamp_of(0.002 * k)
+        m.orientation.w = 1.0
+        m.linear_acceleration.z = 9.81
+        imu.publish(m)
+        assert spin_until(executor, lambda: len({common.stamp_ns(o.header.stamp)
+                                                 for o in driver.received["/odom"]}) == k + 1)
+    assert node.rejected == 0
+    gait.publish(gait_msg(stamp_of(0.0), np.zeros(4), np.zeros(4), np.ones(4)))
+    assert spin_until(executor, lambda: node.rejected == 1)
+    assert node.guard.rejected("gait", "stamp_past") == 1
     node.destroy_node()
     driver.destroy_node()
 
@@ -466,6 +506,24 @@ def test_simulator_sends_ground_truth_at_its_rate_and_refuses_a_rate_that_does_n
     assert spin_until(executor, lambda: len(driver.received["/joint_states"]) == 13)
     truth_ns = sorted(common.stamp_ns(m.header.stamp) for m in driver.received["/ground_truth/odom"])
     assert [ns for ns in truth_ns if ns > 0] == [10_000_000, 20_000_000]  # tick 0's: before the match
+    sim.destroy_node()
+    driver.destroy_node()
+
+
+def test_simulator_sends_clock_at_its_rate_and_refuses_one_that_does_not_divide_the_gait_messages(ctx):
+    """clock_rate_hz 50 at 500 Hz control: /clock of every tenth tick (each gait scheduler message's
+    last); a period of 4 ticks (125 Hz) would leave gait ticks unsent when a /clock came."""
+    for bad in (300.0, 125.0):
+        with pytest.raises(ParameterError, match="clock_rate_hz"):
+            PybulletSimNode(context=ctx, parameter_overrides=[Parameter("clock_rate_hz", value=bad)])
+    sim, driver, commands, executor = lockstep_simulator(ctx, [Parameter("clock_rate_hz", value=50.0)],
+                                                         ("/joint_states", JointState), ("/clock", Clock))
+    for k in range(22):
+        commands.publish(torque_command(stamp_of(k * 0.002), ZEROS))
+        assert spin_until(executor, lambda: sim.tick == k + 1)
+    assert spin_until(executor, lambda: len(driver.received["/joint_states"]) == 23)
+    clock_ns = sorted({common.stamp_ns(m.clock) for m in driver.received["/clock"]})
+    assert [ns for ns in clock_ns if ns > 0] == [20_000_000, 40_000_000]
     sim.destroy_node()
     driver.destroy_node()
 

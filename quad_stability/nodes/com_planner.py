@@ -61,7 +61,7 @@ class ComPlannerNode(common.ParameterNode):
         common.create_decoded_subscription(self, Odometry, "odom", lambda m: self.on_input("odom", m),
                                            common.QOS_NEWEST if self.p["newest_inputs"] else common.QOS_STREAM)
         common.create_decoded_subscription(self, JointState, "gait/state", lambda m: self.on_input("gait", m),
-                                           common.QOS_STREAM)
+                                           common.gait_qos(self.p["newest_inputs"]))
         common.create_decoded_subscription(self, JointState, "joint_states", lambda m: self.on_input("joints", m),
                                            common.joint_states_qos(self.p["newest_inputs"]))
         self.create_subscription(Twist, "cmd_vel", self.on_cmd, common.QOS_COMMAND)
@@ -101,7 +101,8 @@ class ComPlannerNode(common.ParameterNode):
 
     def on_input(self, name, msg):
         self.apply_parameter_changes()
-        taken = self.guard.take(name, msg.header.stamp, lambda m: self.parse(name, m), msg)
+        taken = self.guard.take(name, msg.header.stamp, lambda m: self.parse(name, m), msg,
+                                common.span_ns(name, msg, self.tick_ns))
         if taken is None or taken[1] is None:
             # rejected: counted and said (validate.InputGuard); the tick waits for a good one. On
             # /diagnostics at once, and while nothing else comes every 50th, as ticks are

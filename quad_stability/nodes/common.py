@@ -21,6 +21,7 @@ from rclpy.time import Time
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
+from quad_stability.legs import N_LEGS
 from quad_stability.nodes import stopping
 from quad_stability.nodes.conversions import MAX_GAIT_TICKS, transform_msg
 from quad_stability.params import READ_ONLY, ParameterError, declared
@@ -61,6 +62,15 @@ QOS_LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=R
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # Diagnostics: reliable, a short history.
 QOS_DIAGNOSTICS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+def gait_qos(newest_inputs: bool) -> QoSProfile:
+    """A consumer's /gait/state subscription: in lockstep every message (QOS_STREAM); with
+    newest_inputs (real time) the newest, as the tick's other inputs (QOS_NEWEST). A message
+    holds 10 ticks: a node that fell behind would otherwise take ten messages, 0.2 s of the
+    schedule, before the newest, and the controller went to safe mode on a stale gait while its
+    IMU was fresh."""
+    return QOS_NEWEST if newest_inputs else QOS_STREAM
+
 
 def joint_states_qos(newest_inputs: bool) -> QoSProfile:
     """A consumer's /joint_states subscription: with newest_inputs (real time) any reliable
@@ -221,7 +231,8 @@ def subscribe_sensors_and_gait(node, on_input, newest_inputs: bool) -> None:
                                 joint_states_qos(newest_inputs))
     create_decoded_subscription(node, Imu, "imu/data", lambda m: on_input("imu", m),
                                 QOS_NEWEST if newest_inputs else QOS_STREAM)
-    create_decoded_subscription(node, JointState, "gait/state", lambda m: on_input("gait", m), QOS_STREAM)
+    create_decoded_subscription(node, JointState, "gait/state", lambda m: on_input("gait", m),
+                                gait_qos(newest_inputs))
 
 
 def header_stamp(raw: bytes) -> tuple:
@@ -379,6 +390,14 @@ class StampSync:
 
 
 GAIT_KEPT = 2 * MAX_GAIT_TICKS + 8  # /gait/state ticks a node keeps: two messages' worth and a few more
+
+
+def span_ns(name, msg, tick_ns) -> int:
+    """From a message's stamp to the last tick it holds (InputGuard.take's span_ns): a /gait/state
+    message's ticks after its first (by its names: checked when it is parsed); 0 for the rest."""
+    if name != "gait":
+        return 0
+    return (min(max(len(msg.name) // N_LEGS, 1), MAX_GAIT_TICKS) - 1) * tick_ns
 
 
 def put_input(sync, name, item, ns, tick_ns) -> list:

@@ -27,8 +27,10 @@ class GaitSchedulerNode(common.ParameterNode):
         self.pub = self.create_publisher(JointState, "gait/state", common.QOS_STREAM)
         self.diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", common.QOS_DIAGNOSTICS)
         self.sim_clock = common.SimClockFromStamps(self)  # its own /clock subscription sets the node's clock
-        # /clock: older than the last one is no tick (a second clock source?); far ahead is rejected too
-        self.guard = validate.InputGuard(self, {"clock": "clock", "cmd_vel": "cmd_vel"}, validate.lead_ns(self.p),
+        # /clock: older than the last one is no tick (a second clock source?); far ahead is rejected
+        # too, farther than a message's ticks (it may come only at their last: clock_rate_hz)
+        self.guard = validate.InputGuard(self, {"clock": "clock", "cmd_vel": "cmd_vel"},
+                                         validate.lead_ns(self.p) + self.ahead_ticks * self.tick_ns,
                                          lambda name, ns: "the last /clock" if ns < (self.last_clock_ns or 0) else "")
         self.create_subscription(Clock, "/clock", self.on_clock, common.QOS_STREAM)
         self.create_subscription(Twist, "cmd_vel", self.on_cmd, common.QOS_COMMAND)

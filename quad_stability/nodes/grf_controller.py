@@ -178,7 +178,8 @@ class GrfControllerNode(common.ParameterNode):
         if self.stalled:
             self.stalled = False
             self.get_logger().info("inputs again: watchdog cleared")
-        taken = self.guard.take(name, msg.header.stamp, lambda m: self.parse(name, m), msg)
+        taken = self.guard.take(name, msg.header.stamp, lambda m: self.parse(name, m), msg,
+                                common.span_ns(name, msg, self.tick_ns))
         if taken is None:
             return  # a stamp it cannot use: counted and said
         ns, item = taken

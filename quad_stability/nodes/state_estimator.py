@@ -53,7 +53,8 @@ class StateEstimatorNode(common.ParameterNode):
 
     def on_input(self, name, msg):
         self.apply_parameter_changes()
-        taken = self.guard.take(name, msg.header.stamp, lambda m: self.parse(name, m), msg)
+        taken = self.guard.take(name, msg.header.stamp, lambda m: self.parse(name, m), msg,
+                                common.span_ns(name, msg, self.tick_ns))
         if taken is None or taken[1] is None:
             # rejected: counted and said (validate.InputGuard); the tick waits for a good one. On
             # /diagnostics at once, and while nothing else comes every 50th, as ticks are

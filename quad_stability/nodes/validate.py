@@ -130,10 +130,12 @@ class InputGuard:
         counts = self.counts[name]
         return sum(counts.values()) if kind is None else counts[kind]
 
-    def take(self, name, stamp, parse, msg):
+    def take(self, name, stamp, parse, msg, span_ns=0):
+        """span_ns: how far past its stamp a message holds data (a /gait/state message's ticks): it
+        is too old only if its last data is."""
         try:
             ns = self.gate.check(name, stamp.sec, stamp.nanosec)
-            why = self.older(name, ns)
+            why = self.older(name, ns + span_ns)
             if why:
                 raise MalformedMessage(f"stamp {ns * 1e-9:.6f} s is older than {why}", "stamp_past")
             why = self.newer(name, ns)
