@@ -67,18 +67,10 @@ class PybulletSimNode(common.ParameterNode):
         if abs(ratio - round(ratio)) > 1e-9 or ratio < 1:
             raise common.ParameterError("pybullet_sim: physics_rate_hz must be a whole multiple of control_rate_hz")
         self.steps_per_tick = int(round(ratio))
-        truth_ratio = self.p["control_rate_hz"] / (self.p["ground_truth_rate_hz"] or self.p["control_rate_hz"])
-        if abs(truth_ratio - round(truth_ratio)) > 1e-9 or truth_ratio < 1:
-            raise common.ParameterError("pybullet_sim: ground_truth_rate_hz must be 0 or a whole divisor of "
-                                        "control_rate_hz")
-        self.truth_every_ticks = int(round(truth_ratio))
+        self.truth_every_ticks = self.ticks_per_message("ground_truth_rate_hz")
         # /clock: the gait scheduler's tick, so it must come at each of its messages' last ticks
-        gait_ticks = max(1, round(GAIT_AHEAD_S * self.p["control_rate_hz"]))
-        clock_ratio = self.p["control_rate_hz"] / (self.p["clock_rate_hz"] or self.p["control_rate_hz"])
-        if abs(clock_ratio - round(clock_ratio)) > 1e-9 or clock_ratio < 1 or gait_ticks % round(clock_ratio):
-            raise common.ParameterError(f"pybullet_sim: clock_rate_hz must be 0 or a rate whose period in control "
-                                        f"ticks divides the gait scheduler's {gait_ticks}")
-        self.clock_every_ticks = int(round(clock_ratio))
+        self.clock_every_ticks = self.ticks_per_message("clock_rate_hz",
+                                                        max(1, round(GAIT_AHEAD_S * self.p["control_rate_hz"])))
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])
         self.backend = PybulletBackend(SimConfig.from_params(self.p))
         self.tick = 0
@@ -132,6 +124,18 @@ class PybulletSimNode(common.ParameterNode):
             self.create_timer(1.0 / self.p["control_rate_hz"], self.on_realtime_tick, clock=self.wall)
         self.published = False  # tick 0's sensors go out at the first timer: once the node spins, so
         # that a recorder built with it (in process) is listening
+
+    def ticks_per_message(self, rate_param: str, must_divide: int = 0) -> int:
+        """Control ticks from one message to the next of a topic whose rate parameter (Hz) is
+        rate_param: 1 for 0 (every tick); a rate that is no whole divisor of the control rate, or
+        whose period in ticks does not divide must_divide (if given), is refused."""
+        ratio = self.p["control_rate_hz"] / (self.p[rate_param] or self.p["control_rate_hz"])
+        ticks = round(ratio)
+        if abs(ratio - ticks) > 1e-9 or ticks < 1 or (must_divide and must_divide % ticks):
+            also = f" and a period in ticks that divides {must_divide}" if must_divide else ""
+            raise common.ParameterError(f"pybullet_sim: {rate_param} must be 0 or a whole divisor of "
+                                        f"control_rate_hz{also}")
+        return ticks
 
     def on_parameters_changed(self, changed):
         p, rate = self.p, self.p["control_rate_hz"]
