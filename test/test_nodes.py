@@ -194,18 +194,26 @@ def test_gait_scheduler_walks_in_the_paper_order_when_commanded(ctx, clock_every
     driver.destroy_node()
 
 
-def test_estimator_rejects_a_malformed_joint_state(ctx):
+def estimator_and_driver(ctx, odom_topic):
+    """A state estimator on sim time, a driver recording its odom_topic and publishing the
+    simulator's /joint_states (transient local, as the simulator's), /imu/data and /gait/state (all
+    matched), and an executor with both."""
     node = StateEstimatorNode(context=ctx, parameter_overrides=SIM_TIME)
     driver = Driver(ctx)
-    driver.record("odom", Odometry)
-    joints = driver.create_publisher(JointState, "joint_states", common.QOS_JOINT_STATES)  # the simulator's
-    imu = driver.create_publisher(Imu, "imu/data", common.QOS_STREAM)
-    gait = driver.create_publisher(JointState, "gait/state", common.QOS_STREAM)
+    driver.record(odom_topic, Odometry)
+    joints = driver.create_publisher(JointState, "/joint_states", common.QOS_JOINT_STATES)
+    imu = driver.create_publisher(Imu, "/imu/data", common.QOS_STREAM)
+    gait = driver.create_publisher(JointState, "/gait/state", common.QOS_STREAM)
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)
     executor.add_node(driver)
     assert spin_until(executor, lambda: joints.get_subscription_count() and imu.get_subscription_count()
                       and gait.get_subscription_count())
+    return node, driver, joints, imu, gait, executor
+
+
+def test_estimator_rejects_a_malformed_joint_state(ctx):
+    node, driver, joints, imu, gait, executor = estimator_and_driver(ctx, "odom")
 
     def send(t, joint_msg):
         joint_msg.header.stamp = stamp_of(t)
@@ -252,18 +260,8 @@ def test_estimator_maps_shuffled_joint_states_by_name(ctx):
 
     from quad_stability.estimator import LegOdometry
     from quad_stability.kinematics import nominal_joint_positions
-    node = StateEstimatorNode(context=ctx, parameter_overrides=SIM_TIME)
+    node, driver, joints, imu, gait, executor = estimator_and_driver(ctx, "/odom")
     oracle = LegOdometry.from_params(node.p)
-    driver = Driver(ctx)
-    driver.record("/odom", Odometry)
-    joints = driver.create_publisher(JointState, "/joint_states", common.QOS_JOINT_STATES)  # the simulator's
-    imu = driver.create_publisher(Imu, "/imu/data", common.QOS_STREAM)
-    gait = driver.create_publisher(JointState, "/gait/state", common.QOS_STREAM)
-    executor = SingleThreadedExecutor(context=ctx)
-    executor.add_node(node)
-    executor.add_node(driver)
-    assert spin_until(executor, lambda: joints.get_subscription_count() and imu.get_subscription_count()
-                      and gait.get_subscription_count())
     rng = np.random.default_rng(5)
     q0 = nominal_joint_positions()
     for k in range(1, 6):
@@ -296,17 +294,7 @@ def test_the_estimator_takes_each_tick_of_a_gait_message_and_refuses_only_one_wh
     too old: ticks 3-10 are still to come. A one-tick message of tick 0 is (stamp_past)."""
     from quad_stability.kinematics import nominal_joint_positions
     from quad_stability.nodes.conversions import gait_msg
-    node = StateEstimatorNode(context=ctx, parameter_overrides=SIM_TIME)
-    driver = Driver(ctx)
-    driver.record("/odom", Odometry)
-    joints = driver.create_publisher(JointState, "/joint_states", common.QOS_JOINT_STATES)
-    imu = driver.create_publisher(Imu, "/imu/data", common.QOS_STREAM)
-    gait = driver.create_publisher(JointState, "/gait/state", common.QOS_STREAM)
-    executor = SingleThreadedExecutor(context=ctx)
-    executor.add_node(node)
-    executor.add_node(driver)
-    assert spin_until(executor, lambda: joints.get_subscription_count() and imu.get_subscription_count()
-                      and gait.get_subscription_count())
+    node, driver, joints, imu, gait, executor = estimator_and_driver(ctx, "/odom")
     standing = gait_msg(stamp_of(0.0), np.zeros((11, 4)), np.zeros((11, 4)), np.ones((11, 4)))
     gait.publish(standing)
     for k in range(3):

@@ -178,8 +178,8 @@ class GrfControllerNode(common.ParameterNode):
         if self.stalled:
             self.stalled = False
             self.get_logger().info("inputs again: watchdog cleared")
-        taken = self.guard.take(name, msg.header.stamp, lambda m: self.parse(name, m), msg,
-                                common.span_ns(name, msg, self.tick_ns))
+        span_ns = common.span_ns(name, msg, self.tick_ns)  # to a /gait/state message's last tick
+        taken = self.guard.take(name, msg.header.stamp, lambda m: self.parse(name, m), msg, span_ns)
         if taken is None:
             return  # a stamp it cannot use: counted and said
         ns, item = taken
@@ -188,7 +188,7 @@ class GrfControllerNode(common.ParameterNode):
         # that the tick is there
         if item is not None:
             self.sim_clock.advance(ns)
-            last_ns = ns + (len(item) - 1) * self.tick_ns if name == "gait" else ns  # a message's last tick
+            last_ns = ns + span_ns
             self.newest_ns[name] = max(last_ns, self.newest_ns[name] if self.newest_ns[name] is not None else last_ns)
             for tick in common.put_input(self.sync, name, item, ns, self.tick_ns):
                 if tick[0] > self.last_command_ns:
