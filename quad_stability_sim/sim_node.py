@@ -43,7 +43,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 from std_srvs.srv import Trigger
 
-from quad_stability.nodes import common
+from quad_stability.nodes import common, wire
 from quad_stability.legs import JOINT_NAMES, LEG_NAMES
 from quad_stability.nodes.conversions import (GAIT_AHEAD_S, SIM_WORLD_FRAME, TRUTH_BASE_FRAME, MalformedMessage,
                                               joint_command_arrays, joint_state_msg, odometry_msg, push_force,
@@ -88,7 +88,7 @@ class PybulletSimNode(common.ParameterNode):
         self.free_running = None  # the wall timer that steps while commands are missing (lockstep)
         self.bus_rng = np.random.default_rng(self.p["seed"] + 1)  # not the sensor-noise stream
         self.on_parameters_changed({})  # what is made of the live parameters
-        self.bus = []  # (tick to publish at, JointState) of delayed samples
+        self.bus = []  # (tick to publish at, JointState CDR bytes) of delayed samples
         self.delivered = None  # the newest sample the bus delivered, sent again while no newer one comes
         self.dropped_joint_states = 0
         self.wall = RclpyClock(clock_type=ClockType.STEADY_TIME)
@@ -102,7 +102,8 @@ class PybulletSimNode(common.ParameterNode):
         # the realized ground reaction (metrics: mean_fz_realized_N), one message per tick
         self.foot_force_pub = self.create_publisher(JointState, "ground_truth/foot_forces", common.QOS_GROUND_TRUTH)
         self.diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", common.QOS_DIAGNOSTICS)
-        self.joint_msg = JointState(name=list(JOINT_NAMES))
+        # /joint_states and /imu/data as CDR bytes written in place (wire.py): q, qd, tau; orientation, rate, force
+        self.joint_wire = wire.FixedLayout(lambda stamp, *a: joint_state_msg(stamp, *a), [12, 12, 12])
         self.foot_force_msg = JointState(name=list(LEG_NAMES))
         self.imu_msg = Imu()
         self.imu_msg.header.frame_id = "imu_link"  # the URDF's, fixed at base_link's origin
@@ -110,6 +111,7 @@ class PybulletSimNode(common.ParameterNode):
         self.imu_msg.orientation_covariance = _covariance(cfg.orientation_noise_std)
         self.imu_msg.angular_velocity_covariance = _covariance(cfg.gyro_noise_std)
         self.imu_msg.linear_acceleration_covariance = _covariance(cfg.accel_noise_std)
+        self.imu_wire = wire.FixedLayout(self.fill_imu, [4, 3, 3])
         self.clock_msg = Clock()
         self.truth_msg = Odometry(child_frame_id=TRUTH_BASE_FRAME)  # the truth in world, also on tf:
         self.truth_tf = common.TfAtRate(self, SIM_WORLD_FRAME, TRUTH_BASE_FRAME, self.p["tf_rate_hz"])
@@ -178,24 +180,18 @@ class PybulletSimNode(common.ParameterNode):
     def publish_sensors(self, first_time=True):
         """The sensors of this tick: the controller's inputs first, then /clock and ground truth.
         Each publisher fills its own message again (a delayed /joint_states sample gets a new one)."""
-        stamp = self.stamp()
+        ns = self.tick * self.tick_ns
         s = self.backend.read_sensors()
-        faults = self.bus_delay_ticks or self.p["joint_states_drop_fraction"] > 0
-        reuse = None if faults else self.joint_msg  # a faulty bus keeps old samples to send again
-        self.publish_joint_states(joint_state_msg(stamp, s.q, s.qd, s.tau_applied_mean, out=reuse), first_time)
-        imu = self.imu_msg
-        imu.header.stamp = stamp
-        set_quaternion(imu.orientation, s.imu_quat_xyzw)
-        set_vector3(imu.angular_velocity, s.imu_gyro_in_base)
-        set_vector3(imu.linear_acceleration, s.imu_accel_in_base)
-        self.imu_pub.publish(imu)
+        self.publish_joint_states(self.joint_wire.encode(ns, s.q, s.qd, s.tau_applied_mean), first_time)
+        self.imu_pub.publish(self.imu_wire.encode(ns, s.imu_quat_xyzw, s.imu_gyro_in_base, s.imu_accel_in_base))
+        stamp = self.stamp()
         if self.tick % self.clock_every_ticks == 0:  # every tick unless clock_rate_hz says less
             self.clock_msg.clock = stamp
             self.clock_pub.publish(self.clock_msg)
-        odometry_msg(stamp, *self.backend.base_truth(), out=self.truth_msg, frame=SIM_WORLD_FRAME)
+        truth = self.backend.base_truth()
         if self.tick % self.truth_every_ticks == 0:  # every tick unless ground_truth_rate_hz says less
-            self.truth_pub.publish(self.truth_msg)
-        self.truth_tf.offer(self.tick * self.tick_ns, stamp, self.truth_msg.pose.pose)
+            self.truth_pub.publish(odometry_msg(stamp, *truth, out=self.truth_msg, frame=SIM_WORLD_FRAME))
+        self.truth_tf.offer(ns, truth[0], truth[1])
         if self.foot_force_pub.get_subscription_count():  # for metrics and bags: a contact query a tick
             self.foot_force_msg.header.stamp = stamp
             self.foot_force_msg.effort = self.backend.foot_normal_forces().tolist()
@@ -206,6 +202,14 @@ class PybulletSimNode(common.ParameterNode):
             self.tick_published_wall = self.last_publish_wall
         if self.tick % 250 == 0:
             self.publish_diagnostics()
+
+    def fill_imu(self, stamp, quat_xyzw, gyro_in_base, accel_in_base) -> Imu:
+        imu = self.imu_msg
+        imu.header.stamp = stamp
+        set_quaternion(imu.orientation, quat_xyzw)
+        set_vector3(imu.angular_velocity, gyro_in_base)
+        set_vector3(imu.linear_acceleration, accel_in_base)
+        return imu
 
     def publish_joint_states(self, msg, first_time):
         """The /joint_states bus: exactly one message per tick, the newest sample it has

@@ -17,6 +17,7 @@ import pytest
 from geometry_msgs.msg import Twist, WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 from trajectory_msgs.msg import JointTrajectory
@@ -503,17 +504,25 @@ def test_the_state_publisher_counts_bad_joint_states_and_goes_on_with_tf(ctx):
 
 # -- a tick whose only message of an input is bad (the simulator's own) --
 
-def corrupt_once(publisher, tick, spoil):
-    """The publisher's message of `tick` (its stamp) goes out spoiled: no good one comes for that
-    tick (the simulator fills its messages again every tick)."""
+def spoil_where(publisher, spoils_tick, spoil):
+    """The publisher's messages whose tick (by stamp) spoils_tick(tick) says go out spoiled. The
+    simulator publishes CDR bytes (wire.py): they are read into a message, spoiled and sent so."""
     publish = publisher.publish
 
-    def spoiled(msg):
-        if common.stamp_ns(msg.header.stamp) == tick * TICK_NS:
+    def spoiled(raw):
+        msg = deserialize_message(raw, publisher.msg_type)
+        if spoils_tick(common.stamp_ns(msg.header.stamp) // TICK_NS):
             spoil(msg)
-        publish(msg)
+            publish(msg)
+        else:
+            publish(raw)
 
     publisher.publish = spoiled
+
+
+def corrupt_once(publisher, tick, spoil):
+    """The publisher's message of `tick` goes out spoiled: no good one comes for that tick."""
+    spoil_where(publisher, lambda k: k == tick, spoil)
 
 
 def nan_orientation(msg):
@@ -560,14 +569,11 @@ def test_bad_imu_for_100_ms_puts_the_controller_in_safe_mode_and_the_walk_goes_o
     first, last = INJECT_FROM_TICK, INJECT_FROM_TICK + 49
     with InProcessStack(schedule=WALK, overrides=overrides) as stack:
         sim = stack.nodes["pybullet_sim"]
-        publish = sim.imu_pub.publish
 
-        def spoiled(msg):
-            if first <= common.stamp_ns(msg.header.stamp) // TICK_NS <= last:
-                msg.angular_velocity.x = math.inf
-            publish(msg)
+        def infinite_rate(msg):
+            msg.angular_velocity.x = math.inf
 
-        sim.imu_pub.publish = spoiled
+        spoil_where(sim.imu_pub, lambda k: first <= k <= last, infinite_rate)
         stack.run((first + 20) * TICK_NS * 1e-9)  # within: the estimator has no tick to publish it with
         estimator_diag = dict(stack.monitor.diagnostics["state_estimator"])
         summary = stack.run(RUN_S)

@@ -21,7 +21,7 @@ from visualization_msgs.msg import MarkerArray
 from quad_stability.command import CommandFilter
 from quad_stability.gait_scheduler import gait_name, gait_state_from_phases
 from quad_stability.kinematics import feet_positions_in_world
-from quad_stability.nodes import common, validate
+from quad_stability.nodes import common, validate, wire
 from quad_stability.nodes.state_estimator import joint_states_sync
 from quad_stability.params import GaitValues
 from quad_stability.nodes.conversions import (MalformedMessage, cmd_vel_arrays, gait_ticks, joint_state_arrays,
@@ -55,7 +55,9 @@ class ComPlannerNode(common.ParameterNode):
         self.last_tick = (None, (0.0, 0.0, 0.0), 0.0)  # its (t, command used, yaw_d), for /diagnostics
         self.sim_clock = common.SimClockFromStamps(self)
         self.pub = self.create_publisher(JointTrajectory, "plan/reference", common.QOS_STREAM)
-        self.plan_msg = None  # the published message, filled again every tick
+        # /plan/reference as CDR bytes written in place (wire.py): p, v, a of the CoM, yaw, yaw rate, p, v, a of the feet
+        self.plan_wire = wire.FixedLayout(lambda stamp, *a: plan_msg(stamp, *a), [3, 3, 3, 1, 1, 12, 12, 12])
+        self.plan_raw = None  # the bytes last published
         self.triangle_pub = self.create_publisher(MarkerArray, "plan/support_triangle", common.QOS_STREAM)
         self.diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", common.QOS_DIAGNOSTICS)
         common.create_decoded_subscription(self, Odometry, "odom", lambda m: self.on_input("odom", m),
@@ -117,7 +119,7 @@ class ComPlannerNode(common.ParameterNode):
         if ns == self.last_tick_ns:
             # a re-offered tick (start-up): sent again as computed, not planned again (the
             # planner moves on at every update; how many re-offers come depends on the load)
-            self.pub.publish(self.plan_msg)
+            self.pub.publish(self.plan_raw)
             return
         t = ns * 1e-9
         p_com, R, v_com = m["odom"]
@@ -130,14 +132,13 @@ class ComPlannerNode(common.ParameterNode):
         v_cmd = self.command.update(t, standing=gait.next_swing_leg < 0)
         p_feet = feet_positions_in_world(p_com, R, q)  # Eq. 8
         plan = self.planner.update(t, p_com, v_com, rotation_to_rpy(R)[2], p_feet, v_cmd, gait=gait)
-        stamp = common.time_msg(ns)
-        self.plan_msg = plan_msg(stamp, plan.p_com_d, plan.v_com_d, plan.a_com_d, plan.yaw_d, plan.yaw_rate_d,
-                                  plan.p_feet_d, plan.v_feet_d, plan.a_feet_d, out=self.plan_msg)
-        self.pub.publish(self.plan_msg)
+        self.plan_raw = self.plan_wire.encode(ns, plan.p_com_d, plan.v_com_d, plan.a_com_d, plan.yaw_d, plan.yaw_rate_d,
+                                              plan.p_feet_d, plan.v_feet_d, plan.a_feet_d)
+        self.pub.publish(self.plan_raw)
         self.last_tick_ns = ns
         if (self.marker_every_ticks and (ns // self.tick_ns) % self.marker_every_ticks == 0
                 and self.triangle_pub.get_subscription_count()):
-            self.triangle_pub.publish(triangle_markers(stamp, plan.triangle, plan.com_target.p_xy))
+            self.triangle_pub.publish(triangle_markers(common.time_msg(ns), plan.triangle, plan.com_target.p_xy))
         self.ticks += 1
         self.pulled_in += "target pulled in" in plan.events
         self.last_tick = (t, v_cmd, plan.yaw_d)

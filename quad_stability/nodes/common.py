@@ -23,7 +23,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from quad_stability.legs import N_LEGS
 from quad_stability.nodes import stopping
-from quad_stability.nodes.conversions import MAX_GAIT_TICKS, transform_msg
+from quad_stability.nodes.conversions import MAX_GAIT_TICKS, set_transform, transform_msg
 from quad_stability.params import READ_ONLY, ParameterError, declared
 
 # Sensor streams and per-tick plans: reliable, keep the last few. Reliable so that
@@ -218,8 +218,7 @@ def create_decoded_subscription(node, msg_type, topic: str, callback, qos):
     """A subscription taken as CDR bytes and decoded by cdr_decoder, for the 500 Hz inputs. On a slow
     machine a delivery cost about 100 us (JointState) to 190 us (Odometry) less CPU than rclpy's own
     message, which builds a Python object per nested message; on a faster one the two cost about the
-    same (benchmarks/message_cost.py, docs/speed.md, 2026-12-23). Not for
-    trajectory_msgs/JointTrajectory, which rosbags 0.11 rejects (a size mismatch)."""
+    same (benchmarks/message_cost.py, docs/speed.md, 2026-12-23)."""
     decode = cdr_decoder(msg_type)
     return node.create_subscription(msg_type, topic, lambda raw: callback(decode(raw)), qos, raw=True)
 
@@ -435,10 +434,10 @@ class SimClockFromStamps:
 
 
 class TfAtRate:
-    """One transform, parent -> child, on tf at rate_hz of sim time: `offer(ns, stamp, pose)` every
-    tick with the tick's geometry_msgs/Pose; the first tick of each period is published (its own
-    stamp). What the estimator (odom -> base_link) and the simulator (world -> base_link_truth) use:
-    a publish every tf period costs the 500 Hz tick less than another node taking the pose every
+    """One transform, parent -> child, on tf at rate_hz of sim time: `offer(ns, p, quat_xyzw)` every
+    tick with the tick's pose of child in parent; the first tick of each period is published (its
+    own stamp). What the estimator (odom -> base_link) and the simulator (world -> base_link_truth)
+    use: a publish every tf period costs the 500 Hz tick less than another node taking the pose every
     tick (docs/frames.md)."""
 
     def __init__(self, node, parent: str, child: str, rate_hz: float):
@@ -447,16 +446,13 @@ class TfAtRate:
         self.period_ns = round(1e9 / rate_hz)
         self.last_period = -1
 
-    def offer(self, ns: int, stamp, pose) -> bool:
+    def offer(self, ns: int, p, quat_xyzw) -> bool:
         if ns // self.period_ns <= self.last_period:
             return False
         self.last_period = ns // self.period_ns
         t = self.msg.transforms[0]
-        t.header.stamp = stamp
-        position, target = pose.position, t.transform.translation
-        target.x, target.y, target.z = position.x, position.y, position.z
-        q, r = pose.orientation, t.transform.rotation
-        r.x, r.y, r.z, r.w = q.x, q.y, q.z, q.w
+        t.header.stamp = time_msg(ns)
+        set_transform(t, p, quat_xyzw)
         self.pub.publish(self.msg)
         return True
 

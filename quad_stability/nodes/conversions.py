@@ -176,13 +176,20 @@ def odometry_msg(stamp, p_in_world, quat, v_in_world, omega_in_base, child=BASE_
                  frame=WORLD_FRAME) -> Odometry:
     """nav_msgs/Odometry: pose in `frame` (odom); twist in the child frame (base_link), as the message
     defines. `out` as for joint_command_msg."""
+    v_in_base = quat_to_rotation(quat).T @ np.asarray(v_in_world)
+    return odometry_msg_in_base(stamp, p_in_world, quat, v_in_base, omega_in_base, child, out, frame)
+
+
+def odometry_msg_in_base(stamp, p_in_world, quat, v_in_base, omega_in_base, child=BASE_FRAME, out=None,
+                         frame=WORLD_FRAME) -> Odometry:
+    """odometry_msg with the linear velocity given in the child frame: the numbers as they go on
+    the wire (wire.FixedLayout)."""
     msg = out if out is not None else Odometry(child_frame_id=child)
     msg.header.stamp = stamp
     msg.header.frame_id = frame
     set_vector3(msg.pose.pose.position, p_in_world)
     set_quaternion(msg.pose.pose.orientation, quat)
-    R = quat_to_rotation(quat)
-    set_vector3(msg.twist.twist.linear, R.T @ np.asarray(v_in_world))
+    set_vector3(msg.twist.twist.linear, v_in_base)
     set_vector3(msg.twist.twist.angular, omega_in_base)
     return msg
 

@@ -41,7 +41,7 @@ from trajectory_msgs.msg import JointTrajectory
 from quad_stability.controller import GrfController, Reference, base_state_carried_forward
 from quad_stability.gait_scheduler import gait_name, gait_state_from_phases
 from quad_stability.legs import JOINT_NAMES, LEG_NAMES
-from quad_stability.nodes import common, validate
+from quad_stability.nodes import common, validate, wire
 from quad_stability.params import GAITS, GaitValues, for_gait
 from quad_stability.nodes.conversions import (FORCE_NAMES, gait_ticks, imu_arrays,
                                               joint_command_msg, joint_state_arrays, joint_state_msg, odometry_arrays,
@@ -139,8 +139,8 @@ class GrfControllerNode(common.ParameterNode):
         self.diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", common.QOS_DIAGNOSTICS)
         self.forces_pub = self.create_publisher(JointState, "grf_controller/forces", common.QOS_STREAM)
         self.qp_pub = self.create_publisher(DiagnosticArray, "grf_controller/qp", common.QOS_STREAM)
-        # the per-tick messages, filled again every tick
-        self.command_msg = JointCommand(name=list(JOINT_NAMES))
+        # the per-tick messages: the command as CDR bytes written in place (wire.py), the rest filled again
+        self.command_wire = wire.FixedLayout(lambda stamp, *arrays: joint_command_msg(stamp, *arrays), [12] * 5)
         self.forces_msg = JointState(name=list(FORCE_NAMES))
         self.qp_msg = DiagnosticArray(status=[common.diagnostic_status(
             "grf_controller/qp", "quad_stability", DiagnosticStatus.OK, "",
@@ -148,8 +148,8 @@ class GrfControllerNode(common.ParameterNode):
         common.subscribe_sensors_and_gait(self, self.on_input, self.p["newest_inputs"])
         common.create_decoded_subscription(self, Odometry, "odom", lambda m: self.on_input("odom", m),
                                            common.QOS_STREAM)
-        self.create_subscription(JointTrajectory, "plan/reference", lambda m: self.on_input("plan", m),
-                                 common.QOS_STREAM)
+        common.create_decoded_subscription(self, JointTrajectory, "plan/reference", lambda m: self.on_input("plan", m),
+                                           common.QOS_STREAM)
         self.create_timer(0.1, self.on_watchdog, clock=RclpyClock(clock_type=ClockType.STEADY_TIME))
 
     def make_controller(self, p, gait="") -> GrfController:
@@ -234,9 +234,8 @@ class GrfControllerNode(common.ParameterNode):
         self.counts["qp_iteration_limit"] += out.qp.status == "PROXQP_MAX_ITER_REACHED"  # bounded: fallback forces
         self.counts["limited_inputs"] += out.inputs_limited  # an implausible error or wrench, limited
         self.counts["saturated_ticks"] += bool(out.saturated.any())
-        stamp = common.time_msg(ns)
-        self.publish(stamp, ns, (out.q_d, out.qd_d, out.tau_ff, out.kp, out.kd))  # first: the simulator waits for it
-        self.publish_tick_data(stamp, out.f_world, out.qp)
+        self.publish(ns, (out.q_d, out.qd_d, out.tau_ff, out.kp, out.kd))  # first: the simulator waits for it
+        self.publish_tick_data(ns, out.f_world, out.qp)
 
     def check_stale(self, now_ns):
         """At a tick (its /imu/data) that has not been commanded: a needed input older than
@@ -251,9 +250,8 @@ class GrfControllerNode(common.ParameterNode):
             self.get_logger().error(f"SAFE MODE (joint damping only): {reason}")
         self.safe_mode, self.safe_reason = True, reason
         self.counts["safe_ticks"] += 1
-        stamp = common.time_msg(now_ns)  # the tick's (the /imu/data message is not an rclpy message)
-        self.publish(stamp, now_ns, self.controller.safe_command())
-        self.publish_tick_data(stamp, np.zeros((len(LEG_NAMES), 3)), None)
+        self.publish(now_ns, self.controller.safe_command())
+        self.publish_tick_data(now_ns, np.zeros((len(LEG_NAMES), 3)), None)
 
     def on_watchdog(self):
         self.apply_parameter_changes()
@@ -270,13 +268,13 @@ class GrfControllerNode(common.ParameterNode):
         self.get_logger().error(f"WATCHDOG: no input for {silent_s:.2f} s of wall time (simulator stalled?): "
                                 "joint damping sent")
         # stamped with the last tick commanded: a lockstep simulator ignores it, a driver applies it
-        self.pub.publish(joint_command_msg(common.time_msg(max(self.last_command_ns, 0)),
-                                           *self.controller.safe_command()))
+        self.pub.publish(self.command_wire.encode(max(self.last_command_ns, 0), *self.controller.safe_command()))
         self.publish_diagnostics()
 
-    def publish_tick_data(self, stamp, f_world, qp):
+    def publish_tick_data(self, ns, f_world, qp):
         """The tick's forces and (when a QP ran) its result, for metrics and bags: built and sent
         only while someone listens (a recorder, a viewer), as they cost CPU every tick."""
+        stamp = common.time_msg(ns)
         if self.forces_pub.get_subscription_count():
             self.forces_pub.publish(joint_state_msg(stamp, effort=np.asarray(f_world).reshape(-1),
                                                     out=self.forces_msg))
@@ -291,9 +289,9 @@ class GrfControllerNode(common.ParameterNode):
         self.qp_msg.header.stamp = stamp
         self.qp_pub.publish(self.qp_msg)
 
-    def publish(self, stamp, ns, command):
+    def publish(self, ns, command):
         self.last_command_ns = ns
-        self.pub.publish(joint_command_msg(stamp, *command, out=self.command_msg))
+        self.pub.publish(self.command_wire.encode(ns, *command))
         if (ns // self.tick_ns) % DIAGNOSTICS_EVERY_TICKS == 0:
             self.publish_diagnostics()
 

@@ -5,9 +5,10 @@ from nav_msgs.msg import Odometry
 
 from quad_stability.estimator import LegOdometry, trusted_stance_legs
 from quad_stability.gait_scheduler import gait_state_from_phases
-from quad_stability.nodes import common, validate
+from quad_stability.nodes import common, validate, wire
 from quad_stability.nodes.conversions import (BASE_FRAME, WORLD_FRAME, gait_ticks, imu_arrays, joint_state_arrays,
-                                              odometry_msg)
+                                              odometry_msg_in_base)
+from quad_stability.rotations import quat_to_rotation
 
 
 def joint_states_sync(p, synced):
@@ -35,7 +36,8 @@ class StateEstimatorNode(common.ParameterNode):
         self.last_joints_ns = None
         self.sim_clock = common.SimClockFromStamps(self)
         self.pub = self.create_publisher(Odometry, "odom", common.QOS_STREAM)
-        self.odom_msg = Odometry(child_frame_id=BASE_FRAME)  # filled again every tick
+        # /odom as CDR bytes written in place (wire.py): position, orientation, linear and angular velocity
+        self.odom_wire = wire.FixedLayout(lambda stamp, *a: odometry_msg_in_base(stamp, *a), [3, 4, 3, 3])
         self.tf = common.TfAtRate(self, WORLD_FRAME, BASE_FRAME, self.p["tf_rate_hz"])
         self.diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", common.QOS_DIAGNOSTICS)
         common.subscribe_sensors_and_gait(self, self.on_input, self.p["newest_inputs"])
@@ -82,10 +84,10 @@ class StateEstimatorNode(common.ParameterNode):
         state = self.state
         p_now = state.p_com_in_world + state.v_com_in_world * (ns - joints_ns) * 1e-9
         late = joints_ns != ns  # then the orientation and rate of this tick's IMU are the newer ones
-        self.pub.publish(odometry_msg(common.time_msg(ns), p_now, quat_now if late else state.quat_xyzw,
-                                      state.v_com_in_world, gyro_now if late else state.omega_in_base,
-                                      out=self.odom_msg))
-        self.tf.offer(ns, self.odom_msg.header.stamp, self.odom_msg.pose.pose)
+        quat = quat_now if late else state.quat_xyzw
+        v_in_base = quat_to_rotation(quat).T @ state.v_com_in_world
+        self.pub.publish(self.odom_wire.encode(ns, p_now, quat, v_in_base, gyro_now if late else state.omega_in_base))
+        self.tf.offer(ns, p_now, quat)
         self.published += 1
         if self.published % 50 == 1:
             self.publish_diagnostics()
