@@ -11,11 +11,15 @@ rclpy and Fast DDS's) over a steady window and divides it by the messages it
 sent or took: the CPU of one publish (the timer's wake-up included, as a node's
 callback wakes for its input) and of one delivery to one subscriber process.
 
-Three variants, one after the other:
+The variants, one after the other:
   stack        the stack's QoS for its 500 Hz streams (reliable, keep-last 10), typed
   raw          the same QoS, taken as bytes (no Python message is built)
   raw_rosbags  taken as bytes and decoded with rosbags' CDR deserializer
   best_effort  best-effort QoS, typed
+  filled       the stack's QoS; the publisher fills its message with new numbers and a new
+               stamp before each publish, as a node's tick does
+  wire         the same numbers and stamps written into CDR bytes (wire.FixedLayout), which are
+               published: what the nodes' 500 Hz publishers now do
 
 run.py multiplies these by the messages a control tick publishes and delivers
 (counted in the in-process node-timing run) to give the CPU per tick the messages
@@ -31,7 +35,7 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from bench_common import REPO_ROOT, ros_env, write_json  # noqa: E402
 
-VARIANTS = ("stack", "raw", "raw_rosbags", "best_effort")
+VARIANTS = ("stack", "raw", "raw_rosbags", "best_effort", "filled", "wire")
 TOPIC = "message_cost/joint_states"
 RATE_HZ = 500.0
 WARMUP_S = 3.0  # discovery and matching, then the first messages
@@ -39,12 +43,14 @@ WARMUP_S = 3.0  # discovery and matching, then the first messages
 
 def child(role: str, variant: str, seconds: float) -> dict:
     """One publisher or subscriber process: its CPU per message over the window after WARMUP_S."""
+    import numpy as np
     import rclpy
     from rclpy.experimental import EventsExecutor
     from rclpy.qos import ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    from quad_stability.nodes import common
+    from quad_stability.nodes import common, wire
+    from quad_stability.nodes.conversions import joint_state_msg
 
     qos = common.QOS_STREAM
     if variant == "best_effort":
@@ -57,11 +63,19 @@ def child(role: str, variant: str, seconds: float) -> dict:
     count = [0]
     if role == "pub":
         pub = node.create_publisher(JointState, TOPIC, qos)
-        msg = JointState(name=[f"joint_{i}" for i in range(12)], position=[0.1] * 12, velocity=[0.2] * 12,
-                         effort=[0.3] * 12)
+        names = [f"joint_{i}" for i in range(12)]
+        msg = JointState(name=names, position=[0.1] * 12, velocity=[0.2] * 12, effort=[0.3] * 12)
+        layout = wire.FixedLayout(lambda stamp, *a: joint_state_msg(stamp, *a, names=names), [12] * 3)
+        numbers = np.arange(36.0).reshape(3, 12)
 
         def send():
-            pub.publish(msg)
+            ns = count[0] * 2_000_000
+            if variant == "filled":
+                pub.publish(joint_state_msg(common.time_msg(ns), *(numbers + ns * 1e-9), names=names, out=msg))
+            elif variant == "wire":
+                pub.publish(layout.encode(ns, *(numbers + ns * 1e-9)))
+            else:
+                pub.publish(msg)
             count[0] += 1
         node.create_timer(1.0 / RATE_HZ, send)
     else:

@@ -482,7 +482,9 @@ def run_multi_process(args, params_file: str) -> int:
         # the recorder first: subscribed up front to the stack's topics, and waited for with the
         # other nodes until it has all those subscriptions, so that it hears the simulator's first tick
         waited = [n for n in NODE_MODULES if n != "pybullet_sim"]
-        min_subscriptions = {}
+        # the state publisher takes /joint_states only while /tf has a subscriber: with a bag, the
+        # recorder's from the start (Foxglove's bridge subscribes when a client asks for /tf)
+        min_subscriptions = {"state_publisher": 1 if args.record else 0}
         if args.record:
             from quad_stability_sim.bag.recorder import installed_topics
             children.start("bag_recorder", recorder_argv(args.record, args.namespace), env)

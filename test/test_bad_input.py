@@ -409,7 +409,7 @@ def kinds_text(cases):
 
 TOPICS = [  # topic, type, the injector's QoS, cases, the nodes that take it (each counts every one)
     ("joint_states", JointState, common.QOS_JOINT_STATES, JOINT_STATES_CASES,
-     {"state_estimator": "all", "com_planner": "all", "grf_controller": "all"}),  # state_publisher: below
+     {"state_estimator": "all", "com_planner": "all", "grf_controller": "all"}),  # state_publisher: below, with tf
     ("imu/data", Imu, common.QOS_STREAM, IMU_CASES, {"state_estimator": "all", "grf_controller": "all"}),
     ("gait/state", JointState, common.QOS_STREAM, GAIT_CASES,
      {"state_estimator": "all", "com_planner": "all", "grf_controller": "all"}),
@@ -430,8 +430,8 @@ def test_bad_messages_on_a_topic_are_counted_and_change_nothing(topic, msg_type,
         injector = Injector(stack.context, topic, msg_type, qos, cases, same_tick=topic == "joint_commands")
         stack.extra_nodes.append(injector)
         stack.executor.add_node(injector)
-        takers_too = 1 if topic == "joint_states" else 0  # the state publisher samples it (best effort)
-        assert stack.spin_until(lambda: injector.pub.get_subscription_count() >= len(takers) + takers_too, 30.0)
+        # (the state publisher takes /joint_states only while /tf has a subscriber: none here)
+        assert stack.spin_until(lambda: injector.pub.get_subscription_count() >= len(takers), 30.0)
         summary = stack.run(RUN_S)
         assert injector.sent_at and injector.sent_at[0] == INJECT_FROM_TICK + INJECT_EVERY_TICKS - 1, \
             "matched too late: the first bad message must come at the planned tick"

@@ -198,14 +198,17 @@ def test_passthrough_nodes_run_the_real_message_flow_without_computing():
         assert time.monotonic() - t0 < deadline_s
         assert stack.nodes["grf_controller"].counts["ticks"] >= 250  # it answered every tick, not in safe mode
         for name, node in stack.nodes.items():
+            if name == "state_publisher":  # idle: /tf has no subscriber here, so it takes no /joint_states
+                assert node.joints_sub is None and all(stub.calls == 0 for stub in node.passthrough.values())
+                continue
             for path, stub in node.passthrough.items():
                 assert stub.calls >= 1, f"{name} {path} not called through its stub"
                 assert stub.how == "noop" or stub.has_answer
         # the robot does not move: the answers are constant
         assert stack.nodes["pybullet_sim"].backend.step_count == 0
-        # every node's messages counted, the raw subscriptions' (state publisher, monitor) too
+        # every node's messages counted, the monitor's raw subscriptions too
         counted = messages.figures(stack.nodes["pybullet_sim"].tick)
-        assert counted["delivered_per_tick"]["/joint_states"] == pytest.approx(4.0, abs=0.1)
+        assert counted["delivered_per_tick"]["/joint_states"] == pytest.approx(3.0, abs=0.1)  # no state publisher
         assert counted["delivered_per_tick"]["/ground_truth/odom"] == pytest.approx(1.0, abs=0.1)
         assert counted["published_per_tick"]["/joint_commands"] == pytest.approx(1.0, abs=0.1)
     finally:

@@ -122,6 +122,9 @@ def test_every_node_runs_on_its_own_simulators_clock(two_robots):
             if name == "pybullet_sim":
                 continue  # the clock itself (steady time)
             now_ns = node.get_clock().now().nanoseconds
+            if name == "state_publisher":  # idle while /tf has no subscriber (none here): no stamps come
+                assert node.joints_sub is None and now_ns == 0, (stack.namespace, now_ns)
+                continue
             assert abs(now_ns - sim_ns[stack.namespace]) <= 20_000_000, (stack.namespace, name, now_ns, sim_ns)
 
 

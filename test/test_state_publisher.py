@@ -157,6 +157,32 @@ def test_state_publisher_latched_topics_for_a_late_joiner_rate_and_a_foot(ctx):
         n.destroy_node()
 
 
+def test_joint_states_are_taken_only_while_tf_has_a_subscriber(ctx):
+    """Lazy: no /joint_states subscription while nobody takes /tf; a viewer that comes gets the leg
+    frames of the samples sent after it; when it goes, the subscription goes too."""
+    node = StatePublisherNode(context=ctx, parameter_overrides=[Parameter("use_sim_time", value=True)])
+    driver = Node("test_tf_driver", context=ctx)
+    joints = driver.create_publisher(JointState, "joint_states", common.QOS_STREAM)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    executor.add_node(driver)
+    for _ in range(50):
+        executor.spin_once(timeout_sec=0.01)
+    assert joints.get_subscription_count() == 0 and node.joints_sub is None
+    listener = Listener(ctx)
+    executor.add_node(listener)
+    assert spin_until(executor, lambda: joints.get_subscription_count() == 1)
+    for k in (0, 10):  # two tf periods (50 Hz)
+        joints.publish(joint_state_msg(common.time_msg(k * 2 * TICK_NS), np.zeros(12), np.zeros(12), np.zeros(12)))
+        assert spin_until(executor, lambda: len(listener.got["tf"]) == k // 10 + 1), k
+    executor.remove_node(listener)
+    listener.destroy_node()
+    assert spin_until(executor, lambda: node.joints_sub is None and joints.get_subscription_count() == 0)
+    executor.shutdown()
+    for n in (node, driver):
+        n.destroy_node()
+
+
 def test_the_stack_tree_is_connected_and_a_foot_in_world_is_where_estimate_and_kinematics_say():
     """The in-process stack (one executor, sim time), a viewer joining after start-up: tf from three
     nodes (legs: state_publisher; odom -> base_link: the estimator; world -> base_link_truth: the

@@ -18,13 +18,18 @@ from the estimator, world -> base_link_truth from the simulator (common.TfAtRate
 waking up for each message; a publish once a tf period in the nodes that have the poses
 costs them about 1-3 us a tick.
 
-The 500 Hz tick pays little: joint_states is taken best effort (a reliable reader in another
-process costs the publisher about 27 us a message, a best-effort one about 4) and raw (not
-deserialised); only its header stamp is read, the rest is done at tf_rate_hz.
+/joint_states is taken only while /tf has a subscriber (a viewer, a recorder, a tf listener), as
+lazy ROS publishers do: with nothing on /tf, a delivery to this node every tick bought nothing.
+/tf's matched event makes and drops the subscription; the next sample comes within a tick.
+
+While it is taken, the 500 Hz tick pays little: joint_states is taken best effort (a reliable
+reader in another process costs the publisher about 27 us a message, a best-effort one about
+4) and raw (not deserialised); only its header stamp is read, the rest is done at tf_rate_hz.
 """
 import xml.etree.ElementTree as ET
 
 import numpy as np
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
@@ -70,7 +75,8 @@ class StatePublisherNode(Node):
             raise ValueError(f"state_publisher: the URDF's moving joints {sorted(moving)} are not {JOINT_NAMES}")
         fixed_links = [(parent, child) for _, kind, parent, child in joints if kind == "fixed"]
 
-        self.tf_pub = self.create_publisher(TFMessage, "tf", common.QOS_TF)
+        self.tf_pub = self.create_publisher(TFMessage, "tf", common.QOS_TF,
+                                            event_callbacks=PublisherEventCallbacks(matched=self.on_tf_matched))
         self.static_pub = self.create_publisher(TFMessage, "tf_static", common.QOS_LATCHED)
         self.description_pub = self.create_publisher(String, "robot_description", common.QOS_LATCHED)
         self.description_pub.publish(String(data=self.urdf_text))
@@ -88,7 +94,15 @@ class StatePublisherNode(Node):
         self.guard = validate.InputGuard(self, {"joints": "joint_states"}, round(STAMP_LEAD_S * 1e9))
         self.diagnosed = 0
         self.diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", common.QOS_DIAGNOSTICS)
-        self.create_subscription(JointState, "joint_states", self.on_joints, common.QOS_SAMPLED, raw=True)
+        self.joints_sub = None  # while /tf has a subscriber (on_tf_matched)
+
+    def on_tf_matched(self, info):
+        if info.current_count > 0 and self.joints_sub is None:
+            self.joints_sub = self.create_subscription(JointState, "joint_states", self.on_joints,
+                                                       common.QOS_SAMPLED, raw=True)
+        elif info.current_count == 0 and self.joints_sub is not None:
+            self.destroy_subscription(self.joints_sub)
+            self.joints_sub = None
 
     def on_joints(self, raw: bytes):
         sec, nanosec = common.header_stamp(raw)
