@@ -44,7 +44,7 @@ from sensor_msgs.msg import Imu, JointState
 from std_srvs.srv import Trigger
 
 from quad_stability.nodes import common, wire
-from quad_stability.legs import JOINT_NAMES, LEG_NAMES
+from quad_stability.legs import LEG_NAMES
 from quad_stability.nodes.conversions import (GAIT_AHEAD_S, SIM_WORLD_FRAME, TRUTH_BASE_FRAME, MalformedMessage,
                                               joint_command_arrays, joint_state_msg, odometry_msg, push_force,
                                               set_quaternion, set_vector3)
@@ -178,8 +178,8 @@ class PybulletSimNode(common.ParameterNode):
         self.publish_sensors()
 
     def publish_sensors(self, first_time=True):
-        """The sensors of this tick: the controller's inputs first, then /clock and ground truth.
-        Each publisher fills its own message again (a delayed /joint_states sample gets a new one)."""
+        """The sensors of this tick: the controller's inputs first (CDR bytes written in place,
+        wire.py; a delayed /joint_states sample keeps its own), then /clock and ground truth."""
         ns = self.tick * self.tick_ns
         s = self.backend.read_sensors()
         self.publish_joint_states(self.joint_wire.encode(ns, s.q, s.qd, s.tau_applied_mean), first_time)
@@ -204,6 +204,7 @@ class PybulletSimNode(common.ParameterNode):
             self.publish_diagnostics()
 
     def fill_imu(self, stamp, quat_xyzw, gyro_in_base, accel_in_base) -> Imu:
+        """The /imu/data message of these numbers, the covariances set at start-up (imu_wire's shape)."""
         imu = self.imu_msg
         imu.header.stamp = stamp
         set_quaternion(imu.orientation, quat_xyzw)

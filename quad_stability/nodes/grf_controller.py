@@ -40,7 +40,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from quad_stability.controller import GrfController, Reference, base_state_carried_forward
 from quad_stability.gait_scheduler import gait_name, gait_state_from_phases
-from quad_stability.legs import JOINT_NAMES, LEG_NAMES
+from quad_stability.legs import LEG_NAMES
 from quad_stability.nodes import common, validate, wire
 from quad_stability.params import GAITS, GaitValues, for_gait
 from quad_stability.nodes.conversions import (FORCE_NAMES, gait_ticks, imu_arrays,

@@ -17,7 +17,6 @@ import numpy as np
 from rclpy.serialization import serialize_message
 from rosidl_parser.definition import AbstractSequence, AbstractString, AbstractWString, Array, BasicType
 
-
 from builtin_interfaces.msg import Time as TimeMsg
 
 _ENCAPSULATION = 4  # bytes before the CDR body; the body aligns float64 to 8 bytes from there
@@ -26,8 +25,6 @@ _PROBE_STAMP = (0x5A17A5E1, 0x2B5E0D1)
 # Probe numbers: distinct doubles near 1.5 and -2.7 (so that a fill which rotates or scales them
 # changes them) whose bit patterns the rest of a message does not hold
 _PROBE_BITS = (0x3FF8_A17A_5E00_0000, 0xC005_A17A_5E00_0000)
-
-
 _BASIC_SIZES = {"boolean": 1, "octet": 1, "char": 1, "wchar": 2, "uint8": 1, "int8": 1, "uint16": 2, "int16": 2,
                 "uint32": 4, "int32": 4, "uint64": 8, "int64": 8, "float": 4, "double": 8, "long double": 16}
 
@@ -68,9 +65,10 @@ class FixedLayout:
     copied into its float64 fields unchanged; `encode(ns, *arrays)` gives the CDR bytes that
     message would have, for a stamp of `ns` nanoseconds (sim time).
 
-    Built by probing: `fill` is called once with distinct numbers, the result serialised, and
-    each number found in the bytes. A fill that changes a number (a conversion, a sum) or drops
-    one cannot be probed: ValueError. So can a message whose header stamp is not its first field.
+    Built by probing: `fill` is called with distinct numbers, the result serialised, and each
+    number found in the bytes; twice, with other numbers, so that none lands by chance. A fill
+    that changes a number (a conversion, a sum) or drops one cannot be probed: ValueError. So
+    can a message whose header stamp is not its first field.
     """
 
     def __init__(self, fill, sizes):
