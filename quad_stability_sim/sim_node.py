@@ -45,7 +45,7 @@ from std_srvs.srv import Trigger
 
 from quad_stability.nodes import common, wire
 from quad_stability.legs import LEG_NAMES
-from quad_stability.nodes.conversions import (GAIT_AHEAD_S, SIM_WORLD_FRAME, TRUTH_BASE_FRAME, MalformedMessage,
+from quad_stability.nodes.conversions import (SIM_WORLD_FRAME, TRUTH_BASE_FRAME, MalformedMessage, gait_ahead_ticks,
                                               joint_command_arrays, joint_state_msg, odometry_msg, push_force,
                                               set_quaternion, set_vector3)
 from quad_stability.nodes.validate import InputGuard
@@ -69,8 +69,7 @@ class PybulletSimNode(common.ParameterNode):
         self.steps_per_tick = int(round(ratio))
         self.truth_every_ticks = self.ticks_per_message("ground_truth_rate_hz")
         # /clock: the gait scheduler's tick, so it must come at each of its messages' last ticks
-        self.clock_every_ticks = self.ticks_per_message("clock_rate_hz",
-                                                        max(1, round(GAIT_AHEAD_S * self.p["control_rate_hz"])))
+        self.clock_every_ticks = self.ticks_per_message("clock_rate_hz", gait_ahead_ticks(self.p["control_rate_hz"]))
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])
         self.backend = PybulletBackend(SimConfig.from_params(self.p))
         self.tick = 0

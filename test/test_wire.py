@@ -16,6 +16,7 @@ from quad_stability.nodes import common, wire
 from quad_stability.nodes.conversions import (joint_command_msg, joint_state_msg, odometry_msg, odometry_msg_in_base,
                                               plan_msg, set_quaternion, set_vector3)
 from quad_stability_msgs.msg import JointCommand
+from test_nodes import spin_until
 
 NS = 1_798_081_900_123_456_789  # a stamp with every part of sec and nanosec in use
 
@@ -75,23 +76,15 @@ def test_the_length_is_the_one_a_typed_publish_sends(ctx):
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)
     try:
-        assert spin_until(executor, lambda: all(p.get_subscription_count() for p in publishers.values()))
+        assert spin_until(executor, lambda: all(p.get_subscription_count() for p in publishers.values()), 5.0)
         for name, (_, _, fill, sizes) in LAYOUTS.items():
             publishers[name].publish(fill(common.time_msg(NS), *random_arrays(sizes, 7)))
-        assert spin_until(executor, lambda: len(received) == len(LAYOUTS))
+        assert spin_until(executor, lambda: len(received) == len(LAYOUTS), 5.0)
         for name, (_, _, fill, sizes) in LAYOUTS.items():
             assert len(wire.FixedLayout(fill, sizes).encode(NS, *random_arrays(sizes, 7))) == len(received[name]), name
     finally:
         executor.shutdown()
         node.destroy_node()
-
-
-def spin_until(executor, done, timeout_s=5.0):
-    import time
-    deadline = time.monotonic() + timeout_s
-    while not done() and time.monotonic() < deadline:
-        executor.spin_once(timeout_sec=0.01)
-    return done()
 
 
 def test_a_fill_that_changes_or_drops_a_number_is_refused():

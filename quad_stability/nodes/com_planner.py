@@ -55,7 +55,8 @@ class ComPlannerNode(common.ParameterNode):
         self.last_tick = (None, (0.0, 0.0, 0.0), 0.0)  # its (t, command used, yaw_d), for /diagnostics
         self.sim_clock = common.SimClockFromStamps(self)
         self.pub = self.create_publisher(JointTrajectory, "plan/reference", common.QOS_STREAM)
-        # /plan/reference as CDR bytes written in place (wire.py): p, v, a of the CoM, yaw, yaw rate, p, v, a of the feet
+        # /plan/reference as CDR bytes written in place (wire.py): p, v, a of the CoM, yaw, yaw rate,
+        # p, v, a of the feet
         self.plan_wire = wire.FixedLayout(lambda stamp, *a: plan_msg(stamp, *a), [3, 3, 3, 1, 1, 12, 12, 12])
         self.plan_raw = None  # the bytes last published
         self.triangle_pub = self.create_publisher(MarkerArray, "plan/support_triangle", common.QOS_STREAM)

@@ -213,6 +213,11 @@ GAIT_AHEAD_S = 0.02  # a /gait/state message holds this much of the schedule (10
 MAX_GAIT_TICKS = 50  # the most ticks a /gait/state message may hold (the consumers keep two messages' worth)
 
 
+def gait_ahead_ticks(control_rate_hz: float) -> int:
+    """The control ticks a /gait/state message holds (GAIT_AHEAD_S of them, at least one)."""
+    return max(1, round(GAIT_AHEAD_S * control_rate_hz))
+
+
 @functools.lru_cache(maxsize=8)
 def gait_names(ticks: int) -> tuple:
     """The names of a /gait/state message of `ticks` control ticks: LF, RF, RH, LH for the tick of

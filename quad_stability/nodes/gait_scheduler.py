@@ -9,7 +9,7 @@ from sensor_msgs.msg import JointState
 
 from quad_stability.gait_scheduler import GaitScheduler, patterns_from_params
 from quad_stability.nodes import common, validate
-from quad_stability.nodes.conversions import GAIT_AHEAD_S, MalformedMessage, cmd_vel_arrays, gait_msg
+from quad_stability.nodes.conversions import MalformedMessage, cmd_vel_arrays, gait_ahead_ticks, gait_msg
 
 
 class GaitSchedulerNode(common.ParameterNode):
@@ -19,7 +19,7 @@ class GaitSchedulerNode(common.ParameterNode):
         self.scheduler = GaitScheduler(patterns_from_params(self.p), self.p["gait"],
                                        switch_stand_s=self.p["switch_stand_s"])
         self.tick_ns = round(1e9 / self.p["control_rate_hz"])
-        self.ahead_ticks = max(1, round(GAIT_AHEAD_S * self.p["control_rate_hz"]))
+        self.ahead_ticks = gait_ahead_ticks(self.p["control_rate_hz"])
         self.last_cmd_ns = None
         self.last_tick_ns = None  # the newest tick whose state was published
         self.last_clock_ns = None

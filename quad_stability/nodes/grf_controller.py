@@ -274,11 +274,15 @@ class GrfControllerNode(common.ParameterNode):
     def publish_tick_data(self, ns, f_world, qp):
         """The tick's forces and (when a QP ran) its result, for metrics and bags: built and sent
         only while someone listens (a recorder, a viewer), as they cost CPU every tick."""
+        forces_wanted = self.forces_pub.get_subscription_count() > 0
+        qp_wanted = qp is not None and self.qp_pub.get_subscription_count() > 0
+        if not (forces_wanted or qp_wanted):
+            return
         stamp = common.time_msg(ns)
-        if self.forces_pub.get_subscription_count():
+        if forces_wanted:
             self.forces_pub.publish(joint_state_msg(stamp, effort=np.asarray(f_world).reshape(-1),
                                                     out=self.forces_msg))
-        if qp is None or not self.qp_pub.get_subscription_count():
+        if not qp_wanted:
             return
         status = self.qp_msg.status[0]
         status.level = DiagnosticStatus.OK if qp.ok else DiagnosticStatus.WARN
